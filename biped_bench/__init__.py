@@ -1,0 +1,36 @@
+"""biped-bench: one planar biped, three physics engines, one gymnasium env.
+
+Importing this package registers the envs and imports no physics engine:
+
+>>> import gymnasium as gym, biped_bench
+>>> env = gym.make("BipedBench-v0", backend="dart")     # or "BipedBench-DART-v0"
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+ENV_ID = "BipedBench-v0"
+# One id per engine; the backend module is imported only when the env is made.
+ENGINE_ENV_IDS = {
+    "pybullet": "BipedBench-PyBullet-v0",
+    "mujoco": "BipedBench-MuJoCo-v0",
+    "dart": "BipedBench-DART-v0",
+}
+
+
+def _register() -> None:
+    from biped_bench.env import MAX_EPISODE_STEPS
+
+    entry = "biped_bench.env:BipedBenchEnv"
+    if ENV_ID not in registry:
+        register(id=ENV_ID, entry_point=entry, max_episode_steps=MAX_EPISODE_STEPS)
+    for backend, env_id in ENGINE_ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry, max_episode_steps=MAX_EPISODE_STEPS,
+                     kwargs={"backend": backend})
+
+
+_register()

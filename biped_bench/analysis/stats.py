@@ -1,0 +1,174 @@
+"""Aggregate statistics over seeds, the rliable way: robust point estimates with seeded,
+repeatable percentile-bootstrap confidence intervals.
+
+Every random draw goes through a ``numpy.random.Generator`` built from an explicit seed,
+so the same inputs and seed always give the same interval.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from scipy import stats as _sps
+
+ArrayLike = Sequence[float] | np.ndarray
+
+
+def _as_1d(values: ArrayLike, what: str = "values") -> np.ndarray:
+    """Values as a flat float array; ValueError when there are none."""
+    x = np.asarray(values, dtype=float).ravel()
+    if x.size == 0:
+        raise ValueError(f"{what} is empty: need at least one value")
+    return x
+
+
+def _check_confidence(confidence: float) -> None:
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence!r}")
+
+
+def iqm(values: ArrayLike) -> float:
+    """Interquartile mean: mean of the middle 50 % of the values (25 % trimmed each side).
+
+    Same semantics as ``scipy.stats.trim_mean(x, 0.25)``; robust to a few outlier seeds
+    while using more of the data than the median.
+    """
+    return float(_sps.trim_mean(_as_1d(values), 0.25))
+
+
+def _apply_over_rows(statistic: Callable[..., Any], samples: np.ndarray) -> np.ndarray:
+    """statistic of every row of ``samples`` (n_boot, n), vectorised when it takes ``axis``."""
+    n_rows = samples.shape[0]
+    try:
+        out = np.asarray(statistic(samples, axis=1), dtype=float)
+        if out.shape == (n_rows,):
+            return out
+    except TypeError:
+        pass  # a statistic without an ``axis`` argument: fall back to a loop below
+    return np.array([float(statistic(row)) for row in samples])
+
+
+def bootstrap_ci(
+    values: ArrayLike,
+    statistic: Callable[..., Any] = np.mean,
+    n_boot: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Percentile-bootstrap confidence interval of ``statistic`` of the values.
+
+    Returns (point, low, high) in the units of the values; ``point`` is the statistic of the
+    data itself. A single value gives a collapsed interval (v, v, v).
+    """
+    x = _as_1d(values)
+    _check_confidence(confidence)
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    point = float(statistic(x))
+    if x.size == 1:
+        return point, point, point
+    rng = np.random.default_rng(seed)
+    # All resamples drawn at once as indices, so the statistic can run vectorised.
+    idx = rng.integers(0, x.size, size=(n_boot, x.size))
+    boot = _apply_over_rows(statistic, x[idx])
+    alpha = 1.0 - confidence
+    low, high = np.percentile(boot, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return point, float(low), float(high)
+
+
+def aggregate_curves(
+    curves: list[tuple[np.ndarray, np.ndarray]],
+    grid: np.ndarray | None = None,
+    n_points: int = 100,
+    n_boot: int = 1000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Mean learning curve over seeds with a per-point percentile-bootstrap band.
+
+    Each curve is (x, y) for one seed, x strictly increasing (env steps, wall seconds, ...).
+    Curves are linearly interpolated onto ``grid``, by default ``n_points`` points spanning
+    only the x range that every curve covers (no extrapolation). Points of a given grid
+    outside that common range are dropped, so the returned "x" may be shorter than ``grid``.
+
+    Returns {"x", "mean", "low", "high": arrays over the grid, "y": (n, len(x)) interpolated
+    curves, "n": number of curves, "confidence"}. With one curve the band collapses to it.
+    """
+    if len(curves) == 0:
+        raise ValueError("aggregate_curves needs at least one (x, y) curve")
+    _check_confidence(confidence)
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    for k, (cx, cy) in enumerate(curves):
+        cx = np.asarray(cx, dtype=float).ravel()
+        cy = np.asarray(cy, dtype=float).ravel()
+        if cx.size == 0 or cx.size != cy.size:
+            raise ValueError(
+                f"curve {k}: x and y must be non-empty and of equal length "
+                f"(got {cx.size} and {cy.size})"
+            )
+        if cx.size > 1 and np.any(np.diff(cx) <= 0):
+            raise ValueError(f"curve {k}: x must be strictly increasing")
+        xs.append(cx)
+        ys.append(cy)
+
+    x_lo = max(cx[0] for cx in xs)
+    x_hi = min(cx[-1] for cx in xs)
+    if x_lo > x_hi:
+        raise ValueError(
+            f"the curves share no common x range (latest start {x_lo:g} > earliest end {x_hi:g})"
+        )
+    if grid is None:
+        if n_points < 1:
+            raise ValueError(f"n_points must be >= 1, got {n_points}")
+        # A single shared point (x_lo == x_hi) still gives a valid one-point grid.
+        grid_x = np.linspace(x_lo, x_hi, n_points) if x_hi > x_lo else np.array([x_lo])
+    else:
+        grid_x = np.asarray(grid, dtype=float).ravel()
+        grid_x = grid_x[(grid_x >= x_lo) & (grid_x <= x_hi)]
+        if grid_x.size == 0:
+            raise ValueError(
+                f"no point of the given grid lies in the common x range [{x_lo:g}, {x_hi:g}]"
+            )
+
+    y = np.vstack([np.interp(grid_x, cx, cy) for cx, cy in zip(xs, ys)])
+    n = y.shape[0]
+    mean = y.mean(axis=0)
+    if n == 1:
+        low = mean.copy()
+        high = mean.copy()
+    else:
+        rng = np.random.default_rng(seed)
+        idx = rng.integers(0, n, size=(n_boot, n))
+        # Resampled means as (how often each seed was drawn) @ curves: one matmul instead
+        # of an (n_boot, n, n_grid) array, so long grids stay cheap in memory.
+        counts = (idx[:, :, None] == np.arange(n)[None, None, :]).sum(axis=1)
+        boot_means = counts @ y / n
+        alpha = 1.0 - confidence
+        low, high = np.percentile(boot_means, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
+    return {
+        "x": grid_x,
+        "mean": mean,
+        "low": low,
+        "high": high,
+        "y": y,
+        "n": n,
+        "confidence": confidence,
+    }
+
+
+def first_crossing(x: ArrayLike, success: ArrayLike) -> float | None:
+    """First x (same units as x) at which ``success`` is true, None if it never is.
+
+    E.g. the env steps of the first evaluation whose walker reached the goal.
+    """
+    xa = np.asarray(x, dtype=float).ravel()
+    sa = np.asarray(success, dtype=bool).ravel()
+    if xa.size != sa.size:
+        raise ValueError(f"x and success differ in length ({xa.size} vs {sa.size})")
+    hits = np.flatnonzero(sa)
+    return float(xa[hits[0]]) if hits.size else None

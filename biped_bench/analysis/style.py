@@ -1,0 +1,66 @@
+"""One look for every figure of the benchmark: engine colours and matplotlib settings.
+
+Colours are from the Okabe-Ito palette, which stays distinguishable under the common
+forms of colour blindness, and are fixed per engine so that an engine has the same colour
+in every figure of the report.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import matplotlib
+
+ENGINE_COLORS: dict[str, str] = {
+    "pybullet": "#E69F00",  # Okabe-Ito orange
+    "mujoco": "#0072B2",  # Okabe-Ito blue
+    "dart": "#009E73",  # Okabe-Ito bluish green
+}
+
+# For labels that are not one of the three engines (e.g. an ablation or a reference).
+FALLBACK_COLOR = "#7F7F7F"
+REFERENCE_COLOR = "#222222"
+
+# rcParams of the house style; plot functions use them through matplotlib.rc_context so that
+# drawing a figure does not change the caller's global settings.
+STYLE_RC: dict[str, Any] = {
+    "figure.facecolor": "white",
+    "axes.facecolor": "white",
+    "axes.grid": True,
+    "grid.color": "#DDDDDD",
+    "grid.linewidth": 0.6,
+    "grid.alpha": 1.0,
+    "axes.axisbelow": True,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "axes.edgecolor": "#444444",
+    "axes.linewidth": 0.8,
+    "axes.titlesize": 12,
+    "axes.titleweight": "bold",
+    "axes.labelsize": 11,
+    "xtick.labelsize": 9.5,
+    "ytick.labelsize": 9.5,
+    "xtick.color": "#444444",
+    "ytick.color": "#444444",
+    "legend.fontsize": 9,
+    "legend.frameon": False,
+    "font.size": 10.5,
+    "lines.linewidth": 1.8,
+    "savefig.dpi": 120,
+    "savefig.bbox": "tight",
+    "savefig.facecolor": "white",
+}
+
+
+def engine_color(name: str) -> str:
+    """Hex colour of an engine ("pybullet", "mujoco", "dart"; case-insensitive), grey otherwise."""
+    return ENGINE_COLORS.get(str(name).strip().lower(), FALLBACK_COLOR)
+
+
+def apply_style() -> None:
+    """Select the non-interactive Agg backend and set the house style globally.
+
+    Agg is forced because the benchmark runs on machines without a display.
+    """
+    matplotlib.use("Agg", force=True)
+    matplotlib.rcParams.update(STYLE_RC)

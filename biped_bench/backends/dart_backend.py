@@ -1,0 +1,147 @@
+"""DART backend (dartpy 6.x): the URDF parsed by DartLoader, on a welded ground box.
+
+Quirks handled (see shared ENGINE-NOTES.md):
+- The URDF keeps a ``world`` link with a fixed joint, so the root is welded, not free.
+- Joint limits are loaded but not enforced by default: enforcement is switched on.
+- ``World.step()`` clears applied forces: torques are set once per control step and the
+  substeps run with ``step(False)``, which keeps them.
+- Resting skeletons fall asleep after 0.5 s and then report no contacts: deactivation is off.
+- The ground is a welded skeleton with a box shape; FCL (the default detector) is kept.
+"""
+
+from __future__ import annotations
+
+import dartpy as dart
+import numpy as np
+
+from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig
+from biped_bench.model.spec import WalkerSpec
+
+
+class DartBackend(Backend):
+    name = "dart"
+
+    def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
+        super().__init__(spec, physics)
+        world = dart.simulation.World()
+        world.setGravity([0.0, 0.0, -physics.gravity_mps2])
+        world.setTimeStep(physics.dt_s)
+        sleep = world.getDeactivationOptions()
+        sleep.mEnabled = False
+        world.setDeactivationOptions(sleep)
+        robot = dart.utils.DartLoader().parseSkeleton(str(spec.urdf_path))
+        if robot is None:
+            raise RuntimeError(f"DART could not parse {spec.urdf_path}")
+        robot.disableSelfCollisionCheck()  # robot-ground contacts only
+        for name in spec.dof_joints:
+            robot.getJoint(name).setLimitEnforcement(True)
+        for i in range(robot.getNumDofs()):
+            dof = robot.getDof(i)
+            dof.setDampingCoefficient(0.0)
+            dof.setCoulombFriction(0.0)
+            dof.setSpringStiffness(0.0)
+        for bn in robot.getBodyNodes():
+            for sn in bn.getShapeNodes():
+                if sn.hasDynamicsAspect():
+                    # DART combines frictions with min(): both sides get the configured value.
+                    sn.getDynamicsAspect().setFrictionCoeff(physics.friction)
+                    sn.getDynamicsAspect().setRestitutionCoeff(0.0)
+        ground = dart.dynamics.Skeleton("ground")
+        _, body = ground.createWeldJointAndBodyNodePair()
+        half = physics.ground_half_extent_m
+        box = dart.dynamics.BoxShape([2 * half, 2 * half, 1.0])
+        node = body.createShapeNode(box)
+        node.createCollisionAspect()
+        node.createDynamicsAspect()
+        node.getDynamicsAspect().setFrictionCoeff(physics.friction)
+        node.getDynamicsAspect().setRestitutionCoeff(0.0)
+        tf = dart.math.Isometry3()
+        tf.set_translation([0.0, 0.0, -0.5])  # top face at z = 0
+        node.setRelativeTransform(tf)
+        world.addSkeleton(robot)
+        world.addSkeleton(ground)
+        self.world, self.robot, self.ground = world, robot, ground
+        self._dof = np.array([robot.getJoint(j).getIndexInSkeleton(0) for j in spec.dof_joints])
+        self._legs = self._dof[2:]
+        self._feet = [robot.getBodyNode(f) for f in spec.foot_links]
+        self._forces = np.zeros(robot.getNumDofs())
+        self._nstep = physics.substeps
+        self._collision_option = dart.collision.CollisionOption()
+        self._reset_contacts: dart.collision.CollisionResult | None = None
+
+    def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
+        n = self.robot.getNumDofs()
+        pos, vel = np.zeros(n), np.zeros(n)
+        pos[self._dof], vel[self._dof] = q, qd
+        self.robot.setPositions(pos)
+        self.robot.setVelocities(vel)
+        self.robot.resetAccelerations()
+        self.robot.clearConstraintImpulses()
+        self.world.setTime(0.0)
+        # The last step's contacts are stale now: check collisions at the new state, as the
+        # other engines do on reset.
+        self._reset_contacts = dart.collision.CollisionResult()
+        self.world.checkCollision(self._collision_option, self._reset_contacts)
+
+    def step(self, torque_nm: np.ndarray) -> None:
+        self._forces[self._legs] = torque_nm
+        self.robot.setForces(self._forces)
+        step = self.world.step
+        for _ in range(self._nstep):
+            step(False)  # keep the applied forces for every substep
+        self._reset_contacts = None
+
+    def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = self.robot.getPositions()[self._dof]
+        qd = self.robot.getVelocities()[self._dof]
+        result = self._reset_contacts or self.world.getLastCollisionResult()
+        contacts = np.array([float(result.inCollision(self._feet[0])),
+                             float(result.inCollision(self._feet[1]))])
+        return q, qd, contacts
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, float, "dart.collision.CollisionResult | None"]:
+        return (self.robot.getPositions().copy(), self.robot.getVelocities().copy(),
+                self.world.getTime(), self._reset_contacts)
+
+    def restore(self, snapshot: tuple) -> None:
+        pos, vel, time_s, reset_contacts = snapshot
+        self.robot.setPositions(pos)
+        self.robot.setVelocities(vel)
+        self.robot.resetAccelerations()
+        self.robot.clearConstraintImpulses()
+        self.world.setTime(time_s)
+        self._reset_contacts = dart.collision.CollisionResult()
+        self.world.checkCollision(self._collision_option, self._reset_contacts)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        self.set_state(q, np.zeros(6))
+        return np.asarray(self.robot.getMassMatrix())[np.ix_(self._dof, self._dof)]
+
+    def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        self.set_state(q, qd)
+        return np.asarray(self.robot.getCoriolisAndGravityForces())[self._dof]
+
+    def loaded_model(self) -> LoadedModel:
+        masses, inertias, geoms = {}, {}, {}
+        for bn in self.robot.getBodyNodes():
+            masses[bn.getName()] = float(bn.getMass())
+            inertia = np.asarray(bn.getInertia().getMoment())
+            inertias[bn.getName()] = tuple(float(v) for v in np.diag(inertia))
+            for sn in bn.getShapeNodes():
+                shape = sn.getShape()
+                if isinstance(shape, dart.dynamics.SphereShape):
+                    desc = f"sphere size=[{shape.getRadius():g}]"
+                else:
+                    desc = type(shape).__name__
+                pos = np.round(np.asarray(sn.getRelativeTranslation()), 6).tolist()
+                geoms[sn.getName()] = f"{desc} pos={pos} on {bn.getName()}"
+        geoms["ground"] = f"box half extents {self.physics.ground_half_extent_m} m, top at z=0"
+        limits = {j: (float(self.robot.getJoint(j).getPositionLowerLimit(0)),
+                      float(self.robot.getJoint(j).getPositionUpperLimit(0)))
+                  for j in self.spec.dof_joints}
+        return LoadedModel(
+            engine=self.name, version=getattr(dart, "__version__", "6"),
+            n_dof=int(self.robot.getNumDofs()), link_mass_kg=masses,
+            link_inertia_diag=inertias, joint_limits=limits, contact_geometry=geoms,
+            notes=["contacts: DART boxed-LCP rigid contacts, FCL detector",
+                   "joint limits: DART joint-limit constraints (setLimitEnforcement)"])

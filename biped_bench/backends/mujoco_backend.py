@@ -1,0 +1,125 @@
+"""MuJoCo backend: the URDF read by ``MjSpec``, with floor, motors and contact sensors added.
+
+Quirks handled (see shared ENGINE-NOTES.md):
+- ``MjSpec.from_file`` fuses fixed joints by default, which would merge each foot into its
+  shank and lose its name: ``fusestatic`` is turned off.
+- A URDF brings no floor, no actuators and a 2 ms step: all are added here.
+- Every geom collides with every other by default: contype/conaffinity allow robot-floor
+  pairs only.
+- Joint limits are soft by default (a knee went 0.13 rad past its limit on impact):
+  ``solref_limit`` is set to a time constant of 2 physics steps, the stiffest stable value.
+- Contacts stay MuJoCo's default soft contacts: that softness is one of the engine
+  differences biped-bench exists to show.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig
+from biped_bench.model.spec import WalkerSpec
+
+FLOOR_NAME = "floor"
+# Everything mj_step depends on, the solver's warm start included: exact replay.
+_FULL_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+class MujocoBackend(Backend):
+    name = "mujoco"
+
+    def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
+        super().__init__(spec, physics)
+        mj = mujoco.MjSpec.from_file(str(spec.urdf_path))
+        mj.compiler.fusestatic = False
+        mj.option.timestep = physics.dt_s
+        mj.option.gravity = [0.0, 0.0, -physics.gravity_mps2]
+        mj.option.integrator = mujoco.mjtIntegrator.mjINT_EULER  # semi-implicit, as the others
+        # Far-reaching contact margin off; MuJoCo combines frictions with max(), so setting
+        # both sides to the configured value gives that value.
+        floor = mj.worldbody.add_geom(
+            name=FLOOR_NAME, type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[physics.ground_half_extent_m, physics.ground_half_extent_m, 0.1],
+            friction=[physics.friction, 0.005, 0.0001], contype=0, conaffinity=1)
+        del floor
+        for geom in mj.geoms:
+            if geom.name != FLOOR_NAME:
+                geom.contype, geom.conaffinity = 1, 0  # robot geoms touch the floor only
+                geom.friction = [physics.friction, 0.005, 0.0001]
+        for joint in mj.joints:
+            joint.solref_limit = [2 * physics.dt_s, 1.0]
+        for name in spec.leg_joints:
+            mj.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                            gainprm=[1.0] + [0.0] * 9, ctrllimited=False)
+        for foot in spec.foot_links:
+            geom_name = next(g.name for g in mj.geoms if g.parent.name == foot)
+            mj.add_sensor(name=f"{foot}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                          objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=geom_name,
+                          reftype=mujoco.mjtObj.mjOBJ_GEOM, refname=FLOOR_NAME,
+                          intprm=[1, 0, 1], dim=1)  # dataspec "found", no reduction, 1 slot
+        self.model = mj.compile()
+        self.data = mujoco.MjData(self.model)
+        self._qadr = np.array([self.model.joint(j).qposadr[0] for j in spec.dof_joints])
+        self._vadr = np.array([self.model.joint(j).dofadr[0] for j in spec.dof_joints])
+        self._sensor_adr = np.array(
+            [self.model.sensor(f"{f}_contact").adr[0] for f in spec.foot_links])
+        # True when MuJoCo's own order already is the canonical one (then reads need no gather).
+        self._identity = bool(np.all(self._qadr == np.arange(6)) and np.all(self._vadr == np.arange(6)))
+        self._ctrl_order = np.array([self.model.actuator(j).id for j in spec.leg_joints])
+        self._nstep = physics.substeps
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._qadr] = q
+        self.data.qvel[self._vadr] = qd
+        mujoco.mj_forward(self.model, self.data)
+
+    def step(self, torque_nm: np.ndarray) -> None:
+        self.data.ctrl[self._ctrl_order] = torque_nm
+        mujoco.mj_step(self.model, self.data, nstep=self._nstep)
+
+    def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = self.data
+        q, qd = d.qpos[self._qadr], d.qvel[self._vadr]  # fancy indexing copies
+        contacts = (d.sensordata[self._sensor_adr] > 0).astype(np.float64)
+        return q, qd, contacts
+
+    def snapshot(self) -> np.ndarray:
+        state = np.empty(mujoco.mj_stateSize(self.model, _FULL_STATE))
+        mujoco.mj_getState(self.model, self.data, state, _FULL_STATE)
+        return state
+
+    def restore(self, snapshot: np.ndarray) -> None:
+        mujoco.mj_setState(self.model, self.data, snapshot, _FULL_STATE)
+        mujoco.mj_forward(self.model, self.data)  # sensors; leaves the warm start alone
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        self.set_state(q, np.zeros(6))
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, full, self.data.qM) if hasattr(self.data, "qM") else \
+            mujoco.mj_fullM(self.model, self.data, full)
+        return full[np.ix_(self._vadr, self._vadr)]
+
+    def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        self.set_state(q, qd)
+        return self.data.qfrc_bias[self._vadr].copy()
+
+    def loaded_model(self) -> LoadedModel:
+        m = self.model
+        geoms = {}
+        for i in range(m.ngeom):
+            g = m.geom(i)
+            kind = mujoco.mjtGeom(g.type[0]).name.removeprefix("mjGEOM_").lower()
+            body = m.body(g.bodyid[0]).name
+            geoms[g.name] = (f"{kind} size={np.round(g.size, 6).tolist()} "
+                             f"pos={np.round(g.pos, 6).tolist()} on {body or 'world'}")
+        return LoadedModel(
+            engine=self.name, version=mujoco.__version__, n_dof=m.nv,
+            link_mass_kg={m.body(i).name: float(m.body_mass[i]) for i in range(1, m.nbody)},
+            link_inertia_diag={m.body(i).name: tuple(float(v) for v in m.body_inertia[i])
+                               for i in range(1, m.nbody)},
+            joint_limits={j: tuple(float(v) for v in m.joint(j).range) for j in self.spec.dof_joints},
+            contact_geometry=geoms,
+            notes=["contacts: MuJoCo soft contacts (default solref 0.02 s)",
+                   f"joint limits: solref_limit {2 * self.physics.dt_s} s (stiffest stable)"])

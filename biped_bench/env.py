@@ -1,0 +1,288 @@
+"""The biped-bench gymnasium env: observation, reward and termination, written once.
+
+Everything engine-specific sits below, in :mod:`biped_bench.backends`; this module only
+talks to a backend through ``set_state``, ``step`` and ``read``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from biped_bench.backends import Backend, PhysicsConfig, check_backend_name, make_backend
+from biped_bench.model.spec import DEFAULT_URDF, load_spec
+
+MAX_EPISODE_STEPS = 1600  # 32 s at 50 Hz, as the original training script
+OBSERVATION_NAMES = (
+    "x_velocity_mps", "z_velocity_mps",
+    "hipR_rad", "hipR_radps", "hipL_rad", "hipL_radps",
+    "kneeR_rad", "kneeR_radps", "kneeL_rad", "kneeL_radps",
+    "contact_footR", "contact_footL",
+)
+# Short names of the four leg joints, in action and observation order (hipR, hipL, kneeR, kneeL).
+LEG_LABELS = ("hipR", "hipL", "kneeR", "kneeL")
+
+
+class PhysicsDivergedError(RuntimeError):
+    """The simulation produced a non-finite state: the episode cannot go on."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the reward terms; each term is reported in ``info`` as ``reward_<term>``.
+
+    ``original`` is the paper's task; ``shaped`` rewards forward speed for faster walking.
+    """
+
+    time_penalty: float = 0.1  # subtracted every step
+    progress_weight: float = 10.0  # times the forward progress of the step (m)
+    # Progress counts only when a step moves forward by more than this (m). The original
+    # script used 0.09 m per 20 ms step (4.5 m/s), which no walking gait reaches, so its
+    # progress term was in effect never paid; 0 pays every forward step.
+    progress_threshold_m: float = 0.0
+    velocity_weight: float = 0.0  # times the forward velocity (m/s)
+    ctrl_cost_weight: float = 0.0  # times the sum of squared normalised actions
+    fall_penalty: float = 100.0  # subtracted once, on a fall
+    goal_bonus: float = 100.0  # added once, on reaching the goal distance
+
+    @classmethod
+    def preset(cls, name: str, **overrides: float | None) -> "RewardConfig":
+        presets = {
+            "original": {},
+            "shaped": {"time_penalty": 0.0, "progress_weight": 0.0, "velocity_weight": 1.0,
+                       "ctrl_cost_weight": 0.01},
+        }
+        if name not in presets:
+            raise ValueError(f"unknown reward {name!r}: valid rewards are {', '.join(presets)}")
+        values = {**presets[name], **{k: v for k, v in overrides.items() if v is not None}}
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f"unknown reward weights {sorted(unknown)}: valid are {sorted(known)}")
+        return cls(**values)
+
+
+REWARD_TERMS = ("time", "progress", "velocity", "ctrl", "fall", "goal")
+
+
+class BipedBenchEnv(gym.Env):
+    r"""The planar 5-link boom biped of Kumar, Paul and Omkar (2018), in a physics engine of your choice.
+
+    ## Description
+    A waist, two thighs and two shanks with foot contact sensors. A boom lets the waist
+    slide forward (x) and up and down (z) but never rotate. The task is to walk forward
+    along +x without falling, as in the paper's DDPG experiment. The same URDF
+    (``biped_bench/model/walker.urdf``) and the same physics settings run in every engine.
+
+    ## Action space
+    ``Box(-1, 1, (4,), float32)``; each value times ``torque_scale_nm`` is a joint torque.
+    Values outside [-1, 1] are clipped; NaN or infinite values are refused (ValueError).
+
+    | index | joint | unit | range |
+    |---|---|---|---|
+    | 0 | right hip (waist_thighR) | N m | +-torque_scale_nm |
+    | 1 | left hip (waist_thighL) | N m | +-torque_scale_nm |
+    | 2 | right knee (thighR_shankR) | N m | +-torque_scale_nm |
+    | 3 | left knee (thighL_shankL) | N m | +-torque_scale_nm |
+
+    Positive hip torque swings the leg backward; positive knee torque flexes the knee.
+
+    ## Observation space
+    ``Box(-inf, inf, (12,), float32)``, the paper's 12 values in the paper's order:
+
+    | index | observation | unit |
+    |---|---|---|
+    | 0 | forward velocity of the waist (mean over the last control step) | m/s |
+    | 1 | vertical velocity of the waist (mean over the last control step) | m/s |
+    | 2, 3 | right hip angle, angular velocity | rad, rad/s |
+    | 4, 5 | left hip angle, angular velocity | rad, rad/s |
+    | 6, 7 | right knee angle, angular velocity | rad, rad/s |
+    | 8, 9 | left knee angle, angular velocity | rad, rad/s |
+    | 10, 11 | right, left foot contact | 0 or 1 |
+
+    The waist velocities are finite differences of the waist position over the control
+    step (``dx/dt``), as a 50 Hz position sensor would give them; joint velocities are
+    the engine's instantaneous values.
+
+    ## Rewards
+    ``reward = time + progress + velocity + ctrl + fall + goal``, each term in ``info`` as
+    ``reward_<term>``:
+
+    - time: ``-time_penalty`` every step;
+    - progress: ``progress_weight * dx`` when ``dx > progress_threshold_m`` (dx in m, this step);
+    - velocity: ``velocity_weight * dx / dt``;
+    - ctrl: ``-ctrl_cost_weight * sum(action**2)``;
+    - fall: ``-fall_penalty`` on the step that falls;
+    - goal: ``+goal_bonus`` on the step that reaches ``goal_distance_m``.
+
+    ``reward="original"`` (default) is the paper's task: -0.1 a step, 10 x forward progress,
+    -100 for a fall, +100 at the goal. ``reward="shaped"`` pays forward velocity and a small
+    control cost instead of the time penalty and progress terms.
+
+    ## Starting state
+    Legs straight, feet on the ground (waist at the standing height read from the URDF),
+    at x = 0, at rest; uniform noise of +-``reset_noise_scale`` on every leg joint angle (rad)
+    and angular velocity (rad/s), clipped to the joint limits, from the seeded ``np_random``.
+
+    ## Episode end
+    Terminated on a fall (waist more than ``fall_drop_m`` below standing height) or on
+    reaching ``goal_distance_m``; truncated after 1600 steps (32 s) by ``TimeLimit``.
+    A non-finite simulation state raises :class:`PhysicsDivergedError`.
+
+    ## Info
+    ``x_position``, ``z_position`` (waist, m), ``x_velocity``, ``z_velocity`` (m/s),
+    ``distance_m`` (forward from the start), ``contact_footR``, ``contact_footL``,
+    ``fell``, ``reached_goal``, and the reward terms.
+
+    ## Arguments
+    ``gym.make("BipedBench-v0", backend="dart", ...)`` or ``gym.make("BipedBench-DART-v0")``:
+
+    | argument | default | meaning |
+    |---|---|---|
+    | backend | "mujoco" | "pybullet", "mujoco" or "dart" |
+    | torque_scale_nm | 1.0 | torque for action 1 (N m); the original policy used about +-1 N m |
+    | reward | "original" | reward preset: "original" or "shaped" |
+    | reward weights | preset | any RewardConfig field as a keyword, e.g. ``velocity_weight=2.0`` |
+    | goal_distance_m | 10.0 | forward distance that ends an episode with the goal bonus (m) |
+    | fall_drop_m | 0.10 | drop of the waist below standing height that counts as a fall (m) |
+    | reset_noise_scale | 0.01 | half-width of the uniform reset noise (rad, rad/s) |
+    | physics | PhysicsConfig() | physics settings shared by all engines (1 ms step, 20 substeps) |
+    | urdf_path | the bundled walker | another walker URDF of the same structure |
+
+    ## Version history
+    - v0: first release.
+    """
+
+    metadata = {"render_modes": [], "render_fps": 50}
+
+    def __init__(self, backend: str = "mujoco", *, torque_scale_nm: float = 1.0,
+                 reward: str = "original", goal_distance_m: float = 10.0,
+                 fall_drop_m: float = 0.10, reset_noise_scale: float = 0.01,
+                 physics: PhysicsConfig | dict | None = None,
+                 urdf_path: str | Path = DEFAULT_URDF, **reward_weights: float) -> None:
+        self.backend_name = check_backend_name(backend)
+        if not (torque_scale_nm > 0 and math.isfinite(torque_scale_nm)):
+            raise ValueError(f"torque_scale_nm must be a positive number, got {torque_scale_nm}")
+        self.spec_ = load_spec(urdf_path)  # gym.Env.spec is the registration spec
+        efforts = [self.spec_.joints[j].effort for j in self.spec_.leg_joints]
+        if torque_scale_nm > min(efforts):
+            raise ValueError(f"torque_scale_nm {torque_scale_nm} exceeds the URDF's effort limit {min(efforts)} N m")
+        self.physics = PhysicsConfig(**physics) if isinstance(physics, dict) else (physics or PhysicsConfig())
+        self.rewards = RewardConfig.preset(reward, **reward_weights)
+        self.reward_name = reward
+        self.torque_scale_nm = float(torque_scale_nm)
+        self.goal_distance_m = float(goal_distance_m)
+        self.fall_drop_m = float(fall_drop_m)
+        self.reset_noise_scale = float(reset_noise_scale)
+        self.dt = self.physics.control_dt_s  # control period (s)
+
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (12,), np.float32)
+
+        self.backend: Backend = make_backend(self.backend_name, self.spec_, self.physics)
+        spec = self.spec_
+        self._lower, self._upper = spec.lower_limits, spec.upper_limits
+        self._x0, self._z0 = spec.waist_origin_m
+        self._z_fall = spec.standing_height_m - self.fall_drop_m
+        # The vertical slider's value that puts the feet of straight legs on the ground.
+        self._q_stand = np.zeros(6)
+        self._q_stand[1] = spec.standing_height_m - self._z0
+        self._x = self._z = 0.0
+        self._x_start = 0.0
+        self._obs_template = np.zeros(12, np.float32)
+
+    # -- state -------------------------------------------------------------------------
+    def _observe(self, q: np.ndarray, qd: np.ndarray, contacts: np.ndarray,
+                 vx: float, vz: float) -> np.ndarray:
+        obs = np.empty(12, np.float32)  # fresh each step: consecutive observations share no memory
+        obs[0] = vx
+        obs[1] = vz
+        obs[2:10:2] = q[2:]
+        obs[3:10:2] = qd[2:]
+        obs[10:] = contacts
+        return obs
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        s = self.reset_noise_scale
+        q, qd = self._q_stand.copy(), np.zeros(6)
+        if s > 0:
+            q[2:] = np.clip(self.np_random.uniform(-s, s, 4), self._lower, self._upper)
+            qd[2:] = self.np_random.uniform(-s, s, 4)
+        self.backend.set_state(q, qd)
+        q, qd, contacts = self.backend.read()
+        self._x, self._z = self._x0 + q[0], self._z0 + q[1]
+        self._x_start = self._x
+        obs = self._observe(q, qd, contacts, float(qd[0]), float(qd[1]))
+        info = {"x_position": self._x, "z_position": self._z, "x_velocity": float(qd[0]),
+                "z_velocity": float(qd[1]), "distance_m": 0.0,
+                "contact_footR": bool(contacts[0]), "contact_footL": bool(contacts[1])}
+        return obs, info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (4,):
+            raise ValueError(f"action must have shape (4,) (hipR, hipL, kneeR, kneeL), got {a.shape}")
+        total = a.sum()
+        if not math.isfinite(total) and not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a.tolist()}: refused, the state is unchanged")
+        a = a.clip(-1.0, 1.0)
+        self.backend.step(a * self.torque_scale_nm)
+        q, qd, contacts = self.backend.read()
+        x, z = self._x0 + q[0], self._z0 + q[1]
+        if not (math.isfinite(x) and math.isfinite(z) and math.isfinite(qd.sum())):
+            raise PhysicsDivergedError(
+                f"{self.backend_name}: non-finite state after a step (q={q.tolist()}, qd={qd.tolist()})")
+        dt = self.dt
+        dx, dz = x - self._x, z - self._z
+        self._x, self._z = x, z
+        vx, vz = dx / dt, dz / dt
+
+        w = self.rewards
+        distance = x - self._x_start
+        fell = z < self._z_fall
+        reached = distance >= self.goal_distance_m
+        r_time = -w.time_penalty
+        r_progress = w.progress_weight * dx if dx > w.progress_threshold_m else 0.0
+        r_velocity = w.velocity_weight * vx
+        r_ctrl = -w.ctrl_cost_weight * float(a @ a)
+        r_fall = -w.fall_penalty if fell else 0.0
+        r_goal = w.goal_bonus if reached and not fell else 0.0
+        reward = r_time + r_progress + r_velocity + r_ctrl + r_fall + r_goal
+
+        obs = self._observe(q, qd, contacts, vx, vz)
+        info = {"x_position": x, "z_position": z, "x_velocity": vx, "z_velocity": vz,
+                "distance_m": distance, "contact_footR": bool(contacts[0]),
+                "contact_footL": bool(contacts[1]), "fell": fell, "reached_goal": reached,
+                "reward_time": r_time, "reward_progress": r_progress, "reward_velocity": r_velocity,
+                "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
+        return obs, reward, fell or reached, False, info
+
+    # -- exact save and replay ---------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """A snapshot of the episode (engine state included) for :meth:`set_state`."""
+        return {"backend": self.backend.snapshot(), "x": self._x, "z": self._z,
+                "x_start": self._x_start}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Return to a :meth:`get_state` snapshot; the same actions then replay exactly."""
+        self.backend.restore(state["backend"])
+        self._x, self._z, self._x_start = state["x"], state["z"], state["x_start"]
+
+    @property
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Canonical generalised positions and velocities (6 each), as the backend reads them."""
+        q, qd, _ = self.backend.read()
+        return q, qd
+
+    def close(self) -> None:
+        backend = getattr(self, "backend", None)
+        if backend is not None:
+            backend.close()

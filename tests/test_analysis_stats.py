@@ -1,0 +1,186 @@
+"""Known-answer tests of biped_bench.analysis.stats and .style."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biped_bench.analysis.stats import aggregate_curves, bootstrap_ci, first_crossing, iqm
+from biped_bench.analysis.style import ENGINE_COLORS, FALLBACK_COLOR, apply_style, engine_color
+
+
+# ------------------------------------------------------------------ iqm
+
+
+def test_iqm_is_mean_of_middle_half():
+    # 8 values: trimming 25 % each side drops {1, 2} and {90, 100}; middle = 3, 4, 5, 6.
+    assert iqm([100, 1, 5, 3, 90, 2, 6, 4]) == pytest.approx(4.5)
+
+
+def test_iqm_ignores_outliers_unlike_mean():
+    values = [10.0] * 6 + [1e6, -1e6]
+    assert iqm(values) == pytest.approx(10.0)
+
+
+def test_iqm_empty_raises():
+    with pytest.raises(ValueError, match="empty"):
+        iqm([])
+
+
+# ------------------------------------------------------------------ bootstrap_ci
+
+
+def test_bootstrap_is_repeatable_and_seed_dependent():
+    x = np.random.default_rng(1).normal(3.0, 1.0, size=25)
+    a = bootstrap_ci(x, seed=7)
+    b = bootstrap_ci(x, seed=7)
+    c = bootstrap_ci(x, seed=8)
+    assert a == b
+    assert a[1:] != c[1:]
+    point, low, high = a
+    assert point == pytest.approx(x.mean())
+    assert low < point < high
+
+
+def test_bootstrap_interval_width_matches_standard_error():
+    # For the mean of n normal samples the 95 % interval is about +- 1.96 s / sqrt(n).
+    x = np.random.default_rng(2).normal(0.0, 2.0, size=400)
+    _, low, high = bootstrap_ci(x, n_boot=4000, seed=0)
+    expected_half = 1.96 * x.std(ddof=1) / np.sqrt(x.size)
+    assert (high - low) / 2 == pytest.approx(expected_half, rel=0.1)
+
+
+def test_bootstrap_covers_true_mean_about_95_percent():
+    rng = np.random.default_rng(123)
+    true_mean = 5.0
+    n_trials = 300
+    covered = 0
+    for trial in range(n_trials):
+        x = rng.normal(true_mean, 2.0, size=30)
+        _, low, high = bootstrap_ci(x, n_boot=500, seed=trial)
+        covered += low <= true_mean <= high
+    assert 0.90 <= covered / n_trials <= 0.99
+
+
+def test_bootstrap_with_non_vectorised_statistic():
+    # iqm takes no axis argument: the loop fallback must give a sensible interval.
+    x = np.arange(20, dtype=float)
+    point, low, high = bootstrap_ci(x, statistic=iqm, n_boot=300, seed=0)
+    assert point == pytest.approx(9.5)
+    assert low < 9.5 < high
+
+
+def test_bootstrap_single_value_collapses():
+    assert bootstrap_ci([4.2]) == (4.2, 4.2, 4.2)
+
+
+def test_bootstrap_empty_raises_clear_message():
+    with pytest.raises(ValueError, match="empty"):
+        bootstrap_ci([])
+
+
+def test_bootstrap_rejects_bad_confidence():
+    with pytest.raises(ValueError, match="confidence"):
+        bootstrap_ci([1.0, 2.0], confidence=95)
+
+
+# ------------------------------------------------------------------ aggregate_curves
+
+
+def test_aggregate_curves_uses_common_range_and_interpolates():
+    # Three seeds y = x + offset on different x supports; common range is [10, 80].
+    curves = [
+        (np.array([0.0, 50.0, 100.0]), np.array([0.0, 50.0, 100.0]) + 1.0),
+        (np.array([10.0, 40.0, 80.0]), np.array([10.0, 40.0, 80.0]) + 2.0),
+        (np.array([5.0, 90.0]), np.array([5.0, 90.0]) + 3.0),
+    ]
+    out = aggregate_curves(curves, n_points=8, n_boot=500, seed=0)
+    assert out["n"] == 3
+    assert out["x"][0] == 10.0 and out["x"][-1] == 80.0 and out["x"].size == 8
+    np.testing.assert_allclose(out["mean"], out["x"] + 2.0)
+    np.testing.assert_allclose(out["y"][1], out["x"] + 2.0)
+    # Band of the mean of {1, 2, 3} offsets: between the smallest and largest offset.
+    assert np.all(out["low"] <= out["mean"]) and np.all(out["mean"] <= out["high"])
+    assert np.all(out["low"] >= out["x"] + 1.0 - 1e-12)
+    assert np.all(out["high"] <= out["x"] + 3.0 + 1e-12)
+    assert np.all(out["high"] - out["low"] > 0)
+
+
+def test_aggregate_curves_band_matches_scalar_bootstrap_scale():
+    rng = np.random.default_rng(5)
+    offsets = rng.normal(0.0, 1.0, size=12)
+    x = np.linspace(0.0, 1.0, 11)
+    curves = [(x, np.full_like(x, o)) for o in offsets]
+    out = aggregate_curves(curves, n_boot=2000, seed=3)
+    _, low, high = bootstrap_ci(offsets, n_boot=2000, seed=3)
+    # Same data at every grid point, so the band is flat and close to the scalar interval.
+    assert np.ptp(out["low"]) < 1e-12 and np.ptp(out["high"]) < 1e-12
+    assert out["low"][0] == pytest.approx(low, abs=0.1)
+    assert out["high"][0] == pytest.approx(high, abs=0.1)
+
+
+def test_aggregate_curves_repeatable():
+    x = np.linspace(0, 1, 5)
+    curves = [(x, x * k) for k in range(1, 6)]
+    a = aggregate_curves(curves, seed=4)
+    b = aggregate_curves(curves, seed=4)
+    np.testing.assert_array_equal(a["low"], b["low"])
+    np.testing.assert_array_equal(a["high"], b["high"])
+
+
+def test_aggregate_curves_given_grid_clipped_to_coverage():
+    curves = [(np.array([0.0, 10.0]), np.array([0.0, 10.0])),
+              (np.array([2.0, 8.0]), np.array([2.0, 8.0]))]  # fmt: skip
+    out = aggregate_curves(curves, grid=np.arange(0.0, 11.0, 1.0))
+    np.testing.assert_array_equal(out["x"], np.arange(2.0, 9.0, 1.0))
+    np.testing.assert_allclose(out["mean"], out["x"])
+
+
+def test_aggregate_single_curve_band_collapses():
+    x = np.array([0.0, 1.0, 2.0])
+    out = aggregate_curves([(x, np.array([1.0, 3.0, 2.0]))], n_points=5)
+    np.testing.assert_allclose(out["mean"], [1.0, 2.0, 3.0, 2.5, 2.0])
+    np.testing.assert_array_equal(out["low"], out["mean"])
+    np.testing.assert_array_equal(out["high"], out["mean"])
+    assert out["n"] == 1
+
+
+def test_aggregate_curves_errors():
+    with pytest.raises(ValueError, match="at least one"):
+        aggregate_curves([])
+    with pytest.raises(ValueError, match="common x range"):
+        aggregate_curves([(np.array([0.0, 1.0]), np.zeros(2)), (np.array([2.0, 3.0]), np.zeros(2))])
+    with pytest.raises(ValueError, match="increasing"):
+        aggregate_curves([(np.array([0.0, 2.0, 1.0]), np.zeros(3))])
+
+
+# ------------------------------------------------------------------ first_crossing
+
+
+def test_first_crossing():
+    steps = [1000, 2000, 3000, 4000]
+    assert first_crossing(steps, [False, False, True, True]) == 3000.0
+    assert first_crossing(steps, [0, 1, 0, 1]) == 2000.0
+    assert first_crossing(steps, [False] * 4) is None
+    with pytest.raises(ValueError, match="length"):
+        first_crossing([1, 2], [True])
+
+
+# ------------------------------------------------------------------ style
+
+
+def test_engine_colors():
+    assert ENGINE_COLORS == {"pybullet": "#E69F00", "mujoco": "#0072B2", "dart": "#009E73"}
+    assert engine_color("MuJoCo") == "#0072B2"
+    assert engine_color("bullet-ablation") == FALLBACK_COLOR
+    assert len(set(ENGINE_COLORS.values()) | {FALLBACK_COLOR}) == 4
+
+
+def test_apply_style_sets_agg_and_clean_axes():
+    import matplotlib
+
+    apply_style()
+    assert matplotlib.get_backend().lower() == "agg"
+    assert matplotlib.rcParams["axes.grid"] is True
+    assert matplotlib.rcParams["axes.spines.top"] is False
+    assert matplotlib.rcParams["axes.spines.right"] is False
