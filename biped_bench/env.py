@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from biped_bench.backends import Backend, PhysicsConfig, check_backend_name, make_backend
+from biped_bench.backends.base import PhysicsDivergedError
 from biped_bench.model.spec import DEFAULT_URDF, load_spec
 
 MAX_EPISODE_STEPS = 1600  # 32 s at 50 Hz, as the original training script
@@ -27,10 +28,6 @@ OBSERVATION_NAMES = (
 )
 # Short names of the four leg joints, in action and observation order (hipR, hipL, kneeR, kneeL).
 LEG_LABELS = ("hipR", "hipL", "kneeR", "kneeL")
-
-
-class PhysicsDivergedError(RuntimeError):
-    """The simulation produced a non-finite state: the episode cannot go on."""
 
 
 @dataclass(frozen=True)
@@ -218,7 +215,7 @@ class BipedBenchEnv(gym.Env):
             qd[2:] = self.np_random.uniform(-s, s, 4)
         self.backend.set_state(q, qd)
         q, qd, contacts = self.backend.read()
-        self._x, self._z = self._x0 + q[0], self._z0 + q[1]
+        self._x, self._z = self._x0 + float(q[0]), self._z0 + float(q[1])
         self._x_start = self._x
         obs = self._observe(q, qd, contacts, float(qd[0]), float(qd[1]))
         info = {"x_position": self._x, "z_position": self._z, "x_velocity": float(qd[0]),
@@ -236,7 +233,7 @@ class BipedBenchEnv(gym.Env):
         a = a.clip(-1.0, 1.0)
         self.backend.step(a * self.torque_scale_nm)
         q, qd, contacts = self.backend.read()
-        x, z = self._x0 + q[0], self._z0 + q[1]
+        x, z = self._x0 + float(q[0]), self._z0 + float(q[1])
         if not (math.isfinite(x) and math.isfinite(z) and math.isfinite(qd.sum())):
             raise PhysicsDivergedError(
                 f"{self.backend_name}: non-finite state after a step (q={q.tolist()}, qd={qd.tolist()})")

@@ -160,13 +160,25 @@ def test_episode_selection_and_too_few_cycles():
     assert feats.speed_mps == pytest.approx(1.2)
 
 
+def test_walker_that_fell_early_has_no_gait():
+    # 80 samples = 1.6 s: the 0.58 s left after the skip is under two gait periods.
+    fell = {k: v[:80] for k, v in synthetic_walk(freq_hz=0.8).items()}
+    feats = gait_features(fell)
+    assert math.isnan(feats.hip_freq_hz) and math.isnan(feats.hip_phase_diff_deg)
+    assert feats.n_cycles == 0 and math.isnan(feats.stride_length_m)
+    assert feats.paper_like is False
+    # Fell during the start transient itself: nothing is left to analyse.
+    gone = gait_features({k: v[:40] for k, v in synthetic_walk().items()})
+    assert gone.analysed_s == 0.0 and math.isnan(gone.speed_mps) and gone.paper_like is False
+
+
 def test_as_row_is_flat_and_complete(walk):
     row = gait_features(walk).as_row()
     assert set(row) >= {"hip_phase_diff_deg", "hip_freq_hz", "knee_freq_hz",
                         "knee_to_hip_freq_ratio", "n_cycles", "stride_length_m",
                         "stride_time_s", "cadence_spm", "duty_factor", "speed_mps",
                         "paper_like"}  # fmt: skip
-    assert all(isinstance(v, (int, float, bool)) for v in row.values())
+    assert all(type(v) in (int, float, bool) for v in row.values())  # no numpy scalars
     assert row["paper_like"] is True
 
 
@@ -272,3 +284,11 @@ def test_plot_gait_writes_png(tmp_path, walk):
     data = Path(out).read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(data) > 20_000  # three columns of curves, not a blank canvas
+    # Three 4.2-inch columns at 120 dpi: the PNG's width (bytes 16-20 of the IHDR) is ~1500 px.
+    assert 1200 < int.from_bytes(data[16:20], "big") < 1800
+
+
+def test_plot_gait_survives_episode_that_ended_early(tmp_path):
+    fell = {k: v[:80] for k, v in synthetic_walk().items()}
+    out = plot_gait({"dart": fell, "custom": synthetic_walk()}, tmp_path / "g.png")
+    assert out.stat().st_size > 10_000

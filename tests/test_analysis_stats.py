@@ -184,3 +184,16 @@ def test_apply_style_sets_agg_and_clean_axes():
     assert matplotlib.rcParams["axes.grid"] is True
     assert matplotlib.rcParams["axes.spines.top"] is False
     assert matplotlib.rcParams["axes.spines.right"] is False
+
+
+def test_analysis_imports_no_physics_engine_or_torch():
+    # Results must be analysable on a machine without any engine installed.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, biped_bench.analysis\n"
+        "bad = [m for m in ('pybullet', 'mujoco', 'dartpy', 'torch') if m in sys.modules]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -21,8 +21,9 @@ or, for one normalised gait cycle,
 are the optional other leg. ``t_s`` is time in seconds, increasing; ``gait_phase`` runs over
 [0, 1] with 0 = touchdown (heel strike) of that leg, increasing. A phase-normalised
 reference is drawn time-scaled to the walker's stride time and repeated, its phase 0
-aligned with a touchdown of the walker's right foot; a timed reference is drawn as
-recorded, its first sample at such a touchdown. Lines starting with ``#`` are comments.
+aligned with touchdowns of the walker's right foot; a timed reference is drawn once, as
+recorded (no time scaling), its first sample at the first right touchdown in the window,
+so it should start at a heel strike of its leg. Lines starting with ``#`` are comments.
 """
 
 from __future__ import annotations
@@ -108,7 +109,8 @@ def _parse_float_column(path: Path, name: str, raw: list[str]) -> np.ndarray:
     return out
 
 
-def _columns(path: Path, header: list[str], data: list[list[str]]) -> dict[str, list[str]]:
+def _columns(header: list[str], data: list[list[str]]) -> dict[str, list[str]]:
+    """Raw string fields by column name."""
     return {name: [row[j] for row in data] for j, name in enumerate(header)}
 
 
@@ -124,7 +126,7 @@ def read_trajectory(path: str | Path) -> dict[str, np.ndarray]:
     missing = [c for c in TRAJECTORY_COLUMNS if c not in header]
     if missing:
         raise ValueError(f"{path}: missing required column(s): {', '.join(missing)}")
-    raw = _columns(path, header, data)
+    raw = _columns(header, data)
     traj: dict[str, np.ndarray] = {}
     for name in header:
         if name in TRAJECTORY_COLUMNS:
@@ -160,7 +162,7 @@ def read_reference(path: str | Path) -> dict[str, np.ndarray]:
     missing = [c for c in ("hip_rad", "knee_rad") if c not in header]
     if missing:
         raise ValueError(f"{path}: missing required column(s): {', '.join(missing)}")
-    raw = _columns(path, header, data)
+    raw = _columns(header, data)
     time_col = "t_s" if has_t else "gait_phase"
     ref: dict[str, np.ndarray] = {}
     for name in (time_col, "hip_rad", "knee_rad", "hipL_rad", "kneeL_rad"):
@@ -261,7 +263,7 @@ def dominant_frequency(x: np.ndarray, dt_s: float, min_freq_hz: float = MIN_GAIT
         f_hz += 0.5 * (a - c) / denom * df if denom < 0 else 0.0
     if f_hz * x.size * dt_s < MIN_PERIODS:
         return math.nan
-    return f_hz
+    return float(f_hz)
 
 
 def phase_difference_deg(x_ref: np.ndarray, x: np.ndarray, dt_s: float, freq_hz: float) -> float:
@@ -334,7 +336,7 @@ def _is_paper_like(phase_deg: float, ratio: float) -> bool:
     if not (math.isfinite(phase_deg) and math.isfinite(ratio)):
         return False
     phase_err = abs((phase_deg - PAPER_PHASE_DEG + 180.0) % 360.0 - 180.0)
-    return phase_err <= PAPER_PHASE_TOL_DEG and abs(ratio - PAPER_RATIO) <= PAPER_RATIO_TOL
+    return bool(phase_err <= PAPER_PHASE_TOL_DEG and abs(ratio - PAPER_RATIO) <= PAPER_RATIO_TOL)
 
 
 def gait_features(
@@ -454,6 +456,8 @@ def plot_gait(
 
     with matplotlib.rc_context(STYLE_RC):
         fig = Figure(figsize=(max(4.2 * n_col, 6.0), 6.4), layout="constrained")
+        # Room between columns so that one panel's last tick label does not run into the next.
+        fig.get_layout_engine().set(wspace=0.06)
         axes = fig.subplots(2, n_col, sharex=True, sharey="row", squeeze=False)
         any_reference = False
         for col, (label, traj) in enumerate(trajectories.items()):
@@ -464,10 +468,17 @@ def plot_gait(
             color = engine_color(label)
             feats = gait_features(traj)
             contact_r = debounce_contact(ep["contact_footR"])
-            # Anchor the reference at the last right touchdown at or before the window start.
+            # Anchor the reference at a right touchdown: a repeated (phase) reference at the
+            # last one before the window so it fills it, a timed one at the first one inside
+            # the window so the whole recording is seen.
             td_t = t[rising_edges(contact_r)]
-            before = td_t[td_t <= t0]
-            anchor = float(before[-1]) if before.size else (float(td_t[0]) if td_t.size else t0)
+            before, inside = td_t[td_t <= t0], td_t[td_t >= t0]
+            if reference is not None and "t_s" in reference and inside.size:
+                anchor = float(inside[0])
+            elif before.size:
+                anchor = float(before[-1])
+            else:
+                anchor = float(td_t[0]) if td_t.size else t0
             stride = feats.stride_time_s
             if not (math.isfinite(stride) and stride > 0):
                 stride = 1.0 / feats.hip_freq_hz if feats.hip_freq_hz > 0 else math.nan
@@ -521,7 +532,7 @@ def plot_gait(
                                   label="reference (dashed: its other leg)"
                                   if "hipL_rad" in reference else "reference"))  # fmt: skip
         fig.legend(handles=handles, loc="outside lower center", ncol=len(handles))
-        fig.suptitle("Joint angles during walking: hips (top), knees (bottom)",
+        fig.suptitle("Hip (top) and knee (bottom) angles while walking",
                      fontsize=13, fontweight="bold")  # fmt: skip
         fig.savefig(out_png, dpi=120)
     return out_png

@@ -18,6 +18,10 @@ import numpy as np
 from biped_bench.model.spec import WalkerSpec
 
 
+class PhysicsDivergedError(RuntimeError):
+    """The simulation produced a non-finite or unstable state: the episode cannot go on."""
+
+
 @dataclass(frozen=True)
 class PhysicsConfig:
     """The one physics configuration that every engine runs with."""
@@ -66,6 +70,7 @@ class LoadedModel:
     link_inertia_diag: dict[str, tuple[float, float, float]]
     joint_limits: dict[str, tuple[float, float]]
     contact_geometry: dict[str, str]
+    link_com_m: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
 

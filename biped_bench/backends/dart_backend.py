@@ -122,9 +122,10 @@ class DartBackend(Backend):
         return np.asarray(self.robot.getCoriolisAndGravityForces())[self._dof]
 
     def loaded_model(self) -> LoadedModel:
-        masses, inertias, geoms = {}, {}, {}
+        masses, inertias, coms, geoms = {}, {}, {}, {}
         for bn in self.robot.getBodyNodes():
             masses[bn.getName()] = float(bn.getMass())
+            coms[bn.getName()] = tuple(float(v) for v in np.asarray(bn.getLocalCOM()))
             inertia = np.asarray(bn.getInertia().getMoment())
             inertias[bn.getName()] = tuple(float(v) for v in np.diag(inertia))
             for sn in bn.getShapeNodes():
@@ -142,6 +143,6 @@ class DartBackend(Backend):
         return LoadedModel(
             engine=self.name, version=getattr(dart, "__version__", "6"),
             n_dof=int(self.robot.getNumDofs()), link_mass_kg=masses,
-            link_inertia_diag=inertias, joint_limits=limits, contact_geometry=geoms,
+            link_inertia_diag=inertias, link_com_m=coms, joint_limits=limits, contact_geometry=geoms,
             notes=["contacts: DART boxed-LCP rigid contacts, FCL detector",
                    "joint limits: DART joint-limit constraints (setLimitEnforcement)"])

@@ -8,6 +8,8 @@ Quirks handled (see shared ENGINE-NOTES.md):
   pairs only.
 - Joint limits are soft by default (a knee went 0.13 rad past its limit on impact):
   ``solref_limit`` is set to a time constant of 2 physics steps, the stiffest stable value.
+- On a NaN or huge position, velocity or acceleration MuJoCo silently resets the state to the model's home pose
+  and goes on: that is caught here (its BADQPOS/QVEL/QACC warning counters) and raised.
 - Contacts stay MuJoCo's default soft contacts: that softness is one of the engine
   differences biped-bench exists to show.
 """
@@ -17,12 +19,14 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig
+from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig, PhysicsDivergedError
 from biped_bench.model.spec import WalkerSpec
 
 FLOOR_NAME = "floor"
 # Everything mj_step depends on, the solver's warm start included: exact replay.
 _FULL_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+_BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                       mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 class MujocoBackend(Backend):
@@ -67,10 +71,12 @@ class MujocoBackend(Backend):
         self._identity = bool(np.all(self._qadr == np.arange(6)) and np.all(self._vadr == np.arange(6)))
         self._ctrl_order = np.array([self.model.actuator(j).id for j in spec.leg_joints])
         self._nstep = physics.substeps
+        self._bad_state = [self.data.warning[w] for w in _BAD_STATE_WARNINGS]
         mujoco.mj_forward(self.model, self.data)
 
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
         mujoco.mj_resetData(self.model, self.data)
+        self._bad_state = [self.data.warning[w] for w in _BAD_STATE_WARNINGS]
         self.data.qpos[self._qadr] = q
         self.data.qvel[self._vadr] = qd
         mujoco.mj_forward(self.model, self.data)
@@ -78,6 +84,12 @@ class MujocoBackend(Backend):
     def step(self, torque_nm: np.ndarray) -> None:
         self.data.ctrl[self._ctrl_order] = torque_nm
         mujoco.mj_step(self.model, self.data, nstep=self._nstep)
+        if any(w.number for w in self._bad_state):
+            for w in self._bad_state:
+                w.number = 0
+            raise PhysicsDivergedError(
+                "mujoco: non-finite state (NaN, Inf or huge position, velocity or acceleration); "
+                "MuJoCo reset the simulation")
 
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = self.data
@@ -117,9 +129,19 @@ class MujocoBackend(Backend):
         return LoadedModel(
             engine=self.name, version=mujoco.__version__, n_dof=m.nv,
             link_mass_kg={m.body(i).name: float(m.body_mass[i]) for i in range(1, m.nbody)},
-            link_inertia_diag={m.body(i).name: tuple(float(v) for v in m.body_inertia[i])
+            link_inertia_diag={m.body(i).name: _inertia_diag_in_body_frame(m, i)
                                for i in range(1, m.nbody)},
+            link_com_m={m.body(i).name: tuple(float(v) for v in m.body_ipos[i]) for i in range(1, m.nbody)},
             joint_limits={j: tuple(float(v) for v in m.joint(j).range) for j in self.spec.dof_joints},
             contact_geometry=geoms,
             notes=["contacts: MuJoCo soft contacts (default solref 0.02 s)",
                    f"joint limits: solref_limit {2 * self.physics.dt_s} s (stiffest stable)"])
+
+
+def _inertia_diag_in_body_frame(model: mujoco.MjModel, body: int) -> tuple[float, float, float]:
+    """MuJoCo stores principal moments and their frame; rotate back to the link frame."""
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, model.body_iquat[body])
+    rot = rot.reshape(3, 3)
+    full = rot @ np.diag(model.body_inertia[body]) @ rot.T
+    return tuple(float(v) for v in np.diag(full))

@@ -120,11 +120,12 @@ class PybulletBackend(Backend):
 
     def loaded_model(self) -> LoadedModel:
         cid, robot = self._cid, self._robot
-        masses, inertias, geoms = {}, {}, {}
+        masses, inertias, coms, geoms = {}, {}, {}, {}
         for name, i in [(self._base_link, -1), *self._link_index.items()]:
             info = pb.getDynamicsInfo(robot, i, physicsClientId=cid)
             masses[name] = float(info[0])
             inertias[name] = tuple(float(v) for v in info[2])
+            coms[name] = tuple(float(v) for v in info[3])
         for name, i in self._link_index.items():
             # Bullet reports shape positions in the link's inertial frame: shift to the link frame.
             com = np.array(pb.getDynamicsInfo(robot, i, physicsClientId=cid)[3])
@@ -143,7 +144,7 @@ class PybulletBackend(Backend):
             engine=self.name, version=str(pb.getAPIVersion()),
             n_dof=len([i for i in self._joint_index.values()
                        if pb.getJointInfo(robot, i, physicsClientId=cid)[2] != pb.JOINT_FIXED]),
-            link_mass_kg=masses, link_inertia_diag=inertias, joint_limits=limits,
+            link_mass_kg=masses, link_inertia_diag=inertias, link_com_m=coms, joint_limits=limits,
             contact_geometry=geoms,
             notes=["contacts: Bullet's rigid multibody contacts (LCP, ERP default)",
                    "joint limits: Bullet's multibody limit constraints"])

@@ -80,8 +80,8 @@ class WalkerSpec:
 
     @property
     def moving_links(self) -> tuple[str, ...]:
-        """Links with mass that some joint moves (everything but the world and the stump)."""
-        return tuple(name for name, link in self.links.items() if link.mass_kg > 0)
+        """Links that some joint moves: everything below the forward slider."""
+        return tuple(self._subtree(self.joints[self.dof_joints[0]].child))
 
     @property
     def total_mass_kg(self) -> float:

@@ -1,0 +1,220 @@
+"""The env above the engines: API conformance, meanings of its numbers, determinism, bad input."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import biped_bench
+from biped_bench.backends import BACKEND_NAMES
+from biped_bench.env import OBSERVATION_NAMES, REWARD_TERMS, PhysicsDivergedError
+
+STEPS = 120
+
+
+def rollout(env, actions, seed=0):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    infos = [info]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(obs)
+        infos.append(info)
+        if term or trunc:
+            break
+    return np.array(out), infos
+
+
+@pytest.fixture(scope="module")
+def envs():
+    made = {name: gym.make("BipedBench-v0", backend=name) for name in BACKEND_NAMES}
+    yield made
+    for env in made.values():
+        env.close()
+
+
+def walking_like_actions(n=STEPS, seed=0):
+    """Open-loop torques that keep the walker up for a while and move it."""
+    t = np.arange(n) * 0.02
+    rng = np.random.default_rng(seed)
+    hip = 0.35 * np.sin(2 * np.pi * 1.2 * t)
+    a = np.stack([hip, -hip, 0.3 + 0.2 * np.sin(2 * np.pi * 2.4 * t), 0.3 - 0.2 * np.sin(2 * np.pi * 2.4 * t)], 1)
+    return (a + 0.05 * rng.standard_normal(a.shape)).astype(np.float32)
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_gymnasium_and_sb3_check_env(engine):
+    env = gym.make("BipedBench-v0", backend=engine, disable_env_checker=True)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+    env.close()
+
+
+def test_one_id_per_engine_and_time_limit():
+    for engine, env_id in biped_bench.ENGINE_ENV_IDS.items():
+        env = gym.make(env_id)
+        assert env.unwrapped.backend_name == engine
+        assert env.spec.max_episode_steps == 1600
+        env.close()
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_observation_layout_and_reward_terms(envs, engine):
+    env = envs[engine]
+    obs, infos = rollout(env, walking_like_actions())
+    assert obs.dtype == np.float32 and obs.shape[1] == len(OBSERVATION_NAMES) == 12
+    assert np.isfinite(obs).all()
+    dt = env.unwrapped.dt
+    assert dt == pytest.approx(0.02)
+    for k in range(1, len(infos)):
+        info, prev = infos[k], infos[k - 1]
+        # Reward equals the sum of its terms; x velocity equals dx/dt from x_position.
+        terms = sum(info[f"reward_{t}"] for t in REWARD_TERMS)
+        assert info["x_velocity"] == pytest.approx((info["x_position"] - prev["x_position"]) / dt, abs=1e-9)
+        assert obs[k, 0] == pytest.approx(info["x_velocity"], rel=1e-6, abs=1e-6)
+        assert obs[k, 1] == pytest.approx((info["z_position"] - prev["z_position"]) / dt, rel=1e-6, abs=1e-6)
+        assert obs[k, 10] == float(info["contact_footR"]) and obs[k, 11] == float(info["contact_footL"])
+        dx = info["x_position"] - prev["x_position"]
+        assert info["reward_progress"] == pytest.approx(10.0 * dx if dx > 0 else 0.0)
+        assert info["reward_time"] == -0.1
+        info["_total"] = terms
+    q, qd = env.unwrapped.joint_state
+    np.testing.assert_allclose(obs[-1, 2:10:2], q[2:], rtol=1e-6)  # hipR, hipL, kneeR, kneeL angles
+    np.testing.assert_allclose(obs[-1, 3:10:2], qd[2:], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_reward_is_sum_of_terms(engine):
+    env = gym.make("BipedBench-v0", backend=engine, reward="shaped")
+    env.reset(seed=3)
+    for a in walking_like_actions(60):
+        _, reward, term, trunc, info = env.step(a)
+        assert reward == pytest.approx(sum(info[f"reward_{t}"] for t in REWARD_TERMS), abs=1e-12)
+        assert info["reward_velocity"] == pytest.approx(info["x_velocity"])
+        assert info["reward_ctrl"] == pytest.approx(-0.01 * float(np.sum(np.clip(a, -1, 1) ** 2)))
+        if term:
+            break
+    env.close()
+
+
+def test_fall_terminates_with_penalty():
+    env = gym.make("BipedBench-v0", backend="mujoco")
+    env.reset(seed=0)
+    for _ in range(200):  # zero torque: the walker collapses
+        _, reward, term, trunc, info = env.step(np.zeros(4, np.float32))
+        if term:
+            break
+    assert term and info["fell"] and info["reward_fall"] == -100.0
+    assert info["z_position"] < 0.385 - 0.10
+    env.close()
+
+
+def test_goal_terminates_with_bonus():
+    env = gym.make("BipedBench-v0", backend="mujoco", goal_distance_m=0.005)
+    env.reset(seed=0)
+    for a in walking_like_actions(200):
+        _, reward, term, trunc, info = env.step(a)
+        if term:
+            break
+    assert term and info["reached_goal"] and not info["fell"]
+    assert info["reward_goal"] == 100.0 and info["distance_m"] >= 0.005
+    env.close()
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_same_seed_same_actions_identical_and_exact_replay(engine):
+    actions = walking_like_actions()
+    env1 = gym.make("BipedBench-v0", backend=engine)
+    env2 = gym.make("BipedBench-v0", backend=engine)
+    a, _ = rollout(env1, actions, seed=7)
+    b, _ = rollout(env2, actions, seed=7)
+    np.testing.assert_array_equal(a, b)
+    c, _ = rollout(env1, actions, seed=8)
+    assert not np.array_equal(a[0], c[0]), "different seeds must give different starts"
+    # Save mid-episode, go on, come back, replay: bit-identical.
+    env1.reset(seed=7)
+    for act in actions[:30]:
+        env1.step(act)
+    saved = env1.unwrapped.get_state()
+    first = [env1.step(act)[0] for act in actions[30:60]]
+    env1.unwrapped.set_state(saved)
+    second = [env1.step(act)[0] for act in actions[30:60]]
+    np.testing.assert_array_equal(np.array(first), np.array(second))
+    env1.close()
+    env2.close()
+
+
+def test_consecutive_observations_share_no_memory(envs):
+    env = envs["mujoco"]
+    o1, _ = env.reset(seed=0)
+    o2, *_ = env.step(np.zeros(4, np.float32))
+    assert not np.shares_memory(o1, o2)
+
+
+def test_unknown_backend_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="unknown backend 'bullet'.*pybullet, mujoco, dart"):
+        gym.make("BipedBench-v0", backend="bullet")
+
+
+@pytest.mark.parametrize("bad", [np.zeros(3), np.zeros((2, 4)), np.zeros(5)])
+def test_wrong_action_shape(envs, bad):
+    env = envs["mujoco"]
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(4,\)"):
+        env.step(bad)
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_refused_and_env_still_works(envs, engine, value):
+    env = envs[engine]
+    env.reset(seed=0)
+    env.step(np.full(4, 0.1, np.float32))
+    before = env.unwrapped.joint_state[0].copy()
+    bad = np.array([0.1, value, 0.1, 0.1], np.float32)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(bad)
+    np.testing.assert_array_equal(env.unwrapped.joint_state[0], before)  # nothing happened
+    obs, reward, *_ = env.step(np.full(4, 0.1, np.float32))
+    assert np.isfinite(obs).all() and np.isfinite(reward)
+
+
+def test_out_of_range_action_is_clipped(envs):
+    env = envs["mujoco"]
+    env.reset(seed=0)
+    big = env.step(np.array([5.0, -5.0, 5.0, -5.0]))[0]
+    env.reset(seed=0)
+    clipped = env.step(np.array([1.0, -1.0, 1.0, -1.0]))[0]
+    np.testing.assert_array_equal(big, clipped)
+
+
+def test_diverged_simulation_raises_a_clear_error():
+    env = gym.make("BipedBench-v0", backend="mujoco")
+    env.reset(seed=0)
+    q, qd = env.unwrapped.joint_state
+    qd = qd.copy()
+    qd[2] = np.nan
+    env.unwrapped.backend.set_state(q, qd)
+    with pytest.raises(PhysicsDivergedError, match="mujoco: non-finite state"):
+        env.step(np.zeros(4, np.float32))
+    env.close()
+
+
+def test_missing_urdf_names_the_file(tmp_path):
+    with pytest.raises(ValueError, match="gone.urdf"):
+        gym.make("BipedBench-v0", backend="mujoco", urdf_path=tmp_path / "gone.urdf")
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="torque_scale_nm"):
+        gym.make("BipedBench-v0", torque_scale_nm=-1.0)
+    with pytest.raises(ValueError, match="unknown reward 'fast'"):
+        gym.make("BipedBench-v0", reward="fast")
+    with pytest.raises(ValueError, match="unknown reward weights"):
+        gym.make("BipedBench-v0", speed_weight=1.0)
+    from biped_bench.backends.base import PhysicsConfig
+    with pytest.raises(ValueError, match="whole number"):
+        PhysicsConfig.for_control_rate(control_hz=30.0, dt_s=0.001)

@@ -1,0 +1,131 @@
+"""The three engines run the same walker: same masses, same dynamics, same free motion.
+
+Differences are allowed only where engines legitimately differ (contacts, joint limits),
+and even there within stated bounds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biped_bench.backends import BACKEND_NAMES, make_backend
+from biped_bench.backends.base import PhysicsConfig
+from biped_bench.model.spec import DEFAULT_URDF, load_spec
+from tests.conftest import ENGINE_PAIRS
+
+
+def random_configurations(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    spec = load_spec()
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        q = np.concatenate([rng.uniform(-1, 1, 1), rng.uniform(-0.3, 0.3, 1),
+                            rng.uniform(spec.lower_limits, spec.upper_limits)])
+        qd = rng.uniform(-3, 3, 6)
+        out.append((q, qd))
+    return out
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_loaded_masses_equal_the_urdf(backends, engine):
+    spec = load_spec()
+    loaded = backends[engine].loaded_model()
+    for link in spec.moving_links:
+        assert loaded.link_mass_kg[link] == pytest.approx(spec.links[link].mass_kg, rel=1e-12), link
+        np.testing.assert_allclose(loaded.link_inertia_diag[link], spec.links[link].inertia_diag,
+                                   rtol=1e-9, err_msg=link)
+        np.testing.assert_allclose(loaded.link_com_m[link], spec.links[link].com_m, atol=1e-12, err_msg=link)
+    moving_total = sum(loaded.link_mass_kg[link] for link in spec.moving_links)
+    assert moving_total == pytest.approx(0.615121, rel=1e-12)  # robot 0.613121 + slider + boom
+    assert loaded.n_dof == 6
+    for joint in spec.dof_joints:
+        assert loaded.joint_limits[joint] == pytest.approx((spec.joints[joint].lower, spec.joints[joint].upper))
+
+
+@pytest.mark.parametrize("a,b", ENGINE_PAIRS)
+def test_mass_matrix_and_bias_forces_agree(backends, a, b):
+    for q, qd in random_configurations(20):
+        ma, mb = backends[a].mass_matrix(q), backends[b].mass_matrix(q)
+        assert np.linalg.norm(ma - mb) <= 1e-9 * np.linalg.norm(ma), (q, ma - mb)
+        ga, gb = backends[a].bias_forces(q, qd), backends[b].bias_forces(q, qd)
+        assert np.linalg.norm(ga - gb) <= 1e-9 * np.linalg.norm(ga), (q, qd, ga - gb)
+    # And the mass matrix means what it should: the x slider carries the whole moving robot.
+    m0 = backends[a].mass_matrix(np.zeros(6))
+    spec = load_spec()
+    assert m0[0, 0] == pytest.approx(spec.robot_mass_kg + spec.links["boom"].mass_kg + spec.links["slider"].mass_kg)
+    assert m0[1, 1] == pytest.approx(spec.robot_mass_kg)  # the vertical slider carries the waist and legs
+    g0 = backends[a].bias_forces(np.zeros(6), np.zeros(6))
+    assert g0[1] == pytest.approx(9.81 * spec.robot_mass_kg)
+
+
+@pytest.fixture(scope="module")
+def airborne_backends(tmp_path_factory):
+    """The walker with its boom raised 10 m and its vertical range widened: 1 s of free fall
+    touches neither the ground nor a slider limit."""
+    path = tmp_path_factory.mktemp("urdf") / "airborne.urdf"
+    text = DEFAULT_URDF.read_text()
+    text = text.replace('<origin xyz="0 0 0.41" rpy="0 0 0"/>', '<origin xyz="0 0 10.0" rpy="0 0 0"/>')
+    text = text.replace('<limit lower="-0.5" upper="0.5" effort="0" velocity="100"/>',
+                        '<limit lower="-20" upper="20" effort="0" velocity="100"/>')
+    path.write_text(text)
+    spec = load_spec(path)
+    assert spec.waist_origin_m[1] == 10.0
+    made = {name: make_backend(name, spec, PhysicsConfig()) for name in BACKEND_NAMES}
+    yield made
+    for b in made.values():
+        b.close()
+
+
+def test_contact_free_motion_agrees_to_1e6_rad(airborne_backends):
+    spec = load_spec()
+    rng = np.random.default_rng(1)
+    q0 = np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7])
+    torques = 0.002 * rng.standard_normal((50, 4))  # N m; 50 control steps = 1 s
+    runs = {}
+    for name, backend in airborne_backends.items():
+        backend.set_state(q0, np.zeros(6))
+        traj = []
+        for tau in torques:
+            backend.step(tau)
+            q, qd, contacts = backend.read()
+            assert contacts.sum() == 0, f"{name}: a contact in the air"
+            traj.append(q)
+        runs[name] = np.array(traj)
+    some = runs[BACKEND_NAMES[0]]
+    margin = 0.05
+    assert np.all(some[:, 2:] > spec.lower_limits + margin) and np.all(some[:, 2:] < spec.upper_limits - margin), \
+        "the test motion must stay away from the joint limits"
+    assert some[-1, 1] == pytest.approx(-0.5 * 9.81 * 1.0 ** 2, abs=0.05)  # it really fell for 1 s
+    assert np.ptp(some[:, 2:], axis=0).min() > 0.01  # and the legs really moved
+    for a, b in ENGINE_PAIRS:
+        diff = np.abs(runs[a] - runs[b]).max()
+        assert diff < 1e-6, f"{a} vs {b}: {diff:.3g}"
+
+
+def drop(backend, steps: int = 100) -> tuple[np.ndarray, float]:
+    """Zero torque from a slightly bent pose just above the ground: the trajectory, and the
+    worst excursion past a joint limit (rad)."""
+    spec = load_spec()
+    q0 = np.array([0.0, spec.standing_height_m - spec.waist_origin_m[1] + 0.01, 0.05, -0.05, 0.1, 0.12])
+    backend.set_state(q0, np.zeros(6))
+    traj, worst = [], 0.0
+    for _ in range(steps):
+        backend.step(np.zeros(4))
+        q, _, _ = backend.read()
+        traj.append(q)
+        worst = max(worst, float(np.max(spec.lower_limits - q[2:])), float(np.max(q[2:] - spec.upper_limits)))
+    return np.array(traj), worst
+
+
+def test_drop_rest_height_agrees_within_3mm_and_limits_hold(backends):
+    spec = load_spec()
+    rest = {}
+    for name, backend in backends.items():
+        traj, worst = drop(backend)
+        assert worst < 0.01, f"{name}: a joint went {worst:.4f} rad past its limit"
+        # At rest: the last 0.2 s moved less than 0.5 mm.
+        assert np.ptp(traj[-10:, 1]) < 5e-4, name
+        rest[name] = spec.waist_origin_m[1] + traj[-1, 1]
+    for a, b in ENGINE_PAIRS:
+        assert abs(rest[a] - rest[b]) < 0.003, f"{a} {rest[a]:.4f} m vs {b} {rest[b]:.4f} m"
