@@ -25,12 +25,14 @@ def _register() -> None:
     from biped_bench.env import MAX_EPISODE_STEPS
 
     entry = "biped_bench.env:BipedBenchEnv"
+    # The env passes gymnasium's and SB3's full check_env in the test suite, so the passive
+    # checker wrapper (one more Python call on every step) is left out.
+    common = {"entry_point": entry, "max_episode_steps": MAX_EPISODE_STEPS, "disable_env_checker": True}
     if ENV_ID not in registry:
-        register(id=ENV_ID, entry_point=entry, max_episode_steps=MAX_EPISODE_STEPS)
+        register(id=ENV_ID, **common)
     for backend, env_id in ENGINE_ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point=entry, max_episode_steps=MAX_EPISODE_STEPS,
-                     kwargs={"backend": backend})
+            register(id=env_id, kwargs={"backend": backend}, **common)
 
 
 _register()

@@ -192,18 +192,15 @@ class BipedBenchEnv(gym.Env):
         self._q_stand[1] = spec.standing_height_m - self._z0
         self._x = self._z = 0.0
         self._x_start = 0.0
-        self._obs_template = np.zeros(12, np.float32)
 
     # -- state -------------------------------------------------------------------------
-    def _observe(self, q: np.ndarray, qd: np.ndarray, contacts: np.ndarray,
-                 vx: float, vz: float) -> np.ndarray:
-        obs = np.empty(12, np.float32)  # fresh each step: consecutive observations share no memory
-        obs[0] = vx
-        obs[1] = vz
-        obs[2:10:2] = q[2:]
-        obs[3:10:2] = qd[2:]
-        obs[10:] = contacts
-        return obs
+    @staticmethod
+    def _observation(ql: list[float], vl: list[float], c_r: float, c_l: float,
+                     vx: float, vz: float) -> np.ndarray:
+        """The paper's 12 values, in its order, as a fresh float32 array (consecutive
+        observations share no memory)."""
+        return np.array((vx, vz, ql[2], vl[2], ql[3], vl[3], ql[4], vl[4], ql[5], vl[5], c_r, c_l),
+                        np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -217,26 +214,31 @@ class BipedBenchEnv(gym.Env):
         q, qd, contacts = self.backend.read()
         self._x, self._z = self._x0 + float(q[0]), self._z0 + float(q[1])
         self._x_start = self._x
-        obs = self._observe(q, qd, contacts, float(qd[0]), float(qd[1]))
+        ql, vl, (c_r, c_l) = q.tolist(), qd.tolist(), contacts.tolist()
+        obs = self._observation(ql, vl, c_r, c_l, vl[0], vl[1])
         info = {"x_position": self._x, "z_position": self._z, "x_velocity": float(qd[0]),
                 "z_velocity": float(qd[1]), "distance_m": 0.0,
                 "contact_footR": bool(contacts[0]), "contact_footL": bool(contacts[1])}
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (4,):
-            raise ValueError(f"action must have shape (4,) (hipR, hipL, kneeR, kneeL), got {a.shape}")
-        total = a.sum()
-        if not math.isfinite(total) and not np.isfinite(a).all():
-            raise ValueError(f"action must be finite, got {a.tolist()}: refused, the state is unchanged")
-        a = a.clip(-1.0, 1.0)
-        self.backend.step(a * self.torque_scale_nm)
+        # This is the hot path: plain Python floats for the 4 actions and the scalar terms
+        # are several times cheaper than small numpy operations.
+        if getattr(action, "shape", None) != (4,):
+            shape = getattr(action, "shape", None) or np.shape(action)
+            raise ValueError(f"action must have shape (4,) (hipR, hipL, kneeR, kneeL), got {shape}")
+        a0, a1, a2, a3 = action.tolist() if hasattr(action, "tolist") else action
+        if not math.isfinite(a0 + a1 + a2 + a3) and not all(map(math.isfinite, (a0, a1, a2, a3))):
+            raise ValueError(f"action must be finite, got {[a0, a1, a2, a3]}: refused, the state is unchanged")
+        a = [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in (a0, a1, a2, a3)]  # clip
+        s = self.torque_scale_nm
+        self.backend.step((a[0] * s, a[1] * s, a[2] * s, a[3] * s))
         q, qd, contacts = self.backend.read()
-        x, z = self._x0 + float(q[0]), self._z0 + float(q[1])
-        if not (math.isfinite(x) and math.isfinite(z) and math.isfinite(qd.sum())):
+        ql, vl = q.tolist(), qd.tolist()
+        x, z = self._x0 + ql[0], self._z0 + ql[1]
+        if not math.isfinite(x + z + sum(vl)):  # NaN or inf anywhere in the state
             raise PhysicsDivergedError(
-                f"{self.backend_name}: non-finite state after a step (q={q.tolist()}, qd={qd.tolist()})")
+                f"{self.backend_name}: non-finite state after a step (q={ql}, qd={vl})")
         dt = self.dt
         dx, dz = x - self._x, z - self._z
         self._x, self._z = x, z
@@ -249,15 +251,16 @@ class BipedBenchEnv(gym.Env):
         r_time = -w.time_penalty
         r_progress = w.progress_weight * dx if dx > w.progress_threshold_m else 0.0
         r_velocity = w.velocity_weight * vx
-        r_ctrl = -w.ctrl_cost_weight * float(a @ a)
+        r_ctrl = -w.ctrl_cost_weight * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
         r_fall = -w.fall_penalty if fell else 0.0
         r_goal = w.goal_bonus if reached and not fell else 0.0
         reward = r_time + r_progress + r_velocity + r_ctrl + r_fall + r_goal
 
-        obs = self._observe(q, qd, contacts, vx, vz)
+        c_r, c_l = contacts.tolist()
+        obs = self._observation(ql, vl, c_r, c_l, vx, vz)
         info = {"x_position": x, "z_position": z, "x_velocity": vx, "z_velocity": vz,
-                "distance_m": distance, "contact_footR": bool(contacts[0]),
-                "contact_footL": bool(contacts[1]), "fell": fell, "reached_goal": reached,
+                "distance_m": distance, "contact_footR": c_r > 0, "contact_footL": c_l > 0,
+                "fell": fell, "reached_goal": reached,
                 "reward_time": r_time, "reward_progress": r_progress, "reward_velocity": r_velocity,
                 "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
         return obs, reward, fell or reached, False, info

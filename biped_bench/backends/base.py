@@ -88,7 +88,7 @@ class Backend(ABC):
         """Set generalised positions (m, rad) and velocities (m/s, rad/s), canonical order."""
 
     @abstractmethod
-    def step(self, torque_nm: np.ndarray) -> None:
+    def step(self, torque_nm: "np.ndarray | tuple[float, ...]") -> None:
         """Apply the four leg torques (N m; hipR, hipL, kneeR, kneeL) for one control step."""
 
     @abstractmethod

@@ -2,7 +2,10 @@
 
 Quirks handled (see shared ENGINE-NOTES.md):
 - The URDF keeps a ``world`` link with a fixed joint, so the root is welded, not free.
-- Joint limits are loaded but not enforced by default: enforcement is switched on.
+- Joint limits are loaded but not enforced by default: enforcement is switched on. That
+  also enforces the URDF's velocity limits (7 rad/s) as constraints, which neither PyBullet
+  nor MuJoCo does (nor Gazebo's physics): DART's velocity limits are lifted so that all
+  three engines run the same dynamics.
 - ``World.step()`` clears applied forces: torques are set once per control step and the
   substeps run with ``step(False)``, which keeps them.
 - Resting skeletons fall asleep after 0.5 s and then report no contacts: deactivation is off.
@@ -34,7 +37,10 @@ class DartBackend(Backend):
             raise RuntimeError(f"DART could not parse {spec.urdf_path}")
         robot.disableSelfCollisionCheck()  # robot-ground contacts only
         for name in spec.dof_joints:
-            robot.getJoint(name).setLimitEnforcement(True)
+            joint = robot.getJoint(name)
+            joint.setLimitEnforcement(True)
+            joint.setVelocityLowerLimit(0, -np.inf)
+            joint.setVelocityUpperLimit(0, np.inf)
         for i in range(robot.getNumDofs()):
             dof = robot.getDof(i)
             dof.setDampingCoefficient(0.0)
@@ -83,7 +89,7 @@ class DartBackend(Backend):
         self._reset_contacts = dart.collision.CollisionResult()
         self.world.checkCollision(self._collision_option, self._reset_contacts)
 
-    def step(self, torque_nm: np.ndarray) -> None:
+    def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
         self._forces[self._legs] = torque_nm
         self.robot.setForces(self._forces)
         step = self.world.step

@@ -70,6 +70,9 @@ class MujocoBackend(Backend):
         # True when MuJoCo's own order already is the canonical one (then reads need no gather).
         self._identity = bool(np.all(self._qadr == np.arange(6)) and np.all(self._vadr == np.arange(6)))
         self._ctrl_order = np.array([self.model.actuator(j).id for j in spec.leg_joints])
+        # Actuators are added in canonical order, so a slice (cheaper than fancy indexing) works.
+        assert list(self._ctrl_order) == [0, 1, 2, 3]
+        self._ctrl_slice = slice(0, 4)
         self._nstep = physics.substeps
         self._bad_state = [self.data.warning[w] for w in _BAD_STATE_WARNINGS]
         mujoco.mj_forward(self.model, self.data)
@@ -81,8 +84,8 @@ class MujocoBackend(Backend):
         self.data.qvel[self._vadr] = qd
         mujoco.mj_forward(self.model, self.data)
 
-    def step(self, torque_nm: np.ndarray) -> None:
-        self.data.ctrl[self._ctrl_order] = torque_nm
+    def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
+        self.data.ctrl[self._ctrl_slice] = torque_nm
         mujoco.mj_step(self.model, self.data, nstep=self._nstep)
         if any(w.number for w in self._bad_state):
             for w in self._bad_state:
@@ -94,7 +97,8 @@ class MujocoBackend(Backend):
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = self.data
         q, qd = d.qpos[self._qadr], d.qvel[self._vadr]  # fancy indexing copies
-        contacts = (d.sensordata[self._sensor_adr] > 0).astype(np.float64)
+        # The sensors count contacts with the floor; 0/1 is what the walker's sensors report.
+        contacts = np.minimum(d.sensordata[self._sensor_adr], 1.0)
         return q, qd, contacts
 
     def snapshot(self) -> np.ndarray:

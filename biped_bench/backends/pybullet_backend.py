@@ -15,8 +15,34 @@ Quirks handled (see shared ENGINE-NOTES.md):
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+
 import numpy as np
-import pybullet as pb
+
+
+@contextlib.contextmanager
+def _quiet_c_stdout():
+    """Bullet prints its build time and URDF warnings from C: send them to /dev/null.
+    (Python exceptions still propagate; only the C-level writes are lost.)"""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+with _quiet_c_stdout():
+    import pybullet as pb
 
 from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig
 from biped_bench.model.spec import WalkerSpec
@@ -39,8 +65,9 @@ class PybulletBackend(Backend):
                                                physicsClientId=cid)
         self._ground = pb.createMultiBody(0, ground_shape, basePosition=[0, 0, -0.5],
                                           physicsClientId=cid)
-        self._robot = pb.loadURDF(str(spec.urdf_path), useFixedBase=True,
-                                  flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        with _quiet_c_stdout():
+            self._robot = pb.loadURDF(str(spec.urdf_path), useFixedBase=True,
+                                      flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
         robot = self._robot
         self._joint_index: dict[str, int] = {}
         self._link_index: dict[str, int] = {}
@@ -73,9 +100,9 @@ class PybulletBackend(Backend):
         # Contact points are those of the last step: recompute them for the new state.
         pb.performCollisionDetection(physicsClientId=self._cid)
 
-    def step(self, torque_nm: np.ndarray) -> None:
+    def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
         pb.setJointMotorControlArray(self._robot, self._legs, self._torque_mode,
-                                     forces=torque_nm.tolist(), physicsClientId=self._cid)
+                                     forces=list(torque_nm), physicsClientId=self._cid)
         pb.stepSimulation(physicsClientId=self._cid)
 
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

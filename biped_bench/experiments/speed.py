@@ -1,0 +1,164 @@
+"""Simulation speed: each engine's raw loop against the env, measured in one run.
+
+The raw loop is written directly against the engine (set 4 torques, run the substeps,
+read 6 positions, 6 velocities and 2 foot contacts), with no env and no backend class.
+The env loop is ``gym.make`` with all its wrappers. Both replay the same episodes: the
+env runs first, recording where it reset and to which state, and the raw loop does the
+same resets at the same steps, so both simulate the very same motion. This machine is
+shared and noisy (the same loop varies by 15 % from one second to the next), so many short
+rounds alternate between the two loops (in alternating order), each timed in CPU time, and
+the overhead is the median over rounds of the ratio of the two times; the steps per second
+are each loop's best round. The ratio is what to read.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from biped_bench.experiments.check import open_loop_torques
+
+SPEED_COLUMNS = ("engine", "dt_s", "raw_steps_per_s", "env_steps_per_s", "env_overhead_pct",
+                 "train_steps_per_s", "n_steps", "rounds")
+
+
+def pin_to_one_core() -> int | None:
+    """Run on one CPU core (the figures are per core); returns the core, or None if not possible."""
+    try:
+        core = sorted(os.sched_getaffinity(0))[-1]
+        os.sched_setaffinity(0, {core})
+        return core
+    except (AttributeError, OSError):
+        return None
+
+
+def _raw_loop(backend) -> Callable[[np.ndarray], None]:
+    """One control step straight on the engine's API, for ``backend``'s engine and model."""
+    name = backend.name
+    if name == "mujoco":
+        import mujoco
+
+        m, d, n = backend.model, backend.data, backend.physics.substeps
+        qadr, vadr, sadr = backend._qadr, backend._vadr, backend._sensor_adr
+
+        def step(tau: np.ndarray) -> None:
+            d.ctrl[:] = tau
+            mujoco.mj_step(m, d, nstep=n)
+            d.qpos[qadr], d.qvel[vadr], d.sensordata[sadr]
+        return step
+    if name == "pybullet":
+        import pybullet as pb
+
+        cid, robot, ground = backend._cid, backend._robot, backend._ground
+        legs, dof, feet = backend._legs, backend._dof, backend._feet
+
+        def step(tau: np.ndarray) -> None:
+            pb.setJointMotorControlArray(robot, legs, pb.TORQUE_CONTROL, forces=tau.tolist(),
+                                         physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            pb.getJointStates(robot, dof, physicsClientId=cid)
+            [p[3] for p in pb.getContactPoints(robot, ground, physicsClientId=cid) if p[8] <= 0]
+        return step
+    if name == "dart":
+        world, robot, feet = backend.world, backend.robot, backend._feet
+        forces, legs, n = np.zeros(robot.getNumDofs()), backend._legs, backend.physics.substeps
+
+        def step(tau: np.ndarray) -> None:
+            forces[legs] = tau
+            robot.setForces(forces)
+            for _ in range(n):
+                world.step(False)
+            robot.getPositions(), robot.getVelocities()
+            result = world.getLastCollisionResult()
+            result.inCollision(feet[0]), result.inCollision(feet[1])
+        return step
+    raise ValueError(f"no raw loop for {name!r}")
+
+
+@dataclass
+class SpeedResult:
+    engine: str
+    dt_s: float
+    raw_steps_per_s: float
+    env_steps_per_s: float
+    n_steps: int
+    rounds: int
+    time_ratio: float  # median over rounds of env time / raw time
+
+    @property
+    def env_overhead_pct(self) -> float:
+        """How much longer an env step takes than a raw step (%), median over rounds."""
+        return 100.0 * (self.time_ratio - 1.0)
+
+    def as_row(self) -> dict:
+        return {"engine": self.engine, "dt_s": self.dt_s, "raw_steps_per_s": self.raw_steps_per_s,
+                "env_steps_per_s": self.env_steps_per_s, "env_overhead_pct": self.env_overhead_pct,
+                "n_steps": self.n_steps, "rounds": self.rounds}
+
+
+def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float = 0.001,
+                       seed: int = 0) -> SpeedResult:
+    """Control steps per second of the env and of the raw engine loop, same episodes."""
+    from biped_bench.backends.base import PhysicsConfig
+
+    physics = PhysicsConfig.for_control_rate(50.0, dt_s)
+    env = gym.make("BipedBench-v0", backend=engine, physics=physics)
+    # Each episode replays the gait-like torques from their start (about 1 s before a fall),
+    # a mix of stepping, contacts and resets like early training.
+    gait = open_loop_torques(n_steps, seed).astype(np.float32)
+    backend = env.unwrapped.backend
+
+    # Record the env's episodes once: the actions, where it resets, and to which state.
+    resets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    actions = np.empty_like(gait)
+    env.reset(seed=seed)
+    resets[0] = env.unwrapped.joint_state
+    t_episode = 0
+    for k in range(n_steps):
+        actions[k] = gait[t_episode]
+        _, _, term, trunc, _ = env.step(actions[k])
+        t_episode += 1
+        if term or trunc:
+            env.reset()
+            resets[k + 1] = env.unwrapped.joint_state
+            t_episode = 0
+    actions64 = actions.astype(np.float64)
+    raw_step = _raw_loop(backend)
+
+    def run_env() -> float:
+        t0 = time.process_time()
+        env.reset(seed=seed)
+        step, reset = env.step, env.reset
+        for a in actions:
+            _, _, term, trunc, _ = step(a)
+            if term or trunc:
+                reset()
+        return time.process_time() - t0
+
+    def run_raw() -> float:
+        t0 = time.process_time()
+        set_state = backend.set_state
+        for k in range(n_steps):
+            if k in resets:
+                set_state(*resets[k])
+            raw_step(actions64[k])
+        return time.process_time() - t0
+
+    env_times, raw_times = [], []
+    run_env(), run_raw()  # warm-up
+    for k in range(rounds):
+        if k % 2:
+            raw_times.append(run_raw())
+            env_times.append(run_env())
+        else:
+            env_times.append(run_env())
+            raw_times.append(run_raw())
+    env.close()
+    ratio = float(np.median(np.array(env_times) / np.array(raw_times)))
+    return SpeedResult(engine, dt_s, n_steps / min(raw_times), n_steps / min(env_times), n_steps,
+                       rounds, ratio)

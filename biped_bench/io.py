@@ -1,0 +1,122 @@
+"""Writing results so that nothing finished is ever overwritten or left half-written.
+
+Every file goes to a temporary name in the same folder and is renamed into place, so a
+reader (or a crash) sees the old file or the new one, never a torn one. A results folder
+is finished when its ``manifest.json`` exists; that file is written last.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+MANIFEST = "manifest.json"
+
+
+class ResultExistsError(FileExistsError):
+    """A finished result is in the way; biped-bench does not overwrite it."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode())
+
+
+def write_json(path: Path, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=str) + "\n")
+
+
+def csv_text(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _fmt(row.get(k, "")) for k in columns})
+    return buf.getvalue()
+
+
+def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> Path:
+    """Write ``rows`` (dicts) with exactly ``columns``, atomically."""
+    return atomic_write_text(path, csv_text(rows, columns))
+
+
+def read_csv(path: Path, required: Sequence[str] = ()) -> list[dict[str, str]]:
+    """Read a CSV into dicts; a missing file, an empty file or missing columns raise ValueError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: file not found")
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            header = reader.fieldnames or []
+    except (csv.Error, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable CSV ({exc})") from exc
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise ValueError(f"{path}: missing columns {missing} (has {header})")
+    for i, row in enumerate(rows):
+        if None in row or any(v is None for v in row.values()):
+            raise ValueError(f"{path}: row {i + 2} has the wrong number of fields")
+    return rows
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, float):
+        return f"{value:.10g}"
+    return value
+
+
+def save_figure(fig, path: Path, dpi: int = 120) -> Path:
+    """Save a matplotlib figure atomically as PNG."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def prepare_out_dir(out: Path, overwrite: bool = False) -> Path:
+    """Make ``out`` ready for a new result; refuse if it holds a finished one (unless told to)."""
+    out = Path(out)
+    if (out / MANIFEST).exists() and not overwrite:
+        raise ResultExistsError(
+            f"{out} already holds a finished result ({MANIFEST}); choose another --out, "
+            "or pass --overwrite to replace it")
+    if (out / MANIFEST).exists():
+        (out / MANIFEST).unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def finish_out_dir(out: Path, command: str, files: Sequence[Path], extra: Mapping[str, Any] | None = None) -> Path:
+    """Mark ``out`` finished: write the manifest (the command, the files, when), last."""
+    out = Path(out)
+    return write_json(out / MANIFEST, {
+        "command": command,
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "files": sorted(str(Path(f).relative_to(out)) for f in files),
+        **(extra or {}),
+    })
