@@ -1,0 +1,138 @@
+"""Deterministic evaluation episodes of a policy, on any engine.
+
+Used by training (the periodic evaluations of the learning curve) and by
+``biped-bench eval`` (``eval.csv`` and ``trajectory.csv``, the raw material of the gait
+and transfer analyses).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from biped_bench.env import LEG_LABELS
+
+EVAL_COLUMNS = ("backend", "episode", "seed", "return", "distance_m", "mean_speed_mps", "fell",
+                "steps", "success")
+TRAJECTORY_COLUMNS = (
+    "episode", "t_s", "x_m", "z_m", "vx_mps", "vz_mps",
+    *(f"q_{n}_rad" for n in LEG_LABELS), *(f"qd_{n}_radps" for n in LEG_LABELS),
+    "contact_footR", "contact_footL", *(f"tau_{n}_nm" for n in LEG_LABELS),
+)
+# Seeds of evaluation episodes are offset from training seeds, so that no evaluation
+# episode starts where a training episode did.
+EVAL_SEED_OFFSET = 1_000_000
+
+
+@dataclass
+class Episode:
+    """One evaluation episode: its totals and, if recorded, its trajectory rows."""
+
+    backend: str
+    episode: int
+    seed: int
+    ret: float
+    distance_m: float
+    steps: int
+    fell: bool
+    reached_goal: bool
+    dt_s: float
+    trajectory: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def mean_speed_mps(self) -> float:
+        return self.distance_m / (self.steps * self.dt_s) if self.steps else 0.0
+
+    @property
+    def success(self) -> bool:
+        """Walked the goal distance without a fall."""
+        return self.reached_goal and not self.fell
+
+    def as_row(self) -> dict[str, Any]:
+        return {"backend": self.backend, "episode": self.episode, "seed": self.seed, "return": self.ret,
+                "distance_m": self.distance_m, "mean_speed_mps": self.mean_speed_mps, "fell": self.fell,
+                "steps": self.steps, "success": self.success}
+
+
+def make_env(backend: str, env_kwargs: dict[str, Any]) -> gym.Env:
+    """The registered env (with its TimeLimit) for ``backend`` and a run's env settings."""
+    return gym.make("BipedBench-v0", backend=backend, **env_kwargs)
+
+
+def run_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.Env, n_episodes: int, seed: int,
+                 record: bool = False) -> list[Episode]:
+    """``n_episodes`` episodes of the deterministic policy ``act`` (obs -> action in [-1, 1]).
+
+    Episode ``i`` is reset with seed ``seed + i``, so any subset can be replayed.
+    """
+    base = env.unwrapped
+    backend, dt = base.backend_name, base.dt
+    scale = base.torque_scale_nm
+    out = []
+    for i in range(n_episodes):
+        obs, info = env.reset(seed=seed + i)
+        ep = Episode(backend, i, seed + i, 0.0, 0.0, 0, False, False, dt)
+        done = False
+        while not done:
+            action = np.asarray(act(obs), dtype=np.float32).reshape(4)
+            obs, reward, terminated, truncated, info = env.step(action)
+            ep.ret += float(reward)
+            ep.steps += 1
+            done = terminated or truncated
+            if record:
+                q, qd = base.joint_state
+                row = {"episode": i, "t_s": ep.steps * dt, "x_m": info["x_position"], "z_m": info["z_position"],
+                       "vx_mps": info["x_velocity"], "vz_mps": info["z_velocity"],
+                       "contact_footR": int(info["contact_footR"]), "contact_footL": int(info["contact_footL"])}
+                clipped = np.clip(action, -1.0, 1.0) * scale
+                for k, n in enumerate(LEG_LABELS):
+                    row[f"q_{n}_rad"] = q[2 + k]
+                    row[f"qd_{n}_radps"] = qd[2 + k]
+                    row[f"tau_{n}_nm"] = float(clipped[k])
+                ep.trajectory.append(row)
+        ep.distance_m = float(info["distance_m"])
+        ep.fell = bool(info.get("fell", False))
+        ep.reached_goal = bool(info.get("reached_goal", False))
+        out.append(ep)
+    return out
+
+
+def sb3_actor(model) -> Callable[[np.ndarray], np.ndarray]:
+    """Deterministic action function of an SB3 model."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+    return act
+
+
+def summarize(episodes: list[Episode]) -> dict[str, float]:
+    """Mean return, distance and speed, fall and success rates over episodes."""
+    return {
+        "return": float(np.mean([e.ret for e in episodes])),
+        "distance_m": float(np.mean([e.distance_m for e in episodes])),
+        "speed_mps": float(np.mean([e.mean_speed_mps for e in episodes])),
+        "fell": float(np.mean([e.fell for e in episodes])),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "episodes": len(episodes),
+    }
+
+
+def eval_out_dir(run: Path, backend: str, seed: int, episodes: int) -> Path:
+    """Where ``biped-bench eval`` writes by default: one folder per engine, seed and count."""
+    return Path(run) / "eval" / f"{backend}-seed{seed}-n{episodes}"
+
+
+def load_policy(run: Path, config=None):
+    """The final SB3 model of a finished run (CPU)."""
+    from stable_baselines3 import DDPG, SAC, TD3
+
+    from biped_bench.experiments.train import read_config
+
+    config = config or read_config(run)
+    cls = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[config.algo]
+    return cls.load(Path(run) / "model.zip", device="cpu")

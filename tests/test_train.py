@@ -1,0 +1,212 @@
+"""``biped-bench train`` and ``eval``: real engines, real SB3, the real CLI in a subprocess."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from biped_bench.backends import BACKEND_NAMES
+from biped_bench.experiments.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS
+from biped_bench.experiments.train import PROGRESS_COLUMNS
+from tests.conftest import ROOT, run_cli
+
+TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
+        "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def only_run(out: Path) -> Path:
+    runs = [p for p in out.iterdir() if p.is_dir()]
+    assert len(runs) == 1, runs
+    return runs[0]
+
+
+def tree_digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
+    train = [r for r in rows if r["kind"] == "train"]
+    assert [int(r["episode"]) for r in train] == list(range(1, len(train) + 1)), "episodes numbered without gaps"
+    previous = 0
+    for r in train:
+        assert int(r["timesteps"]) == previous + int(r["length"]), r  # each episode continues the last
+        previous = int(r["timesteps"])
+    assert previous <= total
+    steps = [int(r["timesteps"]) for r in rows]
+    assert steps == sorted(steps)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> dict[str, Path]:
+    """A 300-step run on each engine."""
+    out = tmp_path_factory.mktemp("runs")
+    runs = {}
+    for engine in BACKEND_NAMES:
+        res = run_cli("train", "--backend", engine, "--steps", "300", "--seed", "1", "--out", str(out / engine), *TINY)
+        assert res.returncode == 0, res.stderr + res.stdout
+        runs[engine] = only_run(out / engine)
+    return runs
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_short_training_writes_every_file(trained, engine):
+    run = trained[engine]
+    assert run.name.startswith(f"{engine}-ddpg-fast-s1-")
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["backend"] == engine and config["train"]["total_steps"] == 300
+    assert config["preset"]["net_arch"] == [16, 16] and config["preset"]["batch_size"] == 32
+    for dist in ("python", "pybullet", "mujoco", "dartpy", "stable-baselines3", "torch", "gymnasium"):
+        assert config["versions"][dist] not in ("", "not installed"), dist
+    rows = read(run / "progress.csv")
+    assert list(rows[0]) == list(PROGRESS_COLUMNS)
+    assert_gap_free(rows, 300)
+    evals = [r for r in rows if r["kind"] == "eval"]
+    assert len(evals) >= 2 and int(evals[-1]["timesteps"]) == 300  # periodic, and one at the end
+    for r in rows:
+        assert float(r["speed_mps"]) == pytest.approx(float(r["distance_m"]) / (float(r["length"]) * 0.02), rel=1e-6, abs=1e-9)
+    status = json.loads((run / "status.json").read_text())
+    assert status["state"] == "finished" and status["timesteps"] == 300
+    assert (run / "model.zip").stat().st_size > 1000
+    assert (run / "checkpoints" / "latest.json").exists()
+
+
+def test_eval_writes_both_csvs_and_distance_matches_trajectory(trained):
+    run = trained["mujoco"]
+    res = run_cli("eval", str(run), "--episodes", "2", "--seed", "3")
+    assert res.returncode == 0, res.stderr
+    out = run / "eval" / "mujoco-seed3-n2"
+    ev = read(out / "eval.csv")
+    traj = read(out / "trajectory.csv")
+    assert list(ev[0]) == list(EVAL_COLUMNS) and list(traj[0]) == list(TRAJECTORY_COLUMNS)
+    assert [int(r["seed"]) for r in ev] == [3, 4]
+    for r in ev:
+        steps = [t for t in traj if t["episode"] == r["episode"]]
+        assert len(steps) == int(r["steps"])
+        # The walker starts at x = 0: the distance is the last waist x of the trajectory.
+        assert float(r["distance_m"]) == pytest.approx(float(steps[-1]["x_m"]), abs=1e-9)
+        assert float(r["mean_speed_mps"]) == pytest.approx(float(r["distance_m"]) / (len(steps) * 0.02), rel=1e-6)
+        assert int(r["success"]) == int(int(r["fell"]) == 0 and float(r["distance_m"]) >= 10.0)
+        assert float(steps[1]["t_s"]) - float(steps[0]["t_s"]) == pytest.approx(0.02)
+        assert all(abs(float(t["tau_hipR_nm"])) <= 1.0 for t in steps)
+    # Evaluating on another engine works the same way, and a finished evaluation is kept.
+    res = run_cli("eval", str(run), "--backend", "dart", "--episodes", "1")
+    assert res.returncode == 0, res.stderr
+    assert read(run / "eval" / "dart-seed0-n1" / "eval.csv")[0]["backend"] == "dart"
+    before = tree_digest(out)
+    again = run_cli("eval", str(run), "--episodes", "2", "--seed", "3")
+    assert again.returncode == 2 and "already holds a finished result" in again.stderr
+    assert tree_digest(out) == before
+
+
+def test_same_seed_twice_same_learning_curve(tmp_path):
+    curves = []
+    for k in range(2):
+        res = run_cli("train", "--backend", "mujoco", "--steps", "400", "--seed", "5", "--out", str(tmp_path / str(k)), *TINY)
+        assert res.returncode == 0, res.stderr
+        rows = read(only_run(tmp_path / str(k)) / "progress.csv")
+        curves.append([{c: r[c] for c in PROGRESS_COLUMNS if c != "wall_s"} for r in rows])
+    assert curves[0] == curves[1]
+    assert len([r for r in curves[0] if r["kind"] == "eval"]) >= 2
+
+
+def test_killed_run_resumes_without_gap(tmp_path):
+    out = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "biped_bench.cli", "train", "--backend", "mujoco", "--steps", "1500", "--seed", "2",
+           "--out", str(out), *TINY]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            runs = list(out.glob("*/checkpoints/latest.json")) if out.exists() else []
+            if runs and json.loads(runs[0].read_text())["timesteps"] >= 300:
+                break
+            assert proc.poll() is None, proc.stderr.read().decode()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    run = only_run(out)
+    assert json.loads((run / "status.json").read_text())["state"] == "running"  # killed: no chance to say more
+    assert not (run / "model.zip").exists()
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 0, res.stderr + res.stdout
+    status = json.loads((run / "status.json").read_text())
+    assert status["state"] == "finished" and status["timesteps"] == 1500
+    assert_gap_free(read(run / "progress.csv"), 1500)
+    # A finished run is never touched again.
+    before = tree_digest(run)
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 2 and "finished" in res.stderr
+    assert tree_digest(run) == before
+
+
+def test_sigint_marks_interrupted_and_resume_finishes(tmp_path):
+    out = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "biped_bench.cli", "train", "--backend", "mujoco", "--steps", "100000",
+           "--out", str(out), *TINY]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (out.exists() and list(out.glob("*/checkpoints/latest.json"))):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "resume with: biped-bench train --resume" in stderr
+    run = only_run(out)
+    status = json.loads((run / "status.json").read_text())
+    assert status["state"] == "interrupted"
+    assert_gap_free(read(run / "progress.csv"), 100000)
+
+
+def test_bad_algorithm_and_preset(tmp_path):
+    res = run_cli("train", "--algo", "ppo", "--out", str(tmp_path))
+    assert res.returncode == 2 and "unknown algorithm 'ppo'" in res.stderr and "ddpg, td3, sac" in res.stderr
+    res = run_cli("train", "--preset", "turbo", "--out", str(tmp_path))
+    assert res.returncode == 2 and "unknown preset 'turbo'" in res.stderr and "paper" in res.stderr
+    res = run_cli("train", "--set", "batchsize=3", "--out", str(tmp_path))
+    assert res.returncode == 2 and "unknown preset field 'batchsize'" in res.stderr
+    res = run_cli("train", "--backend", "ode", "--out", str(tmp_path))
+    assert res.returncode == 2 and "pybullet, mujoco, dart" in res.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing was created
+
+
+def test_not_a_run(tmp_path):
+    (tmp_path / "junk").mkdir()
+    for args in (["train", "--resume", str(tmp_path / "junk")], ["eval", str(tmp_path / "junk")],
+                 ["eval", str(tmp_path / "missing")]):
+        res = run_cli(*args)
+        assert res.returncode == 2 and ("not a run folder" in res.stderr or "no such run" in res.stderr), res.stderr
+    assert list((tmp_path / "junk").iterdir()) == []
+
+
+def test_corrupt_checkpoint_is_refused_and_nothing_changes(tmp_path):
+    res = run_cli("train", "--backend", "mujoco", "--steps", "300", "--out", str(tmp_path), *TINY)
+    assert res.returncode == 0
+    run = only_run(tmp_path)
+    # Make it an interrupted run whose latest checkpoint is garbage.
+    status = json.loads((run / "status.json").read_text())
+    status["state"] = "interrupted"
+    (run / "status.json").write_text(json.dumps(status))
+    (run / "model.zip").unlink()
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())["checkpoint"]
+    (run / "checkpoints" / latest / "model.zip").write_bytes(b"not a zip file")
+    before = tree_digest(run)
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 2 and "checkpoint is corrupt" in res.stderr and latest in res.stderr
+    assert tree_digest(run) == before
