@@ -218,30 +218,18 @@ def evaluate(
     """
     from biped_bench.experiments import evaluate as ev
     from biped_bench.experiments import train as tr
-    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.io import ResultExistsError
 
+    engine = _backends(backend)[0] if backend else None
     try:
         config = tr.read_config(run)
-    except tr.RunError as exc:
+        engine = engine or config.backend
+        with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):
+            out, eps = ev.evaluate_run(run, engine, episodes, seed, out, overwrite,
+                                       command="biped-bench " + " ".join(sys.argv[1:]))
+    except (tr.RunError, ResultExistsError) as exc:
         fail(str(exc))
-    engine = _backends(backend)[0] if backend else config.backend
-    if not (run / "model.zip").is_file():
-        fail(f"{run}: no model.zip (the run is not finished: {tr.read_status(run).get('state')}); "
-             f"finish it with: biped-bench train --resume {run}")
-    out = out or ev.eval_out_dir(run, engine, seed, episodes)
-    try:
-        prepare_out_dir(out, overwrite)
-    except ResultExistsError as exc:
-        fail(str(exc))
-    model = ev.load_policy(run, config)
-    env = ev.make_env(engine, config.env_kwargs())
-    with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):
-        eps = ev.run_episodes(ev.sb3_actor(model), env, episodes, seed, record=True)
-    env.close()
-    files = [write_csv(out / "eval.csv", [e.as_row() for e in eps], ev.EVAL_COLUMNS),
-             write_csv(out / "trajectory.csv", [r for e in eps for r in e.trajectory], ev.TRAJECTORY_COLUMNS)]
-    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files,
-                   {"run": str(run), "backend": engine, "trained_on": config.backend})
+    files = [out / "eval.csv", out / "trajectory.csv"]
     table = Table(title=f"{run.name}: trained on {config.backend}, evaluated on {engine}")
     for col in ("episode", "return", "distance (m)", "speed (m/s)", "steps", "fell", "success"):
         table.add_column(col, justify="right")

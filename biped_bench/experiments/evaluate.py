@@ -15,15 +15,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from biped_bench.analysis.gait import TRAJECTORY_COLUMNS
 from biped_bench.env import LEG_LABELS
+from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, read_csv, write_csv
 
 EVAL_COLUMNS = ("backend", "episode", "seed", "return", "distance_m", "mean_speed_mps", "fell",
                 "steps", "success")
-TRAJECTORY_COLUMNS = (
+assert TRAJECTORY_COLUMNS == (
     "episode", "t_s", "x_m", "z_m", "vx_mps", "vz_mps",
     *(f"q_{n}_rad" for n in LEG_LABELS), *(f"qd_{n}_radps" for n in LEG_LABELS),
     "contact_footR", "contact_footL", *(f"tau_{n}_nm" for n in LEG_LABELS),
-)
+), "the gait reader and the evaluation writer must agree on trajectory.csv"
 # Seeds of evaluation episodes are offset from training seeds, so that no evaluation
 # episode starts where a training episode did.
 EVAL_SEED_OFFSET = 1_000_000
@@ -136,3 +138,46 @@ def load_policy(run: Path, config=None):
     config = config or read_config(run)
     cls = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[config.algo]
     return cls.load(Path(run) / "model.zip", device="cpu")
+
+
+def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed: int = 0,
+                 out: Path | None = None, overwrite: bool = False, command: str = "") -> tuple[Path, list[Episode]]:
+    """Evaluate a finished run's policy on ``backend`` (default: its own) and write
+    ``eval.csv`` and ``trajectory.csv`` into ``out`` (default :func:`eval_out_dir`).
+
+    Raises RunError for a folder that is not a finished run and ResultExistsError if
+    ``out`` already holds a finished evaluation (unless ``overwrite``).
+    """
+    from biped_bench.experiments.train import RunError, read_config, read_status
+
+    run = Path(run)
+    config = read_config(run)
+    engine = backend or config.backend
+    if not (run / "model.zip").is_file():
+        raise RunError(f"{run}: no model.zip (the run is not finished: {read_status(run).get('state')}); "
+                       f"finish it with: biped-bench train --resume {run}")
+    out = Path(out) if out else eval_out_dir(run, engine, seed, episodes)
+    prepare_out_dir(out, overwrite)
+    model = load_policy(run, config)
+    env = make_env(engine, config.env_kwargs())
+    try:
+        eps = run_episodes(sb3_actor(model), env, episodes, seed, record=True)
+    finally:
+        env.close()
+    files = [write_csv(out / "eval.csv", [e.as_row() for e in eps], EVAL_COLUMNS),
+             write_csv(out / "trajectory.csv", [r for e in eps for r in e.trajectory], TRAJECTORY_COLUMNS)]
+    finish_out_dir(out, command or f"biped-bench eval {run} --backend {engine} --episodes {episodes} --seed {seed}",
+                   files, {"run": str(run), "backend": engine, "trained_on": config.backend})
+    return out, eps
+
+
+def evaluation(run: Path, backend: str, episodes: int, seed: int) -> list[dict[str, str]]:
+    """The rows of ``eval.csv`` for (run, backend, episodes, seed): read if a finished
+    evaluation exists, else made now (and kept for next time)."""
+    out = eval_out_dir(run, backend, seed, episodes)
+    if not (out / "manifest.json").exists():
+        try:
+            evaluate_run(run, backend, episodes, seed, out)
+        except ResultExistsError:  # another process finished it meanwhile
+            pass
+    return read_csv(out / "eval.csv", EVAL_COLUMNS)
