@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -241,6 +242,165 @@ def evaluate(
                   f"{s['fell']:.0%}", f"{s['success_rate']:.0%}")
     console.print(table)
     console.print(f"wrote {files[0]} and {files[1]}")
+
+
+@app.command()
+def transfer(
+    paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding run folders (searched recursively)."),
+    backends: str = typer.Option("all", help="Engines to evaluate on, comma-separated, or 'all'."),
+    episodes: int = typer.Option(10, min=1, help="Seeded evaluation episodes per policy and engine."),
+    seed: int = typer.Option(0, help="Seed of the first evaluation episode's reset noise."),
+    out: Path = typer.Option(Path("results/transfer"), help="Folder for transfer.csv, transfer_matrix.csv and transfer.png."),
+    overwrite: bool = typer.Option(False, help="Replace a finished transfer result in --out."),
+) -> None:
+    """Sim-to-sim transfer: evaluate every policy on every engine and build the matrix.
+
+    Rows: the engine trained on; columns: the engine evaluated on. Each cell gives the success
+    rate (goal distance without a fall), mean distance and mean return with a 95 % bootstrap
+    interval over seeds and episodes, and the transfer gap (the cell minus its row's diagonal,
+    paired by seed). Evaluations are kept in each run's eval/ folder and reused.
+    """
+    from biped_bench.experiments import transfer as tf
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+
+    engines = _backends(backends)
+    try:
+        prepare_out_dir(out, overwrite)
+    except ResultExistsError as exc:
+        fail(str(exc))
+    try:
+        with err.status("evaluating") as status:
+            per_seed, matrix = tf.transfer(paths, engines, episodes, seed,
+                                           progress=lambda text: status.update(f"evaluating {text}"))
+    except ValueError as exc:
+        fail(f"{exc} (nothing written to {out})")
+    files = [write_csv(out / "transfer.csv", per_seed + matrix, tf.TRANSFER_COLUMNS),
+             write_csv(out / "transfer_matrix.csv", matrix, tf.MATRIX_COLUMNS),
+             tf.plot_transfer(matrix, engines, out / "transfer.png", episodes)]
+    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files)
+    table = Table(title=f"Transfer: success rate [95 % CI], mean distance; {episodes} episodes per policy and engine")
+    table.add_column("trained on \\ evaluated on")
+    for e in engines:
+        table.add_column(e, justify="center")
+    for trained in dict.fromkeys(m["train_backend"] for m in matrix):
+        cells = {m["eval_backend"]: m for m in matrix if m["train_backend"] == trained}
+        table.add_row(f"{trained} (n={cells[next(iter(cells))]['n_seeds']})", *[
+            (f"{c['success_rate']:.0%} [{c['success_low']:.0%}, {c['success_high']:.0%}]  {c['distance_m']:.2f} m"
+             if (c := cells.get(e)) else "") for e in engines])
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
+
+
+@app.command()
+def gait(
+    runs: list[Path] = typer.Argument(..., help="Run folders (one per engine, say), or folders holding them."),
+    reference: Optional[Path] = typer.Option(None, help="A reference gait CSV to overlay (t_s or gait_phase, hip_rad, knee_rad; see biped_bench/analysis/gait.py)."),
+    seed: int = typer.Option(0, help="Seed of the evaluation episode analysed."),
+    out: Path = typer.Option(Path("results/gait"), help="Folder for gait.csv and gait.png."),
+    overwrite: bool = typer.Option(False, help="Replace a finished gait result in --out."),
+) -> None:
+    """The learned gait against the paper's: hip and knee angles over time, gait cycles and features.
+
+    From one deterministic evaluation episode of each run on its own engine (made now if the run
+    has none): left/right hip phase difference (the paper: about 180 deg), knee-to-hip frequency
+    ratio (the paper: 2), stride length, cadence, duty factor and average speed.
+    """
+    from biped_bench.analysis import gait as ga
+    from biped_bench.experiments.evaluate import eval_out_dir, evaluation
+    from biped_bench.experiments.train import find_runs, read_config
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+
+    try:
+        found = find_runs(runs)
+        ref = ga.read_reference(reference) if reference else None
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    trajectories, rows = {}, []
+    for run in found:
+        config = read_config(run)
+        with err.status(f"evaluating {run.name}"):
+            evaluation(run, config.backend, 1, seed)
+        traj = ga.read_trajectory(eval_out_dir(run, config.backend, seed, 1) / "trajectory.csv")
+        label = config.backend if sum(read_config(r).backend == config.backend for r in found) == 1 \
+            else f"{config.backend} s{config.seed}"
+        trajectories[label] = traj
+        rows.append({"label": label, "backend": config.backend, "run": run.name, **ga.gait_features(traj).as_row()})
+    columns = ["label", "backend", "run", *[k for k in rows[0] if k not in ("label", "backend", "run")]]
+    files = [write_csv(out / "gait.csv", rows, columns), ga.plot_gait(trajectories, out / "gait.png", reference=ref)]
+    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files)
+    table = Table(title="Learned gait vs the paper's (hips about 180 deg apart, knees at 2x the hip frequency)")
+    for col in ("", "hip phase (deg)", "knee/hip freq", "stride (m)", "cadence (steps/min)", "duty factor",
+                "speed (m/s)", "paper-like"):
+        table.add_column(col, justify="right")
+    table.add_row("paper", "~180", "~2", "", "", "", "0.83 (run)", "")
+    for r in rows:
+        table.add_row(r["label"], f"{r['hip_phase_diff_deg']:.0f}", f"{r['knee_to_hip_freq_ratio']:.2f}",
+                      f"{r['stride_length_m']:.3f}", f"{r['cadence_spm']:.0f}", f"{r['duty_factor']:.2f}",
+                      f"{r['speed_mps']:.3f}", "yes" if r["paper_like"] else "no")
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
+
+
+@app.command()
+def speed(
+    backends: str = typer.Option("all", help="Engines, comma-separated, or 'all'."),
+    steps: int = typer.Option(500, min=10, help="Control steps per timing round."),
+    rounds: int = typer.Option(21, min=1, help="Alternating env/raw rounds; overhead = median ratio."),
+    dt: str = typer.Option("0.001", help="Physics steps (s) to measure, comma-separated, e.g. 0.001,0.002."),
+    train_steps: int = typer.Option(500, min=0, help="Steps of a short DDPG training per engine (0: skip)."),
+    preset: str = typer.Option("paper", help="Preset whose network and batch the training uses."),
+    runs: list[Path] = typer.Option([], "--run", help="Finished runs to take training speed from instead (repeatable)."),
+    out: Path = typer.Option(Path("results/speed"), help="Folder for speed.csv and speed.png."),
+    overwrite: bool = typer.Option(False, help="Replace a finished speed result in --out."),
+) -> None:
+    """Steps per second of each engine's raw loop, of the env, and of training, on one core.
+
+    The raw loop and the env replay the same episodes; rounds alternate between them and the
+    env's overhead is the median ratio of their times (this machine is shared and noisy: read
+    ratios, not absolute numbers). Training speed comes from a short DDPG training with the
+    preset's network and batch, or from finished runs given with --run.
+    """
+    from biped_bench.experiments import speed as sp
+    from biped_bench.experiments.train import find_runs, read_config
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+
+    engines = _backends(backends)
+    try:
+        dts = [float(v) for v in dt.split(",")]
+        run_rates = {}
+        for run in (find_runs(runs) if runs else []):
+            run_rates.setdefault(read_config(run).backend, []).append(sp.training_rate_of_run(run))
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    core = sp.pin_to_one_core()
+    rows = []
+    with err.status("measuring") as status:
+        for engine in engines:
+            for dt_s in dts:
+                status.update(f"{engine}, dt {dt_s} s: env vs raw loop")
+                try:
+                    r = sp.measure_env_vs_raw(engine, steps, rounds, dt_s).as_row()
+                except ValueError as exc:
+                    fail(str(exc))
+                if engine in run_rates:
+                    r["train_steps_per_s"] = float(np.mean(run_rates[engine])) if dt_s == 0.001 else ""
+                elif train_steps and dt_s == dts[0]:
+                    status.update(f"{engine}: {train_steps} steps of DDPG training")
+                    r["train_steps_per_s"] = sp.measure_training(engine, train_steps, preset=preset)
+                rows.append(r)
+    files = [write_csv(out / "speed.csv", rows, sp.SPEED_COLUMNS), sp.plot_speed(rows, out / "speed.png")]
+    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files, {"cpu_core": core})
+    table = Table(title=f"Control steps per second on one core (core {core})")
+    for col in ("engine", "dt (ms)", "raw loop", "env", "env overhead", "training"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        train = r.get("train_steps_per_s", "")
+        table.add_row(r["engine"], f"{r['dt_s'] * 1000:g}", f"{r['raw_steps_per_s']:,.0f}", f"{r['env_steps_per_s']:,.0f}",
+                      f"{r['env_overhead_pct']:+.1f} %", f"{train:,.0f}" if train != "" else "")
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
 
 
 def main() -> None:

@@ -197,3 +197,19 @@ def test_analysis_imports_no_physics_engine_or_torch():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_hierarchical_bootstrap_known_answers():
+    from biped_bench.analysis.stats import hierarchical_bootstrap_ci
+
+    # Identical values everywhere: no uncertainty at all.
+    assert hierarchical_bootstrap_ci([[1.0, 1.0], [1.0, 1.0, 1.0]]) == (1.0, 1.0, 1.0)
+    # Mean of group means, not of all values: (0 + 1) / 2 with unequal group sizes.
+    point, low, high = hierarchical_bootstrap_ci([[0.0], [1.0, 1.0, 1.0, 1.0]], seed=3)
+    assert point == 0.5 and low == 0.0 and high == 1.0
+    # Repeatable, and the interval covers the truth for a plain case.
+    rng = np.random.default_rng(0)
+    groups = [rng.normal(2.0, 1.0, 20) for _ in range(6)]
+    a = hierarchical_bootstrap_ci(groups, n_boot=500, seed=1)
+    assert a == hierarchical_bootstrap_ci(groups, n_boot=500, seed=1)
+    assert a[1] < 2.0 < a[2] and a[1] < a[0] < a[2]

@@ -172,3 +172,25 @@ def first_crossing(x: ArrayLike, success: ArrayLike) -> float | None:
         raise ValueError(f"x and success differ in length ({xa.size} vs {sa.size})")
     hits = np.flatnonzero(sa)
     return float(xa[hits[0]]) if hits.size else None
+
+
+def hierarchical_bootstrap_ci(groups: Sequence[ArrayLike], n_boot: int = 2000, confidence: float = 0.95,
+                              seed: int = 0) -> tuple[float, float, float]:
+    """(point, low, high) of the mean over groups of each group's mean, with a two-level
+    percentile bootstrap: resample the groups (seeds), then the values (episodes) within
+    each drawn group. The interval thus covers both sources of variation.
+    """
+    _check_confidence(confidence)
+    arrays = [_as_1d(g, "a group") for g in groups]
+    if not arrays:
+        raise ValueError("groups is empty: need at least one group")
+    point = float(np.mean([a.mean() for a in arrays]))
+    rng = np.random.default_rng(seed)
+    n = len(arrays)
+    means = np.empty(n_boot)
+    for b in range(n_boot):
+        picks = rng.integers(0, n, n)
+        means[b] = np.mean([arrays[i][rng.integers(0, arrays[i].size, arrays[i].size)].mean() for i in picks])
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(means, [alpha, 1.0 - alpha])
+    return point, float(low), float(high)

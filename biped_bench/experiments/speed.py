@@ -162,3 +162,68 @@ def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: 
     ratio = float(np.median(np.array(env_times) / np.array(raw_times)))
     return SpeedResult(engine, dt_s, n_steps / min(raw_times), n_steps / min(env_times), n_steps,
                        rounds, ratio)
+
+
+def measure_training(engine: str, n_steps: int = 1000, algo: str = "ddpg", preset: str = "paper",
+                     warmup_steps: int = 300, seed: int = 0) -> float:
+    """Training steps per second (env steps with one gradient step each) with a preset's
+    network and batch, after ``warmup_steps`` of learning (so every timed step trains)."""
+    import torch
+
+    from biped_bench import agents
+
+    torch.set_num_threads(1)
+    config = agents.resolve(algo, preset, {"learning_starts": warmup_steps // 2})
+    env = gym.make("BipedBench-v0", backend=engine, reward=config.get("reward", "original"))
+    model = agents.build_model(algo, config, env, seed, warmup_steps + n_steps)
+    model.learn(warmup_steps)
+    t0 = time.perf_counter()
+    model.learn(n_steps, reset_num_timesteps=False)
+    rate = n_steps / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def training_rate_of_run(run) -> float:
+    """Mean training steps per second of a finished run (wall clock, evaluations included)."""
+    from biped_bench.experiments.train import read_status
+
+    status = read_status(run)
+    return float(status["timesteps"]) / float(status["wall_s"])
+
+
+HATCHES = ("", "//", "..")
+
+
+def plot_speed(rows: list[dict], out_png):
+    import matplotlib.figure
+
+    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.io import save_figure
+
+    apply_style()
+    fig = matplotlib.figure.Figure(figsize=(10, 4.8))
+    ax = fig.subplots()
+    kinds = [("raw_steps_per_s", "raw engine loop", 1.0), ("env_steps_per_s", "env (gym.make)", 0.7),
+             ("train_steps_per_s", "training (DDPG)", 0.4)]
+    labels = [f"{r['engine']}\n(dt {r['dt_s'] * 1000:g} ms)" for r in rows]
+    width = 0.26
+    for k, (key, name, alpha) in enumerate(kinds):
+        for i, r in enumerate(rows):
+            value = r.get(key)
+            if value in (None, ""):
+                continue
+            bar = ax.bar(i + (k - 1) * width, value, width, color=engine_color(r["engine"]), alpha=alpha,
+                         edgecolor="black", linewidth=0.6, hatch=HATCHES[k])
+            ax.bar_label(bar, [f"{value:,.0f}"], fontsize=8, padding=2)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(rows)), labels)
+    ax.set_ylabel("control steps per second (one core, log scale)")
+    ax.set_title("Simulation and training speed per engine, measured in one run")
+    from matplotlib.patches import Patch
+
+    # Bars take their engine's colour; the legend tells the three kinds apart by hatching.
+    ax.legend(handles=[Patch(facecolor="white", edgecolor="black", hatch=HATCHES[k], label=name)
+                       for k, (_, name, _) in enumerate(kinds)], loc="upper right")
+    fig.tight_layout()
+    return save_figure(fig, out_png)

@@ -100,6 +100,23 @@ def is_run(path: Path) -> bool:
     return (Path(path) / "config.json").is_file() and (Path(path) / "status.json").is_file()
 
 
+def find_runs(paths: list[Path]) -> list[Path]:
+    """Run folders among ``paths``: each is a run, or a folder searched recursively for runs."""
+    found: list[Path] = []
+    for path in map(Path, paths):
+        if not path.exists():
+            raise ValueError(f"{path}: no such file or folder")
+        if is_run(path):
+            found.append(path)
+        elif path.is_dir():
+            found += sorted(p.parent for p in path.rglob("config.json") if is_run(p.parent))
+    found = list(dict.fromkeys(found))
+    if not found:
+        raise ValueError(f"no run folders in {', '.join(map(str, paths))} "
+                         "(a run folder holds config.json and status.json, as 'biped-bench train' writes)")
+    return found
+
+
 def read_status(run: Path) -> dict[str, Any]:
     try:
         return json.loads((Path(run) / "status.json").read_text())

@@ -1,0 +1,445 @@
+"""``biped-bench curves``: learning curves and final performance over seeds, per engine.
+
+Reads run folders made by ``biped-bench train`` and, for every group of runs with the same
+(engine, algorithm, preset), aggregates the periodic deterministic evaluations over seeds:
+
+- ``curves.csv`` / ``curves.png``: the mean evaluation metric over seeds and its 95 %
+  percentile-bootstrap band, against environment steps and against wall-clock time;
+- ``final.csv``: per group, the final evaluation summarised the rliable way (interquartile
+  mean over seeds with a bootstrap interval), the mean final distance and success rate, and
+  how many seeds walked the goal distance and how soon;
+- ``final_seeds.csv``: the same numbers per seed, to check the summary by hand.
+
+Runs of different tasks (a different ``config["env"]``: reward, goal distance...) or
+budgets (``total_steps``) are refused unless ``allow_mixed``: their curves do not compare.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+METRICS: dict[str, str] = {
+    "return": "evaluation return (sum of rewards)",
+    "distance_m": "distance walked (m)",
+    "success_rate": "success rate (fraction of evaluation episodes)",
+}
+CURVES_COLUMNS = ("group", "backend", "algo", "preset", "axis", "x", "mean", "low", "high", "n_seeds", "metric")
+FINAL_COLUMNS = ("group", "backend", "algo", "preset", "n_seeds", "metric", "final_iqm", "final_iqm_low",
+                 "final_iqm_high", "final_mean", "final_distance_m_mean", "final_success_rate_mean",
+                 "walked", "n_walked", "median_first_walk_steps", "median_first_walk_wall_s",
+                 "confidence", "n_boot", "n_unfinished")
+FINAL_SEEDS_COLUMNS = ("group", "seed", "run", "final_return", "final_distance_m", "final_success_rate",
+                       "first_walk_steps", "first_walk_wall_s", "final_steps", "run_state")
+CONFIDENCE = 0.95
+MAX_GRID = 400  # curve points per group and axis: enough for a smooth plot, small CSV
+ENGINE_ORDER = ("pybullet", "mujoco", "dart")
+LINE_STYLES = ("-", "--", ":", "-.")
+# Columns of progress.csv this command reads.
+_NEEDED = ("kind", "timesteps", "wall_s", "return", "distance_m", "success_rate")
+
+out_console = Console(soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
+
+
+@dataclass
+class RunCurves:
+    """One run's evaluation rows as arrays: steps (env steps), wall_s (s), metrics."""
+
+    path: Path
+    backend: str
+    algo: str
+    preset: str
+    seed: int
+    total_steps: int
+    state: str
+    stopped_on_success: bool
+    env: dict[str, Any]
+    preset_config: dict[str, Any]
+    steps: np.ndarray
+    wall_s: np.ndarray
+    values: dict[str, np.ndarray] = field(default_factory=dict)  # metric -> per eval row
+
+    @property
+    def label(self) -> str:
+        return f"{self.backend} {self.algo}/{self.preset}"
+
+    @property
+    def task(self) -> str:
+        """What must be equal for curves to compare: the env config and the step budget."""
+        return json.dumps({"env": self.env, "total_steps": self.total_steps}, sort_keys=True)
+
+
+# -- finding and reading runs -------------------------------------------------------------
+
+def find_runs(paths: Sequence[Path]) -> list[Path]:
+    """Run folders among ``paths``: each a run folder or a folder searched recursively.
+
+    Raises ValueError when none is found (or a path does not exist).
+    """
+    from biped_bench.experiments.train import is_run
+
+    found: dict[Path, Path] = {}
+    for p in map(Path, paths):
+        if not p.exists():
+            raise ValueError(f"{p}: no such file or folder")
+        if is_run(p):
+            found.setdefault(p.resolve(), p)
+            continue
+        if not p.is_dir():
+            raise ValueError(f"{p}: not a run folder (it needs config.json and status.json)")
+        for cfg in sorted(p.rglob("config.json")):
+            run = cfg.parent
+            # A run's checkpoints or eval folders are not runs of their own.
+            if is_run(run) and not any(is_run(a) for a in run.parents if a != run and p in (a, *a.parents)):
+                found.setdefault(run.resolve(), run)
+    if not found:
+        raise ValueError(f"no run folders in {', '.join(str(p) for p in paths) or '(no paths given)'} "
+                         "(a run folder holds config.json and status.json, as 'biped-bench train' writes)")
+    return sorted(found.values(), key=lambda r: str(r))
+
+
+def _float(path: Path, row_no: int, col: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{path}: row {row_no}, column {col!r} is not a number ({text!r})") from None
+
+
+def load_runs(runs: Sequence[Path]) -> list[RunCurves]:
+    """Config and evaluation rows of every run; ValueError naming the file for a bad one."""
+    from biped_bench.experiments.train import RunError, read_config, read_status
+    from biped_bench.io import read_csv
+
+    out = []
+    for run in map(Path, runs):
+        try:
+            config = read_config(run)
+            status = read_status(run)
+            raw = json.loads((run / "config.json").read_text())
+        except RunError as exc:
+            raise ValueError(str(exc)) from exc
+        path = run / "progress.csv"
+        rows = read_csv(path, _NEEDED)
+        evals = [(i + 2, r) for i, r in enumerate(rows) if r["kind"] == "eval"]
+        if not evals:
+            raise ValueError(f"{run}: has no evaluation yet ({path} has no kind=eval row); "
+                             "wait for its first evaluation or leave it out")
+        cols = {c: np.array([_float(path, n, c, r[c]) for n, r in evals]) for c in _NEEDED[1:]}
+        if np.any(np.diff(cols["timesteps"]) <= 0) or np.any(np.diff(cols["wall_s"]) < 0):
+            raise ValueError(f"{path}: evaluation rows are not in increasing step and time order")
+        out.append(RunCurves(
+            path=run, backend=config.backend, algo=config.algo, preset=config.preset, seed=int(config.seed),
+            total_steps=int(config.total_steps), state=str(status.get("state", "unknown")),
+            stopped_on_success=bool(status.get("stopped_on_success", False)),
+            env=raw.get("env", {}), preset_config=raw.get("preset", {}),
+            steps=cols["timesteps"], wall_s=cols["wall_s"],
+            values={"return": cols["return"], "distance_m": cols["distance_m"],
+                    "success_rate": cols["success_rate"]}))
+    return out
+
+
+def _engine_key(name: str) -> tuple[int, str]:
+    return (ENGINE_ORDER.index(name) if name in ENGINE_ORDER else len(ENGINE_ORDER), name)
+
+
+def group_runs(runs: Sequence[RunCurves], allow_mixed: bool = False) -> dict[str, list[RunCurves]]:
+    """Runs by "engine algo/preset" label, engines in a fixed order, seeds sorted.
+
+    ValueError for runs of different tasks, a group whose runs differ in their resolved
+    preset (unless ``allow_mixed``), or one seed twice in a group (always: it would count
+    one configuration as two seeds).
+    """
+    if not allow_mixed:
+        tasks: dict[str, list[RunCurves]] = {}
+        for r in runs:
+            tasks.setdefault(r.task, []).append(r)
+        if len(tasks) > 1:
+            lines = "; ".join(f"task {t} : {', '.join(str(r.path) for r in rs)}" for t, rs in tasks.items())
+            raise ValueError(f"the runs are of {len(tasks)} different tasks (env settings or total_steps), "
+                             f"whose curves do not compare: {lines}. Pass fewer runs, or --allow-mixed")
+    groups: dict[str, list[RunCurves]] = {}
+    for r in sorted(runs, key=lambda r: (_engine_key(r.backend), r.algo, r.preset, r.seed, str(r.path))):
+        groups.setdefault(r.label, []).append(r)
+    for label, rs in groups.items():
+        seeds = [r.seed for r in rs]
+        dups = sorted({s for s in seeds if seeds.count(s) > 1})
+        if dups:
+            twice = [str(r.path) for r in rs if r.seed in dups]
+            raise ValueError(f"group {label!r} has seed(s) {dups} more than once ({', '.join(twice)}); "
+                             "pass one run per seed")
+        presets = {json.dumps(r.preset_config, sort_keys=True) for r in rs}
+        if len(presets) > 1 and not allow_mixed:
+            raise ValueError(f"the runs of group {label!r} differ in their settings (--set overrides?): "
+                             f"{', '.join(str(r.path) for r in rs)}. Pass fewer runs, or --allow-mixed")
+    return groups
+
+
+# -- statistics ---------------------------------------------------------------------------
+
+def _iqm(x: np.ndarray, axis: int | None = None) -> Any:
+    """Interquartile mean (as stats.iqm), vectorised along ``axis`` for the bootstrap."""
+    from scipy import stats as sps
+
+    return sps.trim_mean(np.asarray(x, float), 0.25, axis=axis)
+
+
+def _curve(r: RunCurves, axis: str, metric: str, hold_to: float | None) -> tuple[np.ndarray, np.ndarray]:
+    x = r.steps if axis == "steps" else r.wall_s
+    y = r.values[metric]
+    # Wall-clock time can repeat (two rows in the same timer tick): keep the later row.
+    keep = np.append(np.diff(x) > 0, True)
+    x, y = x[keep], y[keep]
+    if hold_to is not None and hold_to > x[-1]:
+        # A run that stopped because it walked keeps its last evaluation to the end of the
+        # budget; otherwise the common x range of the group would end at its stop.
+        x, y = np.append(x, hold_to), np.append(y, y[-1])
+    return x, y
+
+
+def _grid(curves: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The evaluation points of all seeds within their common range (capped at MAX_GRID).
+
+    Using the seeds' own points, not an arbitrary linspace, keeps every mean at a point
+    where seeds were evaluated exactly what those seeds measured.
+    """
+    lo = max(x[0] for x, _ in curves)
+    hi = min(x[-1] for x, _ in curves)
+    grid = np.unique(np.concatenate([x for x, _ in curves]))
+    grid = grid[(grid >= lo) & (grid <= hi)]
+    if grid.size > MAX_GRID:
+        grid = np.linspace(lo, hi, MAX_GRID)
+    return grid
+
+
+def aggregate_group(runs: Sequence[RunCurves], metric: str, n_boot: int, seed: int) -> dict[str, dict]:
+    """Mean curve and bootstrap band over seeds, per axis ("steps", "wall_s")."""
+    from biped_bench.analysis.stats import aggregate_curves
+
+    out = {}
+    for axis in ("steps", "wall_s"):
+        if axis == "steps":
+            hold = [float(r.total_steps) if r.stopped_on_success else None for r in runs]
+        else:
+            end = max(float(r.wall_s[-1]) for r in runs)
+            hold = [end if r.stopped_on_success else None for r in runs]
+        curves = [_curve(r, axis, metric, h) for r, h in zip(runs, hold)]
+        out[axis] = aggregate_curves(curves, grid=_grid(curves), n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
+    return out
+
+
+def seed_rows(label: str, runs: Sequence[RunCurves]) -> list[dict[str, Any]]:
+    """One row per seed: final evaluation, first evaluation that walked the goal."""
+    from biped_bench.analysis.stats import first_crossing
+
+    rows = []
+    for r in runs:
+        walked = r.values["success_rate"] == 1.0
+        rows.append({
+            "group": label, "seed": r.seed, "run": str(r.path),
+            "final_return": float(r.values["return"][-1]), "final_distance_m": float(r.values["distance_m"][-1]),
+            "final_success_rate": float(r.values["success_rate"][-1]),
+            "first_walk_steps": first_crossing(r.steps, walked), "first_walk_wall_s": first_crossing(r.wall_s, walked),
+            "final_steps": int(r.steps[-1]), "run_state": r.state})
+    return rows
+
+
+def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: str, n_boot: int,
+              seed: int) -> dict[str, Any]:
+    """Per group: IQM over seeds of the final metric with its bootstrap interval, and more."""
+    from biped_bench.analysis.stats import bootstrap_ci
+
+    final = np.array([float(r.values[metric][-1]) for r in runs])
+    point, low, high = bootstrap_ci(final, _iqm, n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
+    walked = [s for s in seeds if s["first_walk_steps"] is not None]
+    r0 = runs[0]
+    return {
+        "group": label, "backend": r0.backend, "algo": r0.algo, "preset": r0.preset, "n_seeds": len(runs),
+        "metric": metric, "final_iqm": point, "final_iqm_low": low, "final_iqm_high": high,
+        "final_mean": float(final.mean()),
+        "final_distance_m_mean": float(np.mean([s["final_distance_m"] for s in seeds])),
+        "final_success_rate_mean": float(np.mean([s["final_success_rate"] for s in seeds])),
+        "walked": f"{len(walked)}/{len(runs)}", "n_walked": len(walked),
+        "median_first_walk_steps": float(np.median([s["first_walk_steps"] for s in walked])) if walked else "",
+        "median_first_walk_wall_s": float(np.median([s["first_walk_wall_s"] for s in walked])) if walked else "",
+        "confidence": CONFIDENCE, "n_boot": n_boot,
+        "n_unfinished": sum(r.state != "finished" for r in runs)}
+
+
+# -- the figure ---------------------------------------------------------------------------
+
+def _seeds_text(groups: dict[str, list[RunCurves]]) -> str:
+    ns = sorted({len(rs) for rs in groups.values()})
+    return f"{ns[0]} seed{'s' if ns[0] != 1 else ''}" if len(ns) == 1 else f"{ns[0]}-{ns[-1]} seeds"
+
+
+def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[str, dict]], metric: str,
+                out_png: Path) -> Path:
+    """Two panels: the metric against environment steps and against wall-clock minutes."""
+    from biped_bench.analysis.style import REFERENCE_COLOR, apply_style, engine_color
+    from biped_bench.io import save_figure
+
+    apply_style()
+    import matplotlib.figure
+    from matplotlib.ticker import FuncFormatter
+
+    fig = matplotlib.figure.Figure(figsize=(12.5, 5.0))
+    ax_steps, ax_wall = fig.subplots(1, 2, sharey=True)
+    per_engine: dict[str, list[str]] = {}
+    for label, rs in groups.items():
+        per_engine.setdefault(rs[0].backend, []).append(label)
+    for label, rs in groups.items():
+        engine = rs[0].backend
+        ls = LINE_STYLES[per_engine[engine].index(label) % len(LINE_STYLES)]
+        color = engine_color(engine)
+        for ax, axis, scale in ((ax_steps, "steps", 1.0), (ax_wall, "wall_s", 1 / 60)):
+            a = aggregated[label][axis]
+            x = a["x"] * scale
+            # One shared point draws as a marker (a line needs two).
+            marker = "o" if x.size == 1 else None
+            ax.plot(x, a["mean"], color=color, ls=ls, marker=marker, label=f"{label} (n={len(rs)})")
+            ax.fill_between(x, a["low"], a["high"], color=color, alpha=0.18, lw=0)
+    goals = {float(r.env.get("goal_distance_m") or 0.0) for rs in groups.values() for r in rs}
+    for ax in (ax_steps, ax_wall):
+        if metric == "distance_m" and len(goals) == 1 and goals != {0.0}:
+            ax.axhline(next(iter(goals)), color=REFERENCE_COLOR, ls=":", lw=1.2, label="goal distance")
+        if metric == "success_rate":
+            ax.set_ylim(-0.03, 1.03)
+    ax_steps.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
+    ax_steps.set(xlabel="environment steps (50 Hz control steps)", ylabel=METRICS[metric],
+                 title="Against environment steps")
+    ax_wall.set(xlabel="wall-clock training time (min)", title="Against wall-clock time")
+    ax_wall.yaxis.set_tick_params(labelleft=True)
+    ax_steps.legend(loc="best")
+    what = {"return": "Evaluation return", "distance_m": "Evaluation distance walked",
+            "success_rate": "Evaluation success rate"}[metric]
+    if all(len(rs) == 1 for rs in groups.values()):
+        band = "one seed per group, so no band"
+    else:
+        band = f"{_seeds_text(groups)} per group: mean and {CONFIDENCE:.0%} bootstrap band over seeds"
+    fig.suptitle(f"{what} of the deterministic evaluations, {band}", fontsize=13)
+    fig.tight_layout()
+    return save_figure(fig, out_png)
+
+
+# -- the command --------------------------------------------------------------------------
+
+def _command_text(paths: Sequence[Path], out: Path, metric: str, allow_mixed: bool, n_boot: int, seed: int) -> str:
+    parts = ["biped-bench", "curves", *map(str, paths), "--out", str(out), "--metric", metric,
+             "--n-boot", str(n_boot), "--seed", str(seed)]
+    if allow_mixed:
+        parts.append("--allow-mixed")
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int = 2000, seed: int = 0,
+           allow_mixed: bool = False, overwrite: bool = False, command: str | None = None) -> dict[str, Any]:
+    """Aggregate the runs under ``paths`` into ``out``; returns {"files", "final", "seeds", "groups"}.
+
+    Every input is read and checked before ``out`` is touched; manifest.json is written last,
+    so a failure at any point leaves ``out`` without one (not a finished result). Raises
+    ValueError for bad input and ResultExistsError for a finished ``out`` (unless overwrite).
+    """
+    from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
+
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r}: choose one of {', '.join(METRICS)}")
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    out = Path(out)
+    runs = load_runs(find_runs(paths))
+    groups = group_runs(runs, allow_mixed)
+    aggregated = {label: aggregate_group(rs, metric, n_boot, seed) for label, rs in groups.items()}
+    seeds = {label: seed_rows(label, rs) for label, rs in groups.items()}
+    final = [final_row(label, rs, seeds[label], metric, n_boot, seed) for label, rs in groups.items()]
+
+    curve_rows = []
+    for label, rs in groups.items():
+        r0 = rs[0]
+        for axis in ("steps", "wall_s"):
+            a = aggregated[label][axis]
+            for k in range(a["x"].size):
+                curve_rows.append({"group": label, "backend": r0.backend, "algo": r0.algo, "preset": r0.preset,
+                                   "axis": axis, "x": float(a["x"][k]), "mean": float(a["mean"][k]),
+                                   "low": float(a["low"][k]), "high": float(a["high"][k]),
+                                   "n_seeds": a["n"], "metric": metric})
+
+    prepare_out_dir(out, overwrite)
+    files = [write_csv(out / "curves.csv", curve_rows, CURVES_COLUMNS),
+             write_csv(out / "final.csv", final, FINAL_COLUMNS),
+             write_csv(out / "final_seeds.csv", [s for rows in seeds.values() for s in rows], FINAL_SEEDS_COLUMNS),
+             plot_curves(groups, aggregated, metric, out / "curves.png")]
+    finish_out_dir(out, command or _command_text(paths, out, metric, allow_mixed, n_boot, seed), files,
+                   {"metric": metric, "n_boot": n_boot, "seed": seed, "confidence": CONFIDENCE,
+                    "runs": [str(r.path.resolve()) for rs in groups.values() for r in rs]})
+    return {"files": files, "final": final, "seeds": seeds, "groups": groups}
+
+
+def _fmt(v: Any, spec: str) -> str:
+    return "-" if v == "" or v is None else format(v, spec)
+
+
+def final_table(final: list[dict], metric: str) -> Table:
+    """The per-group final-performance table printed by the command."""
+    table = Table(title=f"Final evaluation per group ({metric}: IQM over seeds, {CONFIDENCE:.0%} bootstrap CI)")
+    for col in ("group", "seeds", f"final {metric} IQM [CI]", "dist. (m)", "success", "walked",
+                "median steps to walk", "median min to walk"):
+        table.add_column(col, justify="left" if col == "group" else "right")
+    for f in final:
+        unfinished = f" ({f['n_unfinished']} running)" if f["n_unfinished"] else ""
+        table.add_row(f["group"], f"{f['n_seeds']}{unfinished}",
+                      f"{f['final_iqm']:.3g} [{f['final_iqm_low']:.3g}, {f['final_iqm_high']:.3g}]",
+                      f"{f['final_distance_m_mean']:.2f}", f"{f['final_success_rate_mean']:.0%}", f["walked"],
+                      _fmt(f["median_first_walk_steps"], ",.0f"),
+                      _fmt(f["median_first_walk_wall_s"] / 60 if f["median_first_walk_wall_s"] != "" else "", ".1f"))
+    return table
+
+
+def curves_command(
+    paths: list[Path] = typer.Argument(..., help="Run folders, or folders searched recursively for run folders."),
+    out: Path = typer.Option(Path("results/curves"), help="Folder for curves.csv, curves.png, final.csv and final_seeds.csv."),
+    metric: str = typer.Option("return", help="Evaluation metric: return, distance_m or success_rate."),
+    n_boot: int = typer.Option(2000, "--n-boot", min=1, help="Bootstrap resamples (over seeds) for the bands and intervals."),
+    seed: int = typer.Option(0, help="Seed of the bootstrap: the same seed gives the same files."),
+    allow_mixed: bool = typer.Option(False, "--allow-mixed", help="Aggregate runs of different tasks or settings anyway."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished curves result in --out."),
+) -> None:
+    """Learning curves and final performance over seeds, per engine, algorithm and preset.
+
+    Groups the runs by (engine, algorithm, preset) and, from their periodic deterministic
+    evaluations, plots the mean over seeds with a 95 % bootstrap band against environment
+    steps and against wall-clock time (curves.png, curves.csv). final.csv summarises each
+    group's final evaluation by its interquartile mean over seeds with a bootstrap interval,
+    and counts the seeds that walked the goal distance, with the median steps and time it
+    took; final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
+    last evaluation to the end of the step budget.
+    """
+    from biped_bench.io import ResultExistsError
+
+    try:
+        result = curves(paths, out, metric=metric, n_boot=n_boot, seed=seed, allow_mixed=allow_mixed,
+                        overwrite=overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        err_console.print(f"[bold red]error:[/] {exc}")
+        if not isinstance(exc, ResultExistsError):
+            err_console.print(f"no manifest.json was written: {out} holds no finished curves result")
+        raise typer.Exit(2)
+    except Exception as exc:
+        err_console.print(f"[bold red]error:[/] curves failed: {type(exc).__name__}: {exc}; "
+                          f"no manifest.json was written: {out} holds no finished curves result")
+        raise typer.Exit(1)
+    unfinished = [s["run"] for rows in result["seeds"].values() for s in rows if s["run_state"] != "finished"]
+    if unfinished:
+        err_console.print(f"[yellow]note:[/] {len(unfinished)} run(s) not finished; their last evaluation "
+                          f"counts as final: {', '.join(unfinished)}")
+    out_console.print(final_table(result["final"], metric))
+    out_console.print(f"wrote {', '.join(str(f) for f in result['files'])}")

@@ -1,0 +1,135 @@
+"""``biped-bench transfer``: sim-to-sim transfer, train on one engine, evaluate on every engine.
+
+The matrix has one row per engine trained on and one column per engine evaluated on. Each
+cell is the success rate (goal distance without a fall), mean distance and mean return over
+every run (seed) trained on the row's engine, each evaluated for N seeded episodes on the
+column's engine, with a 95 % confidence interval from a two-level bootstrap (seeds, then
+episodes). The transfer gap of a cell is the cell minus its row's diagonal, paired by seed.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from biped_bench.analysis.stats import bootstrap_ci, hierarchical_bootstrap_ci
+from biped_bench.experiments.evaluate import evaluation
+from biped_bench.experiments.train import find_runs, read_config, read_status
+
+TRANSFER_COLUMNS = (
+    "kind", "train_backend", "eval_backend", "seed", "run", "n_seeds", "episodes",
+    "success_rate", "success_low", "success_high",
+    "distance_m", "distance_low", "distance_high",
+    "return", "return_low", "return_high",
+    "gap_success", "gap_success_low", "gap_success_high",
+    "gap_distance_m", "gap_distance_low", "gap_distance_high",
+)
+MATRIX_COLUMNS = tuple(c for c in TRANSFER_COLUMNS if c not in ("kind", "seed", "run"))
+
+
+def _task(run: Path) -> tuple:
+    c = read_config(run)
+    return (c.algo, c.preset, tuple(sorted(c.env_kwargs().items())))
+
+
+def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: int = 0,
+             n_boot: int = 2000, progress=None) -> tuple[list[dict], list[dict]]:
+    """Per-seed rows and matrix rows; evaluations are cached in each run's ``eval/`` folder."""
+    runs = [r for r in find_runs(paths)]
+    unfinished = [r for r in runs if read_status(r).get("state") != "finished"]
+    if unfinished:
+        raise ValueError(f"runs not finished (resume them first): {', '.join(str(r) for r in unfinished)}")
+    tasks = defaultdict(list)
+    for r in runs:
+        tasks[_task(r)].append(r)
+    if len(tasks) > 1:
+        groups = "; ".join(f"{t[0]}/{t[1]} {dict(t[2])}: {len(rs)} runs" for t, rs in tasks.items())
+        raise ValueError(f"runs of different tasks are mixed together ({groups}): compare one task at a time")
+    per_seed: list[dict] = []
+    episodes_of: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = defaultdict(list)
+    for run in runs:
+        config = read_config(run)
+        for engine in backends:
+            if progress:
+                progress(f"{run.name} on {engine}")
+            rows = evaluation(run, engine, episodes, seed)
+            success = np.array([float(r["success"]) for r in rows])
+            distance = np.array([float(r["distance_m"]) for r in rows])
+            ret = np.array([float(r["return"]) for r in rows])
+            episodes_of[(config.backend, engine)].append(
+                (config.seed, {"success": success, "distance": distance, "return": ret}))
+            per_seed.append({"kind": "seed", "train_backend": config.backend, "eval_backend": engine,
+                             "seed": config.seed, "run": run.name, "n_seeds": 1, "episodes": len(rows),
+                             "success_rate": success.mean(), "distance_m": distance.mean(), "return": ret.mean()})
+    matrix: list[dict] = []
+    train_engines = [e for e in backends if any(k[0] == e for k in episodes_of)]
+    train_engines += sorted({k[0] for k in episodes_of} - set(train_engines))
+    for trained in train_engines:
+        diag = {s: v for s, v in episodes_of.get((trained, trained), [])}
+        for engine in backends:
+            cells = episodes_of.get((trained, engine))
+            if not cells:
+                continue
+            row = {"kind": "matrix", "train_backend": trained, "eval_backend": engine, "seed": "", "run": "",
+                   "n_seeds": len(cells), "episodes": sum(len(v["success"]) for _, v in cells)}
+            for key, name in (("success", "success"), ("distance", "distance"), ("return", "return")):
+                point, low, high = hierarchical_bootstrap_ci([v[key] for _, v in cells], n_boot=n_boot, seed=0)
+                col = {"success": "success_rate", "distance": "distance_m", "return": "return"}[key]
+                row[col], row[f"{name}_low"], row[f"{name}_high"] = point, low, high
+            for key, name in (("success", "gap_success"), ("distance", "gap_distance")):
+                gaps = [v[key].mean() - diag[s][key].mean() for s, v in cells if s in diag]
+                if gaps:
+                    point, low, high = bootstrap_ci(gaps, n_boot=n_boot, seed=0)
+                    col = "gap_success" if key == "success" else "gap_distance_m"
+                    row[col], row[f"{name}_low"], row[f"{name}_high"] = point, low, high
+            matrix.append(row)
+    return per_seed, matrix
+
+
+def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episodes: int) -> Path:
+    import matplotlib.figure
+
+    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.io import save_figure
+
+    apply_style()
+    rows = [b for b in backends if any(m["train_backend"] == b for m in matrix)]
+    cols = [b for b in backends if any(m["eval_backend"] == b for m in matrix)]
+    cell = {(m["train_backend"], m["eval_backend"]): m for m in matrix}
+    fig = matplotlib.figure.Figure(figsize=(12, 4.8))
+    axes = fig.subplots(1, 2)
+    panels = [("success_rate", "success", "Success rate (10 m without a fall)", 0.0, 1.0, "{:.0%}"),
+              ("distance_m", "distance", "Mean distance walked (m)", None, None, "{:.2f} m")]
+    n_seeds = max((m["n_seeds"] for m in matrix), default=0)
+    for ax, (key, ci, title, vmin, vmax, fmt) in zip(axes, panels):
+        data = np.full((len(rows), len(cols)), np.nan)
+        for i, r in enumerate(rows):
+            for j, c in enumerate(cols):
+                if (r, c) in cell:
+                    data[i, j] = cell[(r, c)][key]
+        im = ax.imshow(data, cmap="viridis", vmin=vmin if vmin is not None else np.nanmin(data),
+                       vmax=vmax if vmax is not None else np.nanmax(data))
+        for i, r in enumerate(rows):
+            for j, c in enumerate(cols):
+                m = cell.get((r, c))
+                if m is None:
+                    continue
+                frac = (data[i, j] - im.norm.vmin) / max(im.norm.vmax - im.norm.vmin, 1e-12)
+                text = f"{fmt.format(m[key])}\n[{fmt.format(m[ci + '_low'])}, {fmt.format(m[ci + '_high'])}]"
+                ax.text(j, i, text, ha="center", va="center", fontsize=10,
+                        color="black" if frac > 0.6 else "white", fontweight="bold" if r == c else "normal")
+        ax.set_xticks(range(len(cols)), cols)
+        ax.set_yticks(range(len(rows)), rows)
+        for lbl in ax.get_xticklabels() + ax.get_yticklabels():
+            lbl.set_color(engine_color(lbl.get_text()))
+        ax.set_xlabel("evaluated on")
+        ax.set_ylabel("trained on")
+        ax.set_title(title)
+        ax.grid(False)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    fig.suptitle(f"Sim-to-sim transfer: {n_seeds} seed(s) per engine x {episodes} episodes, "
+                 "mean and 95 % bootstrap interval", fontsize=12)
+    fig.tight_layout()
+    return save_figure(fig, out_png)
