@@ -297,11 +297,14 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
     per_engine: dict[str, list[str]] = {}
     for label, rs in groups.items():
         per_engine.setdefault(rs[0].backend, []).append(label)
+    # Minutes, as training runs go; seconds for runs shorter than two minutes (tests, smoke runs).
+    longest = max(float(aggregated[label]["wall_s"]["x"][-1]) for label in groups)
+    wall_scale, wall_unit = (1 / 60, "min") if longest >= 120 else (1.0, "s")
     for label, rs in groups.items():
         engine = rs[0].backend
         ls = LINE_STYLES[per_engine[engine].index(label) % len(LINE_STYLES)]
         color = engine_color(engine)
-        for ax, axis, scale in ((ax_steps, "steps", 1.0), (ax_wall, "wall_s", 1 / 60)):
+        for ax, axis, scale in ((ax_steps, "steps", 1.0), (ax_wall, "wall_s", wall_scale)):
             a = aggregated[label][axis]
             x = a["x"] * scale
             # One shared point draws as a marker (a line needs two).
@@ -314,19 +317,21 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
             ax.axhline(next(iter(goals)), color=REFERENCE_COLOR, ls=":", lw=1.2, label="goal distance")
         if metric == "success_rate":
             ax.set_ylim(-0.03, 1.03)
-    ax_steps.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
+    longest_steps = max(float(aggregated[label]["steps"]["x"][-1]) for label in groups)
+    if longest_steps >= 10_000:
+        ax_steps.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
     ax_steps.set(xlabel="environment steps (50 Hz control steps)", ylabel=METRICS[metric],
                  title="Against environment steps")
-    ax_wall.set(xlabel="wall-clock training time (min)", title="Against wall-clock time")
+    ax_wall.set(xlabel=f"wall-clock training time ({wall_unit})", title="Against wall-clock time")
     ax_wall.yaxis.set_tick_params(labelleft=True)
     ax_steps.legend(loc="best")
-    what = {"return": "Evaluation return", "distance_m": "Evaluation distance walked",
-            "success_rate": "Evaluation success rate"}[metric]
+    what = {"return": "Deterministic evaluation return", "distance_m": "Distance walked in deterministic evaluations",
+            "success_rate": "Success rate of deterministic evaluations"}[metric]
     if all(len(rs) == 1 for rs in groups.values()):
         band = "one seed per group, so no band"
     else:
         band = f"{_seeds_text(groups)} per group: mean and {CONFIDENCE:.0%} bootstrap band over seeds"
-    fig.suptitle(f"{what} of the deterministic evaluations, {band}", fontsize=13)
+    fig.suptitle(f"{what}, {band}", fontsize=13)
     fig.tight_layout()
     return save_figure(fig, out_png)
 
@@ -389,18 +394,22 @@ def _fmt(v: Any, spec: str) -> str:
 
 
 def final_table(final: list[dict], metric: str) -> Table:
-    """The per-group final-performance table printed by the command."""
-    table = Table(title=f"Final evaluation per group ({metric}: IQM over seeds, {CONFIDENCE:.0%} bootstrap CI)")
-    for col in ("group", "seeds", f"final {metric} IQM [CI]", "dist. (m)", "success", "walked",
-                "median steps to walk", "median min to walk"):
-        table.add_column(col, justify="left" if col == "group" else "right")
+    """The per-group final-performance table printed by the command (fits 80 columns)."""
+    from rich import box
+
+    table = Table(title=f"Final evaluation: {metric}, IQM over seeds [{CONFIDENCE:.0%} bootstrap CI]",
+                  box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
+    for col in ("group", "n", f"final {metric}\nIQM [CI]", "final\ndist. (m)", "walked",
+                "median\nsteps to\nwalk", "median\nmin to\nwalk"):
+        # Cells stay on one line; headers are pre-wrapped.
+        table.add_column(col, justify="left" if col == "group" else "right", no_wrap=True)
     for f in final:
-        unfinished = f" ({f['n_unfinished']} running)" if f["n_unfinished"] else ""
-        table.add_row(f["group"], f"{f['n_seeds']}{unfinished}",
-                      f"{f['final_iqm']:.3g} [{f['final_iqm_low']:.3g}, {f['final_iqm_high']:.3g}]",
-                      f"{f['final_distance_m_mean']:.2f}", f"{f['final_success_rate_mean']:.0%}", f["walked"],
-                      _fmt(f["median_first_walk_steps"], ",.0f"),
-                      _fmt(f["median_first_walk_wall_s"] / 60 if f["median_first_walk_wall_s"] != "" else "", ".1f"))
+        wall = f["median_first_walk_wall_s"]
+        table.add_row(f["group"], str(f["n_seeds"]),
+                      f"{f['final_iqm']:.3g} [{f['final_iqm_low']:.3g}, {f['final_iqm_high']:.3g}]"
+                      if f["n_seeds"] > 1 else f"{f['final_iqm']:.3g}",
+                      f"{f['final_distance_m_mean']:.2f}", f["walked"],
+                      _fmt(f["median_first_walk_steps"], ",.0f"), _fmt(wall / 60 if wall != "" else "", ".1f"))
     return table
 
 

@@ -73,12 +73,18 @@ class Doc:
 
 
 def _cell(value: Any) -> str:
-    """A table cell: numbers to 4 significant digits, integers as they are."""
+    """A table cell: text as it is (already formatted), floats to 4 significant digits."""
     if value is None:
         return ""
     if isinstance(value, bool):
         return "yes" if value else "no"
-    text = str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _csv_cell(text: str) -> str:
+    """A CSV field for the page: numbers to 4 significant digits, integers and text as they are."""
     try:
         f = float(text)
     except ValueError:
@@ -241,7 +247,7 @@ def _csv_table(doc: Doc, path: Path, folder: Path, columns: Sequence[str] | None
     note = f"{_show(path, folder)}"
     if len(rows) > MAX_ROWS:
         note += f": first {MAX_ROWS} of {len(rows)} rows shown; the CSV has all"
-    doc.table(cols, [[r[c] for c in cols] for r in rows[:MAX_ROWS]], note)
+    doc.table(cols, [[_csv_cell(r[c]) for c in cols] for r in rows[:MAX_ROWS]], note)
 
 
 def _f(text: str) -> float:
@@ -305,8 +311,9 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
         metric = rows[0].get("metric", "") if rows else ""
         conf = _f(rows[0].get("confidence", "0.95")) if rows else 0.95
         table = [[r["group"], r["n_seeds"], f"{_f(r['final_iqm']):.4g} [{_f(r['final_iqm_low']):.4g}, "
-                  f"{_f(r['final_iqm_high']):.4g}]", r["final_distance_m_mean"], r["final_success_rate_mean"],
-                  r["walked"], r["median_first_walk_steps"] or "-", r["median_first_walk_wall_s"] or "-"]
+                  f"{_f(r['final_iqm_high']):.4g}]", _csv_cell(r["final_distance_m_mean"]),
+                  _csv_cell(r["final_success_rate_mean"]), r["walked"],
+                  _csv_cell(r["median_first_walk_steps"]) or "-", _csv_cell(r["median_first_walk_wall_s"]) or "-"]
                  for r in rows]
         doc.p(f"Final evaluation per group: {metric} as the interquartile mean over seeds with a "
               f"{conf:.0%} bootstrap interval; seeds that walked the goal distance, and the median steps "

@@ -1,0 +1,656 @@
+"""``biped-bench sweep``: a grid of training runs (engines x algorithms x presets x seeds).
+
+Each grid point is one ordinary run folder, ``OUT/ENGINE-ALGO-PRESET-sSEED``, made and trained
+by the real ``biped-bench train`` command in a subprocess. The name has no timestamp, so running
+the same sweep again finds the same folders: a finished run is skipped (nothing is started and
+nothing in its folder is touched), any other run is resumed with ``train --resume`` from its
+last checkpoint. Killing a sweep, a worker or a machine therefore loses at most the steps since
+each run's last checkpoint; rerun the same command to go on.
+
+A run that fails is retried (each retry a ``--resume``) and, if it still fails, is recorded as
+failed with its error: failures are data, and the other runs go on. A run that fails with exit
+code 2 (bad input, an unusable run folder) is not retried: it would fail the same way again.
+
+Two executors give the same results layout:
+
+- ``local`` (default): a thread pool of ``workers`` threads (default: the number of cores), each
+  launching and waiting on one ``train`` subprocess at a time;
+- ``ray``: one Ray task (``num_cpus=1``) per run, each calling :func:`run_one` on whatever
+  node Ray places it. Without ``--address`` a local Ray instance with ``workers`` CPUs is
+  started; with ``--address`` (e.g. ``auto`` or ``HEAD:6379``) the sweep joins an existing
+  cluster and uses all of its CPUs. **Every node must see the results folder at the same path**
+  (a shared filesystem such as NFS), and have the same Python environment with biped-bench
+  installed: the runs communicate only through their run folders.
+
+``OUT/sweep.csv`` gets one row per grid point (its status, attempts, wall time, steps and final
+evaluation) when the sweep ends; each run's stdout and stderr are appended to
+``OUT/NAME/sweep.log``.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempts", "wall_s", "timesteps",
+                 "train_wall_s", "final_return", "final_distance_m", "final_success_rate", "error", "log")
+EXECUTORS = ("local", "ray")
+LOG_NAME = "sweep.log"
+# Exit code of `biped-bench train` for bad input or an unusable run folder: retrying cannot help.
+EXIT_BAD_INPUT = 2
+# Ray retries a task whose worker process or node died; each retry resumes the run.
+RAY_TASK_RETRIES = 3
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One grid point: an engine, an algorithm, a preset and a seed."""
+
+    backend: str
+    algo: str
+    preset: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        """The run folder's name: deterministic, so that a second sweep finds the same folder."""
+        return f"{self.backend}-{self.algo}-{self.preset}-s{self.seed}"
+
+
+# -- the grid ------------------------------------------------------------------------------
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,2,5"`` -> [0, 2, 5]; ``"3"`` -> [3]; ``"0-2,7"`` too.
+
+    Seeds are non-negative integers; duplicates are dropped, the order is kept. Raises
+    ValueError with the accepted forms for anything else.
+    """
+    forms = "seeds look like 0-4 (a range, both ends included), 0,2,5 (a list) or 3 (one seed)"
+    seeds: list[int] = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if lo > hi:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(f"cannot parse seeds {text!r}: {forms}") from None
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"cannot parse seeds {text!r}: {forms}")
+    return list(dict.fromkeys(seeds))
+
+
+def parse_names(text: str) -> list[str]:
+    """``"ddpg,td3"`` -> ["ddpg", "td3"] (stripped, lower-cased, duplicates dropped)."""
+    return list(dict.fromkeys(p.strip().lower() for p in str(text).split(",") if p.strip()))
+
+
+def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable[str],
+                seeds: Iterable[int]) -> list[RunSpec]:
+    """Every combination, engine-major then algorithm, preset, seed (the order of sweep.csv).
+
+    Names are checked: an unknown engine raises ``UnknownBackendError``, an unknown algorithm or
+    preset ``PresetError`` (both ValueErrors whose message lists the valid values).
+    """
+    from biped_bench import agents
+    from biped_bench.backends import check_backend_name
+
+    backends = [check_backend_name(b) for b in backends]
+    algos = [agents.check_algo(a) for a in algos]
+    presets, seeds = list(presets), [int(s) for s in seeds]
+    for algo, preset in itertools.product(algos, presets):
+        agents.resolve(algo, preset)  # raises for a preset this algorithm does not have
+    specs = [RunSpec(b, a, p, s) for b, a, p, s in itertools.product(backends, algos, presets, seeds)]
+    return list(dict.fromkeys(specs))
+
+
+# -- one run -------------------------------------------------------------------------------
+
+_live_children: set[subprocess.Popen] = set()  # train processes of this sweep, to stop on Ctrl-C
+_children_lock = threading.Lock()
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _is_run(run: Path) -> bool:
+    # As train.is_run; read here without importing train (and torch), so that skipping is quick.
+    return (run / "config.json").is_file() and (run / "status.json").is_file()
+
+
+def _config_mismatch(run: Path, spec: RunSpec, steps: int, overrides: dict[str, Any]) -> str | None:
+    """Why the existing run folder is not this grid point's run (None when it is)."""
+    data = _read_json(run / "config.json")
+    if data is None or "train" not in data:
+        return "its config.json is unreadable"
+    have = data["train"]
+    want = {**asdict(spec), "total_steps": steps, "overrides": overrides}
+    diff = [f"{k} {have.get(k)!r} (sweep: {v!r})" for k, v in want.items() if have.get(k) != v]
+    return ", ".join(diff) or None
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: get SIGTERM when the thread that started us dies.
+
+    A Ray worker killed (or cancelled) mid-run then takes its training process with it (which
+    marks the run interrupted) instead of leaving it training on while the retried task resumes
+    the same folder. Only an async-signal-safe prctl call runs here.
+    """
+    if _PRCTL is not None:
+        _PRCTL(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+
+
+def _load_prctl():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _load_prctl()
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # One thread per run: parallel runs would otherwise oversubscribe the cores.
+    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    # Seeded runs give the same learning curve whatever executor or node runs them.
+    env.setdefault("PYTHONHASHSEED", "0")
+    return env
+
+
+def _train_command(spec: RunSpec, run: Path, steps: int, overrides: Sequence[str], train_args: Sequence[str],
+                   resume: bool) -> list[str]:
+    base = [sys.executable, "-m", "biped_bench.cli", "train"]
+    if resume:
+        return [*base, "--resume", str(run), "--no-progress"]
+    sets = [x for item in overrides for x in ("--set", item)]
+    return [*base, "--backend", spec.backend, "--algo", spec.algo, "--preset", spec.preset, "--seed", str(spec.seed),
+            "--steps", str(steps), "--out", str(run.parent), "--name", run.name, *sets, *train_args, "--no-progress"]
+
+
+def _attempt(cmd: list[str], run: Path, header: str) -> tuple[int, list[str]]:
+    """Run one ``train`` process; its output goes to RUN/sweep.log. Returns (exit code, last lines).
+
+    A new run's folder does not exist until ``train`` makes it (and ``train --name`` refuses an
+    existing folder), so output is held in memory until the folder appears.
+    """
+    tail: collections.deque[str] = collections.deque(maxlen=40)
+    held: list[str] = []
+    log = None
+
+    def emit(line: str | None = None) -> None:
+        nonlocal log
+        if line is not None:
+            held.append(line)
+        if log is None and run.is_dir():
+            log = open(run / LOG_NAME, "a", encoding="utf-8")
+        if log is not None and held:
+            log.writelines(held)
+            log.flush()
+            held.clear()
+
+    emit(header)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            env=_child_env(), text=True, errors="replace", process_group=0,
+                            preexec_fn=_die_with_parent if _PRCTL is not None else None)
+    with _children_lock:
+        _live_children.add(proc)
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            tail.append(line.rstrip("\n"))
+            emit(line)
+        rc = proc.wait()
+    finally:
+        with _children_lock:
+            _live_children.discard(proc)
+        if proc.poll() is None:  # we are being torn down: do not leave the run training alone
+            proc.terminate()
+            proc.wait()
+        rc = proc.returncode
+        emit(f"== exit code {rc}\n")
+        if log is not None:
+            log.close()
+    return rc, list(tail)
+
+
+def _error_text(rc: int, tail: list[str], status: dict[str, Any] | None, attempt_started: float,
+                run: Path) -> str:
+    """The error of a failed attempt: status.json's if this attempt wrote it, else the output's."""
+    try:
+        fresh = (run / "status.json").stat().st_mtime >= attempt_started - 1.0
+    except OSError:
+        fresh = False
+    if status and status.get("state") == "failed" and status.get("error") and fresh:
+        return str(status["error"])
+    errors = [line.strip() for line in tail if line.strip().startswith("error:")]
+    if errors:
+        return errors[-1].removeprefix("error:").strip()
+    if rc < 0:
+        return f"killed by signal {signal.Signals(-rc).name}"
+    lines = [line.strip() for line in tail if line.strip()]
+    return " | ".join(lines[-3:]) or f"exit code {rc}"
+
+
+def _row(spec: RunSpec, run: Path, status: str, attempts: int, wall_s: float, error: str = "") -> dict[str, Any]:
+    st = _read_json(run / "status.json") or {}
+    final = st.get("final_eval") or {}
+
+    def num(key: str) -> float | str:
+        return float(final[key]) if final.get(key) not in (None, "") else ""
+
+    return {**asdict(spec), "name": spec.name, "status": status, "attempts": attempts, "wall_s": round(wall_s, 3),
+            "timesteps": st.get("timesteps", ""), "train_wall_s": st.get("wall_s", ""),
+            "final_return": num("return"), "final_distance_m": num("distance_m"),
+            "final_success_rate": num("success_rate"), "error": " ".join(error.split()),
+            "log": str(run / LOG_NAME) if (run / LOG_NAME).exists() else ""}
+
+
+def _is_debris(run: Path) -> bool:
+    """A folder left by a ``train`` killed between making it and writing config.json and status.json."""
+    return run.is_dir() and not _is_run(run) and all(
+        p.name == LOG_NAME or (p.name.startswith(".") and p.name.endswith(".tmp")) for p in run.iterdir())
+
+
+def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (), train_args: Sequence[str] = (),
+            retries: int = 2, *, stop: threading.Event | None = None) -> dict[str, Any]:
+    """Bring grid point ``spec`` to finished, in ``out/spec.name``; returns its sweep.csv row.
+
+    - no folder: ``biped-bench train --name`` (``steps`` environment steps, each ``overrides``
+      item as ``--set``, ``train_args`` as further ``train`` options);
+    - a finished run: skipped, no process started, nothing touched;
+    - any other run (created, running but killed, interrupted, failed): ``train --resume``.
+
+    A non-zero exit is retried up to ``retries`` times, each retry a ``--resume``, except exit
+    code 2 (bad input or an unusable folder), which would fail again. ``stop`` set means the
+    sweep is being interrupted: no retry. ``wall_s`` in the row is this call's time (s).
+    """
+    from biped_bench import agents
+
+    out = Path(out)
+    run = out / spec.name
+    t0 = time.perf_counter()
+    if _is_debris(run):
+        for p in run.iterdir():
+            if p.name != LOG_NAME:
+                p.unlink()
+    elif run.exists():
+        if not _is_run(run):
+            return _row(spec, run, "failed", 0, 0.0,
+                        f"{run} exists but is not a run folder (no config.json and status.json); move it away")
+        mismatch = _config_mismatch(run, spec, steps, agents.parse_overrides(list(overrides)))
+        if mismatch:
+            return _row(spec, run, "failed", 0, 0.0, f"{run} holds a different run: {mismatch}; use another --out")
+        if (_read_json(run / "status.json") or {}).get("state") == "finished":
+            return _row(spec, run, "skipped", 0, 0.0)
+    attempts, error = 0, ""
+    while True:
+        attempts += 1
+        resume = _is_run(run)
+        cmd = _train_command(spec, run, steps, overrides, train_args, resume)
+        started = time.time()
+        header = (f"== biped-bench sweep: attempt {attempts} of {retries + 1}, "
+                  f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime(started))}, host {os.uname().nodename}: "
+                  f"{' '.join(cmd[2:])}\n")
+        rc, tail = _attempt(cmd, run, header)
+        if rc == 0:
+            return _row(spec, run, "finished", attempts, time.perf_counter() - t0)
+        error = _error_text(rc, tail, _read_json(run / "status.json"), started, run)
+        if stop is not None and stop.is_set():
+            return _row(spec, run, "interrupted", attempts, time.perf_counter() - t0, error)
+        if rc == EXIT_BAD_INPUT or attempts > retries:
+            return _row(spec, run, "failed", attempts, time.perf_counter() - t0,
+                        f"{error} (exit code {rc}, attempt {attempts})")
+
+
+# -- the live summary ----------------------------------------------------------------------
+
+class _Summary:
+    """Runs done / running / failed / queued, aggregate steps/s and time left, on stderr.
+
+    Progress is read from the runs' own status.json (written at every checkpoint), so it works
+    the same for threads here and Ray tasks on other machines sharing the folder.
+    """
+
+    def __init__(self, specs: Sequence[RunSpec], out: Path, steps: int, enabled: bool) -> None:
+        from rich.console import Console
+        from rich.live import Live
+
+        self.specs, self.out, self.steps = list(specs), out, steps
+        self.console = Console(stderr=True, soft_wrap=True)
+        self.enabled = enabled and self.console.is_terminal
+        self.t0 = time.time()
+        self.rows: dict[str, dict[str, Any]] = {}
+        self.start_steps = sum(self._steps_of(s) for s in self.specs)
+        self.live = Live(console=self.console, refresh_per_second=2, transient=False) if self.enabled else None
+
+    def _steps_of(self, spec: RunSpec) -> int:
+        st = _read_json(self.out / spec.name / "status.json") or {}
+        try:
+            return int(st.get("timesteps") or 0)
+        except (TypeError, ValueError):
+            return 0
+
+    def _started(self, spec: RunSpec) -> bool:
+        # Started in this sweep: its log or status written since the sweep began.
+        for f in (LOG_NAME, "status.json"):
+            try:
+                if (self.out / spec.name / f).stat().st_mtime >= self.t0 - 1.0:
+                    return True
+            except OSError:
+                pass
+        return False
+
+    def __enter__(self) -> "_Summary":
+        if self.live is not None:
+            self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.live is not None:
+            self.refresh()
+            self.live.__exit__(*exc)
+
+    def done(self, row: dict[str, Any]) -> None:
+        """Record a finished grid point and say so in one line."""
+        self.rows[row["name"]] = row
+        style = {"finished": "green", "skipped": "dim", "failed": "bold red"}.get(row["status"], "yellow")
+        extra = f": {row['error']}" if row["error"] else ""
+        n = row["attempts"]
+        self.console.print(f"[{len(self.rows)}/{len(self.specs)}] {row['name']} [{style}]{row['status']}[/] "
+                           f"({n} attempt{'' if n == 1 else 's'}, {row['wall_s']:.0f} s){extra}", highlight=False)
+        self.refresh()
+
+    def refresh(self) -> None:
+        if self.live is None:
+            return
+        from rich.table import Table
+
+        now_steps, target, running = 0, 0, []
+        for spec in self.specs:
+            n = self._steps_of(spec)
+            now_steps += n
+            row = self.rows.get(spec.name)
+            target += n if row and row["status"] == "failed" else self.steps
+            if row is None and self._started(spec):
+                running.append((spec.name, n))
+        elapsed = max(time.time() - self.t0, 1e-9)
+        rate = (now_steps - self.start_steps) / elapsed
+        failed = sum(r["status"] == "failed" for r in self.rows.values())
+        queued = len(self.specs) - len(self.rows) - len(running)
+        left = f"~{_duration((target - now_steps) / rate)} left" if rate > 0 else "time left: after the first checkpoints"
+        table = Table(title=f"sweep: {len(self.rows)}/{len(self.specs)} done ({failed} failed), {len(running)} running, "
+                            f"{queued} queued; {rate:,.0f} steps/s; {left}", title_justify="left")
+        table.add_column("running")
+        table.add_column("steps (last checkpoint)", justify="right")
+        for name, n in running:
+            table.add_row(name, f"{n:,} / {self.steps:,}")
+        self.live.update(table)
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(max(seconds, 0))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s" if m else f"{s}s"
+
+
+# -- executors -----------------------------------------------------------------------------
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def _failed_row(spec: RunSpec, out: Path, status: str, error: str) -> dict[str, Any]:
+    return _row(spec, out / spec.name, status, 0, 0.0, error)
+
+
+def _run_local(specs: Sequence[RunSpec], out: Path, call: Callable[..., dict[str, Any]], workers: int,
+               summary: _Summary, rows: dict[str, dict[str, Any]]) -> None:
+    """Threads, each waiting on one train subprocess at a time; fills ``rows`` (name -> row)."""
+    stop = threading.Event()
+    pool = cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="sweep")
+    futures = {pool.submit(call, spec, stop=stop): spec for spec in specs}
+    try:
+        pending = set(futures)
+        while pending:
+            done, pending = cf.wait(pending, timeout=1.0, return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                spec = futures[f]
+                try:
+                    rows[spec.name] = f.result()
+                except Exception as exc:  # a bug or an OS error around one run: record it, go on
+                    rows[spec.name] = _failed_row(spec, out, "failed", f"{type(exc).__name__}: {exc}")
+                summary.done(rows[spec.name])
+            summary.refresh()
+    except KeyboardInterrupt:
+        stop.set()
+        for f in futures:
+            f.cancel()
+        with _children_lock:
+            for proc in _live_children:
+                proc.send_signal(signal.SIGTERM)  # train marks its run interrupted and exits 130
+        for f, spec in futures.items():
+            if spec.name not in rows and not f.cancelled():
+                try:
+                    rows[spec.name] = f.result()
+                except Exception as exc:
+                    rows[spec.name] = _failed_row(spec, out, "interrupted", f"{type(exc).__name__}: {exc}")
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_ray(specs: Sequence[RunSpec], out: Path, call_args: dict[str, Any], workers: int, address: str | None,
+             summary: _Summary, rows: dict[str, dict[str, Any]]) -> None:
+    """One Ray task per run; fills ``rows`` (name -> row)."""
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"  # before importing ray: no usage report is ever sent
+    import ray
+
+    init: dict[str, Any] = {"address": address or None, "include_dashboard": False, "log_to_driver": False}
+    if not address:
+        init["num_cpus"] = workers  # a local cluster of `workers` CPUs: that many runs at a time
+    ray.init(**init)
+    try:
+        # One task per run; Ray places them, one per CPU, and re-runs a task whose worker died
+        # (the retried run_one then resumes the run from its last checkpoint).
+        task = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES)(run_one)
+        refs = {task.remote(spec, out, **call_args): spec for spec in specs}
+        pending = list(refs)
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+                for ref in ready:
+                    spec = refs[ref]
+                    try:
+                        rows[spec.name] = ray.get(ref)
+                    except Exception as exc:  # the task itself failed (node lost, worker died too often)
+                        rows[spec.name] = _failed_row(spec, out, "failed", f"{type(exc).__name__}: {exc}")
+                    summary.done(rows[spec.name])
+                summary.refresh()
+        except KeyboardInterrupt:
+            for ref in pending:
+                ray.cancel(ref, force=True)  # kills the worker; its train process gets SIGTERM
+            raise
+    finally:
+        ray.shutdown()
+
+
+def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[str] = (),
+          train_args: Sequence[str] = (), workers: int | None = None, executor: str = "local",
+          address: str | None = None, retries: int = 2, live: bool = True) -> list[dict[str, Any]]:
+    """Bring every grid point in ``specs`` to finished; writes ``out/sweep.csv``; returns its rows.
+
+    ``steps``: environment steps per run; ``overrides``: ``key=value`` preset fields for every
+    run; ``train_args``: further ``biped-bench train`` options for new runs; ``workers``: runs at
+    a time (default: the cores here; with a Ray ``address``, the cluster's CPUs decide);
+    ``live``: show the live summary on stderr when it is a terminal. On Ctrl-C the runs are
+    stopped at their next step (their folders stay resumable), sweep.csv is written with what
+    is known, and KeyboardInterrupt is re-raised.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}: valid executors are {', '.join(EXECUTORS)}")
+    out = Path(out).resolve()  # workers (threads here, Ray tasks elsewhere) may not share our cwd
+    out.mkdir(parents=True, exist_ok=True)
+    workers = workers or default_workers()
+    call_args = {"steps": steps, "overrides": list(overrides), "train_args": list(train_args), "retries": retries}
+    rows: dict[str, dict[str, Any]] = {}  # filled as runs end, so an interruption keeps what is known
+    summary = _Summary(specs, out, steps, live)
+    try:
+        with summary:
+            if executor == "local":
+                _run_local(specs, out, lambda spec, stop: run_one(spec, out, stop=stop, **call_args),
+                           workers, summary, rows)
+            else:
+                _run_ray(specs, out, call_args, workers, address, summary, rows)
+    finally:
+        ordered = [rows.get(s.name) or _failed_row(s, out, "interrupted", "the sweep was interrupted before this run ended")
+                   for s in specs]
+        from biped_bench.io import write_csv
+
+        write_csv(out / "sweep.csv", ordered, SWEEP_COLUMNS)
+    return ordered
+
+
+# -- the command ---------------------------------------------------------------------------
+
+def results_table(rows: Sequence[dict[str, Any]], title: str):
+    """A rich table of sweep.csv's main columns."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("run", "status", "attempts", "wall (s)", "steps", "final return", "distance (m)", "success", "error"):
+        table.add_column(col, justify="left" if col in ("run", "status", "error") else "right")
+    style = {"finished": "green", "skipped": "dim", "failed": "bold red"}
+    for r in rows:
+        def fmt(key: str, spec: str) -> str:
+            return format(r[key], spec) if isinstance(r[key], (int, float)) else str(r[key])
+
+        table.add_row(r["name"], f"[{style.get(r['status'], 'yellow')}]{r['status']}[/]", str(r["attempts"]),
+                      fmt("wall_s", ".0f"), str(r["timesteps"]), fmt("final_return", ".1f"),
+                      fmt("final_distance_m", ".2f"), fmt("final_success_rate", ".0%"), r["error"])
+    return table
+
+
+def sweep_command(
+    backends: str = typer.Option("all", help="Engines, comma-separated, or 'all' (pybullet, mujoco, dart)."),
+    algos: str = typer.Option("ddpg", help="Algorithms, comma-separated: ddpg, td3, sac (or 'all')."),
+    presets: str = typer.Option("paper", help="Presets, comma-separated (biped_bench/agents/presets.json): paper, fast."),
+    seeds: str = typer.Option("0-4", help="Seeds: a range '0-4' (both ends included), a list '0,2,5' or one '3'."),
+    steps: int = typer.Option(200_000, min=1, help="Environment steps (50 Hz control steps) per run."),
+    out: Path = typer.Option(Path("results/sweep"), help="Results folder: one run folder per grid point, and sweep.csv."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Runs at a time (default: the number of cores). With --address, the cluster's CPUs decide."),
+    executor: str = typer.Option("local", help="'local' (subprocesses on this machine) or 'ray' (one Ray task per run)."),
+    address: Optional[str] = typer.Option(None, help="Ray cluster to join, e.g. 'auto' or 'HEAD:6379' (default: start a local one). Needs a results folder shared by every node."),
+    retries: int = typer.Option(2, min=0, help="Retries of a failed run, each resuming it from its last checkpoint."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run: --set batch_size=128 --set 'net_arch=[64,64]'."),
+    eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
+    eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
+    checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
+) -> None:
+    """Train every combination of engines x algorithms x presets x seeds; writes OUT/sweep.csv.
+
+    Each grid point is a run folder OUT/ENGINE-ALGO-PRESET-sSEED trained by 'biped-bench train'
+    in its own process (one thread each, OMP_NUM_THREADS=1). Run the same command again to go
+    on after a crash or a kill: finished runs are skipped untouched, the others resume from
+    their last checkpoint. A failing run is retried (--retries, each a resume), then recorded
+    as failed with its error while the others go on; the command exits with status 1 if any
+    run failed. '--executor ray' runs one Ray task per run, on a local Ray instance or, with
+    --address, on a cluster whose nodes all mount OUT at the same path.
+    """
+    from rich.console import Console
+
+    from biped_bench import agents
+    from biped_bench.backends import parse_backends
+
+    err = Console(stderr=True, soft_wrap=True)
+
+    def fail(message: str) -> None:
+        err.print(f"[bold red]error:[/] {message}", highlight=False)
+        raise typer.Exit(EXIT_BAD_INPUT)
+
+    # Every input is checked before anything is made or started.
+    try:
+        engines = parse_backends(backends)
+        algo_list = list(agents.ALGORITHMS) if algos.strip().lower() == "all" else parse_names(algos)
+        overrides = agents.parse_overrides(set_)
+        for algo, preset in itertools.product(algo_list, parse_names(presets)):
+            agents.resolve(algo, preset, overrides)
+        specs = expand_grid(engines, algo_list, parse_names(presets), parse_seeds(seeds))
+    except ValueError as exc:  # unknown engine, algorithm, preset or field; seeds that do not parse
+        fail(str(exc))
+    if not specs:
+        fail("the grid is empty: give at least one engine, algorithm, preset and seed")
+    if executor not in EXECUTORS:
+        fail(f"unknown executor {executor!r}: valid executors are {', '.join(EXECUTORS)}")
+    if address and executor != "ray":
+        fail("--address is for --executor ray")
+    if executor == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            fail("--executor ray needs Ray: pip install 'biped-bench[ray]'")
+    if out.exists() and not out.is_dir():
+        fail(f"{out} exists and is not a folder")
+    train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
+                  "--checkpoint-every", str(checkpoint_every)]
+    err.print(f"sweep: {len(specs)} run{'' if len(specs) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
+              f"{'cluster CPUs' if address else f'{workers or default_workers()} workers'})", highlight=False)
+    t0 = time.perf_counter()
+    try:
+        rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries)
+    except KeyboardInterrupt:
+        err.print(f"[yellow]interrupted[/]: {out}/sweep.csv has what is known; every run folder is resumable: "
+                  "run the same command again to go on")
+        raise typer.Exit(130)
+    counts = collections.Counter(r["status"] for r in rows)
+    console = Console(soft_wrap=True)
+    if not console.is_terminal:
+        console.width = 220  # a log file: do not cut run names and errors to 80 columns
+    console.print(results_table(rows, f"sweep: {len(rows)} runs in {time.perf_counter() - t0:.0f} s: "
+                                      + ", ".join(f"{n} {s}" for s, n in counts.items())))
+    console.print(f"wrote {out / 'sweep.csv'}", highlight=False)
+    if counts.get("failed"):
+        err.print(f"[bold red]{counts['failed']} run(s) failed[/]; see the error column of sweep.csv and each "
+                  f"run's {LOG_NAME}; rerun the same command to retry them")
+        raise typer.Exit(1)
+
+
+if __name__ == "__main__":  # python -m biped_bench.experiments.sweep ... (the same as biped-bench sweep)
+    # Import the module under its real name so Ray pickles run_one by reference, not as __main__.
+    from biped_bench.experiments import sweep as _module
+
+    typer.run(_module.sweep_command)

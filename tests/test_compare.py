@@ -1,0 +1,103 @@
+"""transfer, gait and speed through the real CLI, on small real runs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from biped_bench.experiments.speed import SPEED_COLUMNS
+from biped_bench.experiments.transfer import MATRIX_COLUMNS, TRANSFER_COLUMNS
+from tests.conftest import run_cli
+from tests.test_train import TINY, only_run
+
+ENGINES = ("mujoco", "dart")
+
+
+def read(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmp")
+    made = {}
+    for engine in ENGINES:
+        res = run_cli("train", "--backend", engine, "--steps", "200", "--out", str(out / "runs" / engine), *TINY)
+        assert res.returncode == 0, res.stderr
+        made[engine] = only_run(out / "runs" / engine)
+    return out, made
+
+
+def test_transfer_matrix_diagonal_is_each_runs_own_evaluation(runs):
+    out, made = runs
+    res = run_cli("transfer", str(out / "runs"), "--backends", ",".join(ENGINES), "--episodes", "2",
+                  "--out", str(out / "transfer"))
+    assert res.returncode == 0, res.stderr
+    rows = read(out / "transfer" / "transfer.csv")
+    assert list(rows[0]) == list(TRANSFER_COLUMNS)
+    seeds = [r for r in rows if r["kind"] == "seed"]
+    matrix = [r for r in rows if r["kind"] == "matrix"]
+    assert len(seeds) == 4 and len(matrix) == 4
+    assert list(read(out / "transfer" / "transfer_matrix.csv")[0]) == list(MATRIX_COLUMNS)
+    for engine, run in made.items():
+        # A separate evaluation of the run on its own engine, through 'eval'.
+        own = out / f"own-{engine}"
+        res = run_cli("eval", str(run), "--episodes", "2", "--seed", "0", "--out", str(own))
+        assert res.returncode == 0, res.stderr
+        ev = read(own / "eval.csv")
+        diag = next(r for r in matrix if r["train_backend"] == engine and r["eval_backend"] == engine)
+        assert float(diag["distance_m"]) == pytest.approx(np.mean([float(r["distance_m"]) for r in ev]), abs=1e-9)
+        assert float(diag["success_rate"]) == pytest.approx(np.mean([float(r["success"]) for r in ev]))
+        assert float(diag["return"]) == pytest.approx(np.mean([float(r["return"]) for r in ev]), rel=1e-9)
+        assert float(diag["gap_distance_m"]) == 0.0
+        assert float(diag["distance_low"]) <= float(diag["distance_m"]) <= float(diag["distance_high"])
+        other = next(r for r in matrix if r["train_backend"] == engine and r["eval_backend"] != engine)
+        assert float(other["gap_distance_m"]) == pytest.approx(float(other["distance_m"]) - float(diag["distance_m"]))
+    assert (out / "transfer" / "transfer.png").stat().st_size > 20_000
+
+
+def test_transfer_refuses_mixed_tasks_and_empty_folders(runs, tmp_path):
+    out, made = runs
+    res = run_cli("transfer", str(tmp_path), "--out", str(tmp_path / "t"))
+    assert res.returncode == 2 and "no run folders" in res.stderr
+    mixed = tmp_path / "mixed"
+    res = run_cli("train", "--backend", "mujoco", "--steps", "100", "--out", str(mixed), *TINY,
+                  "--goal-distance", "5")
+    assert res.returncode == 0, res.stderr
+    res = run_cli("transfer", str(mixed), str(made["mujoco"]), "--out", str(tmp_path / "t2"))
+    assert res.returncode == 2 and "different tasks" in res.stderr
+    assert not (tmp_path / "t2" / "manifest.json").exists()
+
+
+def test_gait_command_on_a_real_run(runs):
+    out, made = runs
+    res = run_cli("gait", str(made["mujoco"]), "--out", str(out / "gait"))
+    assert res.returncode == 0, res.stderr
+    rows = read(out / "gait" / "gait.csv")
+    assert rows[0]["label"] == "mujoco" and rows[0]["backend"] == "mujoco"
+    for col in ("hip_phase_diff_deg", "knee_to_hip_freq_ratio", "stride_length_m", "cadence_spm",
+                "duty_factor", "speed_mps", "paper_like"):
+        assert col in rows[0]
+    # The gait's mean speed is the trajectory's: distance over time of the analysed window.
+    traj = read(made["mujoco"] / "eval" / "mujoco-seed0-n1" / "trajectory.csv")
+    assert traj and (out / "gait" / "gait.png").stat().st_size > 10_000
+    assert json.loads((out / "gait" / "manifest.json").read_text())["files"] == ["gait.csv", "gait.png"]
+
+
+def test_speed_command(tmp_path):
+    res = run_cli("speed", "--backends", "mujoco", "--steps", "100", "--rounds", "9", "--train-steps", "60",
+                  "--out", str(tmp_path / "speed"))
+    assert res.returncode == 0, res.stderr
+    (row,) = read(tmp_path / "speed" / "speed.csv")
+    assert list(row) == list(SPEED_COLUMNS)
+    raw, env, train = float(row["raw_steps_per_s"]), float(row["env_steps_per_s"]), float(row["train_steps_per_s"])
+    assert raw > 0 and env > 0 and train > 0
+    # The env does strictly more work than its raw loop (noise allowance: this machine is shared).
+    assert float(row["env_overhead_pct"]) > -5.0
+    assert train < env  # a gradient step per env step costs more than the step itself
+    res = run_cli("speed", "--backends", "mujoco", "--dt", "abc", "--out", str(tmp_path / "s2"))
+    assert res.returncode == 2

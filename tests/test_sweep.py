@@ -1,0 +1,306 @@
+"""``biped-bench sweep``: real CLI in subprocesses, real engines, real SB3, local and Ray executors."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from biped_bench.experiments.sweep import RunSpec, expand_grid, parse_seeds, run_one
+from tests.conftest import ROOT
+
+TINY_SET = ["--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
+TINY = ["--presets", "fast", *TINY_SET, "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100"]
+GRID = ["--backends", "mujoco,pybullet", "--seeds", "0-1", "--steps", "200", "--workers", "2", *TINY]
+GRID_NAMES = [f"{b}-ddpg-fast-s{s}" for b in ("mujoco", "pybullet") for s in (0, 1)]
+
+
+def sweep_argv() -> list[str]:
+    """The sweep command line: ``biped-bench sweep`` once cli.py registers it, else the module itself."""
+    from biped_bench import cli
+
+    names = {c.name or c.callback.__name__ for c in cli.app.registered_commands}
+    return ["-m", "biped_bench.cli", "sweep"] if "sweep" in names else ["-m", "biped_bench.experiments.sweep"]
+
+
+def sweep_cmd(*args: str) -> list[str]:
+    return [sys.executable, *sweep_argv(), *args]
+
+
+def run_sweep(*args: str, env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(sweep_cmd(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def by_name(out: Path) -> dict[str, dict[str, str]]:
+    return {r["name"]: r for r in read(out / "sweep.csv")}
+
+
+def tree_state(folder: Path) -> dict[str, tuple[str, int]]:
+    """Relative path -> (sha256, mtime in ns) of every file under ``folder``."""
+    return {str(p.relative_to(folder)): (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def curve(run: Path) -> list[dict[str, str]]:
+    """progress.csv without its wall-clock column: what a seeded run must reproduce."""
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in read(run / "progress.csv")]
+
+
+def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
+    train = [r for r in rows if r["kind"] == "train"]
+    assert [int(r["episode"]) for r in train] == list(range(1, len(train) + 1)), "episodes numbered without gaps"
+    previous = 0
+    for r in train:
+        assert int(r["timesteps"]) == previous + int(r["length"]), r  # each episode continues the last
+        previous = int(r["timesteps"])
+    assert previous <= total
+
+
+def status(run: Path) -> dict:
+    return json.loads((run / "status.json").read_text())
+
+
+# -- fast: parsing and the grid ------------------------------------------------------------
+
+def test_parse_seeds():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,2,5") == [0, 2, 5]
+    assert parse_seeds("3") == [3]
+    assert parse_seeds(" 0-2, 7,1 ") == [0, 1, 2, 7]
+    for bad in ("", "4-1", "x", "1.5", "-3", "0-", ","):
+        with pytest.raises(ValueError, match="seeds look like 0-4"):
+            parse_seeds(bad)
+
+
+def test_expand_grid_names_are_deterministic():
+    specs = expand_grid(["mujoco", "dart"], ["ddpg", "td3"], ["fast"], [0, 3])
+    assert len(specs) == 8 and specs[0] == RunSpec("mujoco", "ddpg", "fast", 0)
+    assert specs[0].name == "mujoco-ddpg-fast-s0" and specs[-1].name == "dart-td3-fast-s3"
+    assert [s.name for s in specs] == [s.name for s in expand_grid(["mujoco", "dart"], ["ddpg", "td3"], ["fast"], [0, 3])]
+    with pytest.raises(ValueError, match="valid presets are"):
+        expand_grid(["mujoco"], ["ddpg"], ["turbo"], [0])
+
+
+def test_existing_folder_of_another_run_is_not_touched(tmp_path):
+    """A folder with this grid point's name but another configuration: failed, nothing started."""
+    from biped_bench.experiments.train import TrainConfig, create_run
+
+    spec = RunSpec("mujoco", "ddpg", "fast", 0)
+    run = create_run(TrainConfig(backend="mujoco", preset="fast", seed=0, total_steps=999), tmp_path, spec.name)
+    before = tree_state(run)
+    t0 = time.perf_counter()
+    row = run_one(spec, tmp_path, 200, ["learning_starts=50"], retries=2)
+    assert row["status"] == "failed" and row["attempts"] == 0 and time.perf_counter() - t0 < 2
+    assert "total_steps 999 (sweep: 200)" in row["error"] and "learning_starts" in row["error"]
+    assert tree_state(run) == before
+
+
+# -- slow: real sweeps ---------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory) -> Path:
+    """2 engines x 2 seeds x 200 steps with the local executor and 2 workers."""
+    out = tmp_path_factory.mktemp("local")
+    res = run_sweep(*GRID, "--out", str(out))
+    assert res.returncode == 0, res.stderr + res.stdout
+    return out
+
+
+@pytest.mark.slow
+def test_local_sweep_finishes_every_run_and_a_second_sweep_does_nothing(local_sweep):
+    out = local_sweep
+    rows = by_name(out)
+    assert list(rows) == GRID_NAMES  # grid order
+    for name, r in rows.items():
+        run = out / name
+        assert r["status"] == "finished" and r["attempts"] == "1" and r["error"] == "", r
+        assert int(r["timesteps"]) == 200 and r["final_return"] != "" and r["log"] == str(run / "sweep.log")
+        assert status(run)["state"] == "finished" and status(run)["timesteps"] == 200
+        assert (run / "model.zip").stat().st_size > 1000
+        config = json.loads((run / "config.json").read_text())["train"]
+        assert (config["backend"], config["seed"], config["total_steps"]) == (r["backend"], int(r["seed"]), 200)
+        assert config["overrides"] == {"learning_starts": 50, "net_arch": [16, 16], "batch_size": 32}
+        assert "finished: 200 steps" in (run / "sweep.log").read_text()
+        assert_gap_free(read(run / "progress.csv"), 200)
+    # The same command again finds every run finished: nothing started, nothing touched.
+    before = {name: tree_state(out / name) for name in GRID_NAMES}
+    t0 = time.perf_counter()
+    res = run_sweep(*GRID, "--out", str(out))
+    took = time.perf_counter() - t0
+    assert res.returncode == 0, res.stderr
+    assert {r["status"] for r in by_name(out).values()} == {"skipped"}
+    assert all(r["attempts"] == "0" and r["timesteps"] == "200" for r in by_name(out).values())
+    assert {name: tree_state(out / name) for name in GRID_NAMES} == before
+    assert took < 15, f"a sweep with nothing to do took {took:.1f} s"
+
+
+def _unshare_works() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    return subprocess.run(["unshare", "-n", "sh", "-c", "ip link set lo up"], capture_output=True).returncode == 0
+
+
+@pytest.mark.slow
+def test_ray_sweep_gives_the_same_runs_as_the_local_one(local_sweep, tmp_path):
+    pytest.importorskip("ray")
+    if not _unshare_works():
+        pytest.skip("needs 'unshare -n' (a private network namespace) so that Ray binds to loopback only")
+    out = tmp_path / "ray"
+    # Ray in a network namespace that has only loopback: no socket can reach any other address.
+    cmd = ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh",
+           *sweep_cmd(*GRID, "--executor", "ray", "--out", str(out))]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    assert res.returncode == 0, res.stderr[-3000:] + res.stdout[-3000:]
+    rows = by_name(out)
+    assert list(rows) == GRID_NAMES and {r["status"] for r in rows.values()} == {"finished"}
+    for name in GRID_NAMES:
+        assert set(tree_state(out / name)) == set(tree_state(local_sweep / name)), name
+        assert status(out / name)["timesteps"] == 200
+        # Seeded runs: the same learning curve whichever executor ran them.
+        assert curve(out / name) == curve(local_sweep / name), name
+
+
+def _train_pids(run_name: str) -> list[int]:
+    """Processes running ``biped-bench train`` on ``run_name`` (from /proc: psutil is not needed)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"biped_bench.cli" in argv and b"train" in argv and any(run_name.encode() in a for a in argv):
+            pids.append(int(proc.name))
+    return pids
+
+
+@pytest.mark.slow
+def test_killed_training_process_is_resumed_and_finishes(tmp_path):
+    out, steps, name = tmp_path / "sweep", 1000, "mujoco-ddpg-fast-s3"
+    run = out / name
+    proc = subprocess.Popen(sweep_cmd("--backends", "mujoco", "--seeds", "3", "--steps", str(steps), "--retries", "2",
+                                      "--out", str(out), *TINY),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    killed = []
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and not killed:
+            latest = run / "checkpoints" / "latest.json"
+            try:
+                ready = json.loads(latest.read_text())["timesteps"] >= 200
+            except (OSError, json.JSONDecodeError, KeyError):
+                ready = False
+            if ready:
+                for pid in _train_pids(name):
+                    os.kill(pid, signal.SIGKILL)  # no chance to mark the run interrupted
+                    killed.append(pid)
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert killed, "never found the training process to kill"
+    assert proc.returncode == 0, stderr + stdout
+    row = by_name(out)[name]
+    assert row["status"] == "finished" and row["attempts"] == "2", row
+    st = status(run)
+    assert st["state"] == "finished" and st["timesteps"] == steps
+    assert_gap_free(read(run / "progress.csv"), steps)
+    log = (run / "sweep.log").read_text()
+    assert "== exit code -9" in log and "attempt 2 of 3" in log and f"train --resume {run}" in log
+    # It went on from its checkpoint (not from scratch): its later checkpoints count one resume.
+    ckpt = json.loads((run / "checkpoints" / "latest.json").read_text())["checkpoint"]
+    assert json.loads((run / "checkpoints" / ckpt / "state.json").read_text())["resumes"] == 1
+
+
+CRASHING_PYBULLET = '''\
+"""Test double: the real pybullet, whose stepSimulation raises mid-run in the run named by $CRASH_RUN."""
+import os
+import sys
+
+_here = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
+del sys.modules["pybullet"]
+import pybullet as _real  # the installed one
+
+sys.modules["pybullet"] = _real
+if any(os.environ["CRASH_RUN"] in arg for arg in sys.argv):
+    _step, _calls = _real.stepSimulation, [0]
+
+    def _crashing_step(*args, **kwargs):
+        _calls[0] += 1
+        if _calls[0] > 20 * 80:  # 80 control steps in: past learning_starts, inside SB3's loop
+            raise RuntimeError("simulated engine crash")
+        return _step(*args, **kwargs)
+
+    _real.stepSimulation = _crashing_step
+'''
+
+
+@pytest.mark.slow
+def test_failed_runs_are_recorded_and_the_others_finish(tmp_path):
+    from biped_bench import agents
+    from biped_bench.experiments.train import TrainConfig, create_run
+
+    out = tmp_path / "sweep"
+    # pybullet-s1: the engine raises inside training (exit code 1, error in status.json): retried once.
+    shim = tmp_path / "shim"
+    shim.mkdir()
+    (shim / "pybullet.py").write_text(CRASHING_PYBULLET)
+    # mujoco-s1: a run folder whose checkpoint is corrupt (exit code 2): not retried.
+    run = create_run(TrainConfig(backend="mujoco", preset="fast", seed=1, total_steps=200,
+                                 overrides=agents.parse_overrides(TINY_SET[1::2])), out, "mujoco-ddpg-fast-s1")
+    (run / "checkpoints" / "step000000100").mkdir(parents=True)
+    (run / "checkpoints" / "step000000100" / "model.zip").write_bytes(b"not a zip file")
+    (run / "checkpoints" / "step000000100" / "state.json").write_text('{"timesteps": 100}')
+    (run / "checkpoints" / "latest.json").write_text('{"checkpoint": "step000000100", "timesteps": 100}')
+    res = run_sweep(*GRID, "--retries", "1", "--out", str(out),
+                    env={"PYTHONPATH": f"{shim}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+                         "CRASH_RUN": "pybullet-ddpg-fast-s1"})
+    assert res.returncode == 1, res.stderr + res.stdout
+    assert "2 run(s) failed" in res.stderr
+    rows = by_name(out)
+    assert list(rows) == GRID_NAMES
+    for name in ("mujoco-ddpg-fast-s0", "pybullet-ddpg-fast-s0"):
+        assert rows[name]["status"] == "finished" and status(out / name)["state"] == "finished", rows[name]
+    crashed = rows["pybullet-ddpg-fast-s1"]
+    assert crashed["status"] == "failed" and crashed["attempts"] == "2", crashed
+    assert "RuntimeError: simulated engine crash" in crashed["error"] and "exit code 1" in crashed["error"]
+    assert status(out / "pybullet-ddpg-fast-s1")["state"] == "failed"
+    corrupt = rows["mujoco-ddpg-fast-s1"]
+    assert corrupt["status"] == "failed" and corrupt["attempts"] == "1", corrupt
+    assert "checkpoint is corrupt" in corrupt["error"] and "exit code 2" in corrupt["error"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--backends", "mujoco,ode"], "pybullet, mujoco, dart"),
+    (["--algos", "ddpg,ppo"], "ddpg, td3, sac"),
+    (["--presets", "turbo"], "valid presets are paper, fast"),
+    (["--seeds", "5-2"], "seeds look like 0-4"),
+    (["--seeds", "one"], "seeds look like 0-4"),
+    (["--set", "batchsize=3"], "unknown preset field 'batchsize'"),
+    (["--executor", "slurm"], "valid executors are local, ray"),
+])
+def test_bad_input_exits_2_and_creates_nothing(tmp_path, args, message):
+    res = run_sweep(*args, "--out", str(tmp_path / "out"), timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert "error:" in res.stderr and message in res.stderr, res.stderr
+    assert not (tmp_path / "out").exists()
