@@ -403,6 +403,19 @@ def speed(
     console.print(f"wrote {', '.join(str(f) for f in files)}")
 
 
+def _register_commands_defined_elsewhere() -> None:
+    """Commands whose typer functions live beside their experiment (those modules import
+    nothing heavy at import time, so --help stays quick)."""
+    from biped_bench.experiments.curves import curves_command
+    from biped_bench.experiments.report import report_command
+
+    app.command("curves")(curves_command)
+    app.command("report")(report_command)
+
+
+_register_commands_defined_elsewhere()
+
+
 def main() -> None:
     app()
 

@@ -309,6 +309,11 @@ def test_curves_never_overwrites_and_fails_without_manifest(tmp_path, monkeypatc
     code, _, stderr = invoke("curves", str(runs), "--out", str(out), "--n-boot", "60")
     assert code == 2 and "already holds a finished result" in stderr
     assert (out / "final.csv").read_bytes() == before
+    # Bad input is found before --out is touched: the earlier result stays finished.
+    (tmp_path / "empty").mkdir()
+    code, _, stderr = invoke("curves", str(tmp_path / "empty"), "--out", str(out), "--overwrite")
+    assert code == 2 and "no run folders in" in stderr and "still holds its earlier finished result" in stderr
+    assert (out / "manifest.json").exists() and (out / "final.csv").read_bytes() == before
 
     # A failure after the output folder was prepared leaves it without a manifest.
     def broken(*args, **kwargs):
@@ -384,21 +389,36 @@ def fake_check(out: Path) -> None:
     finish_out_dir(out, "biped-bench check --out results/check --steps 3", files + [out / "replay.png"])
 
 
+def fake_transfer(out: Path) -> None:
+    from biped_bench.experiments.transfer import MATRIX_COLUMNS
+
+    out.mkdir(parents=True)
+    row = {c: "" for c in MATRIX_COLUMNS}
+    row.update(train_backend="mujoco", eval_backend="dart", n_seeds=4, episodes=40, success_rate=0.5,
+               success_low=0.2, success_high=0.8, distance_m=7.25, distance_low=5.0, distance_high=9.5,
+               **{"return": 100.0}, return_low=80.0, return_high=120.0)  # no gap: not evaluated at home
+    files = [write_csv(out / "transfer_matrix.csv", [row], MATRIX_COLUMNS)]
+    finish_out_dir(out, "biped-bench transfer results/runs --out results/transfer", files)
+
+
 def test_report_sections_and_self_contained_html(tmp_path):
     results = tmp_path / "results"
     runs = synthetic_runs(results / "runs")
     cv.curves([runs], results / "curves", n_boot=N_BOOT, command="biped-bench curves results/runs")
     fake_check(results / "check")
+    fake_transfer(results / "transfer")
     (results / "half").mkdir()
     (results / "half" / "speed.csv").write_text("engine\nmujoco\n")  # unfinished: no manifest
     res = report(results)
     assert res["sections"]["check"] == 1 and res["sections"]["curves"] == 1 and res["sections"]["speed"] == 0
+    assert res["sections"]["transfer"] == 1
     md = (results / "report.md").read_text()
     for text in ("## Model check and cross-engine replay (check)", "## Learning curves and final performance (curves)",
                  "## Runs: configurations and versions", "biped-bench check --out results/check --steps 3",
                  "biped-bench curves results/runs", "![", "curves/curves.png", "check/replay.png"):
         assert text in md, text
-    for kind in ("speed", "transfer", "gait"):
+    assert "| mujoco | dart | 4 | 40 | 0.5 [0.2, 0.8] | 7.25 [5, 9.5] | 100 [80, 120] | - | - |" in md
+    for kind in ("speed", "gait"):
         assert f"not in this folder: no finished {kind} result" in md
         assert f"({kind}): not in this folder" in md
     # The check summary: one value differs; the largest divergence per pair.

@@ -247,7 +247,7 @@ if any(os.environ["CRASH_RUN"] in arg for arg in sys.argv):
 
     def _crashing_step(*args, **kwargs):
         _calls[0] += 1
-        if _calls[0] > 20 * 80:  # 80 control steps in: past learning_starts, inside SB3's loop
+        if _calls[0] > 80:  # a few dozen control steps in: inside SB3's training loop
             raise RuntimeError("simulated engine crash")
         return _step(*args, **kwargs)
 

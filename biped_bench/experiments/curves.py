@@ -28,6 +28,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from biped_bench.experiments.train import find_runs
+
 METRICS: dict[str, str] = {
     "return": "evaluation return (sum of rewards)",
     "distance_m": "distance walked (m)",
@@ -80,33 +82,6 @@ class RunCurves:
 
 
 # -- finding and reading runs -------------------------------------------------------------
-
-def find_runs(paths: Sequence[Path]) -> list[Path]:
-    """Run folders among ``paths``: each a run folder or a folder searched recursively.
-
-    Raises ValueError when none is found (or a path does not exist).
-    """
-    from biped_bench.experiments.train import is_run
-
-    found: dict[Path, Path] = {}
-    for p in map(Path, paths):
-        if not p.exists():
-            raise ValueError(f"{p}: no such file or folder")
-        if is_run(p):
-            found.setdefault(p.resolve(), p)
-            continue
-        if not p.is_dir():
-            raise ValueError(f"{p}: not a run folder (it needs config.json and status.json)")
-        for cfg in sorted(p.rglob("config.json")):
-            run = cfg.parent
-            # A run's checkpoints or eval folders are not runs of their own.
-            if is_run(run) and not any(is_run(a) for a in run.parents if a != run and p in (a, *a.parents)):
-                found.setdefault(run.resolve(), run)
-    if not found:
-        raise ValueError(f"no run folders in {', '.join(str(p) for p in paths) or '(no paths given)'} "
-                         "(a run folder holds config.json and status.json, as 'biped-bench train' writes)")
-    return sorted(found.values(), key=lambda r: str(r))
-
 
 def _float(path: Path, row_no: int, col: str, text: str) -> float:
     try:
@@ -414,7 +389,8 @@ def final_table(final: list[dict], metric: str) -> Table:
 
 
 def curves_command(
-    paths: list[Path] = typer.Argument(..., help="Run folders, or folders searched recursively for run folders."),
+    paths: list[Path] = typer.Argument(..., metavar="RUNS_OR_FOLDER...",
+                                       help="Run folders, or folders searched recursively for run folders."),
     out: Path = typer.Option(Path("results/curves"), help="Folder for curves.csv, curves.png, final.csv and final_seeds.csv."),
     metric: str = typer.Option("return", help="Evaluation metric: return, distance_m or success_rate."),
     n_boot: int = typer.Option(2000, "--n-boot", min=1, help="Bootstrap resamples (over seeds) for the bands and intervals."),
@@ -432,7 +408,12 @@ def curves_command(
     took; final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
     last evaluation to the end of the step budget.
     """
-    from biped_bench.io import ResultExistsError
+    from biped_bench.io import MANIFEST, ResultExistsError
+
+    def nothing_finished() -> str:
+        if (out / MANIFEST).exists():  # bad input is found before --out is touched
+            return f"nothing was written: {out} still holds its earlier finished result"
+        return f"no manifest.json was written: {out} holds no finished curves result"
 
     try:
         result = curves(paths, out, metric=metric, n_boot=n_boot, seed=seed, allow_mixed=allow_mixed,
@@ -440,11 +421,10 @@ def curves_command(
     except (ValueError, ResultExistsError) as exc:
         err_console.print(f"[bold red]error:[/] {exc}")
         if not isinstance(exc, ResultExistsError):
-            err_console.print(f"no manifest.json was written: {out} holds no finished curves result")
+            err_console.print(nothing_finished())
         raise typer.Exit(2)
     except Exception as exc:
-        err_console.print(f"[bold red]error:[/] curves failed: {type(exc).__name__}: {exc}; "
-                          f"no manifest.json was written: {out} holds no finished curves result")
+        err_console.print(f"[bold red]error:[/] curves failed: {type(exc).__name__}: {exc}; {nothing_finished()}")
         raise typer.Exit(1)
     unfinished = [s["run"] for rows in result["seeds"].values() for s in rows if s["run_state"] != "finished"]
     if unfinished:

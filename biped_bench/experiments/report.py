@@ -140,6 +140,7 @@ figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption, .note { color: #666; font-size: 12.5px; font-style: italic; }
 .absent { color: #999; }
+.wide { overflow-x: auto; }
 """
 
 
@@ -162,7 +163,8 @@ def render_html(doc: Doc, title: str) -> str:
             _, cols, rows, note = b
             head = "".join(f"<th>{esc(c)}</th>" for c in cols)
             body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in r) + "</tr>" for r in rows)
-            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+            # Wide tables (the runs' versions) scroll on their own instead of widening the page.
+            parts.append(f'<div class="wide"><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>')
             if note:
                 parts.append(f'<p class="note">{esc(note)}</p>')
         elif kind == "img":
@@ -331,6 +333,34 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
                                         "first_walk_steps", "first_walk_wall_s", "final_steps", "run_state"])
 
 
+def _transfer_section(doc: Doc, res: SubResult, folder: Path) -> bool:
+    """transfer_matrix.csv with each value and its interval in one cell; False if its columns differ."""
+    path = res.path / "transfer_matrix.csv"
+    try:
+        rows = _read(path)
+    except ValueError:
+        return False
+    pairs = (("success_rate", "success_low", "success_high"), ("distance_m", "distance_low", "distance_high"),
+             ("return", "return_low", "return_high"), ("gap_success", "gap_success_low", "gap_success_high"),
+             ("gap_distance_m", "gap_distance_low", "gap_distance_high"))
+    need = {"train_backend", "eval_backend", "n_seeds", "episodes", *(c for t in pairs for c in t)}
+    if not rows or not need <= set(rows[0]):
+        return False
+
+    def ci(r: dict, v: str, lo: str, hi: str) -> str:
+        if r[v] == "":
+            return "-"
+        return f"{_csv_cell(r[v])} [{_csv_cell(r[lo])}, {_csv_cell(r[hi])}]" if r[lo] != "" else _csv_cell(r[v])
+
+    doc.p("Policies trained in one engine (rows) evaluated in each engine; values with their bootstrap "
+          "intervals; gaps are relative to evaluating in the training engine:")
+    doc.table(["trained on", "evaluated on", "seeds", "episodes", "success rate", "distance (m)", "return",
+               "success gap", "distance gap (m)"],
+              [[r["train_backend"], r["eval_backend"], r["n_seeds"], r["episodes"], *(ci(r, *t) for t in pairs)]
+               for r in rows[:MAX_ROWS]], _show(path, folder))
+    return True
+
+
 def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
     if many:
         doc.h(3, _show(res.path, folder))
@@ -347,6 +377,8 @@ def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
         _check_section(doc, res, folder)
     elif res.kind == "curves":
         _curves_section(doc, res, folder)
+    elif res.kind == "transfer" and _transfer_section(doc, res, folder):
+        pass
     else:
         name = MAIN_TABLE.get(res.kind)
         if res.kind == "transfer" and not (res.path / "transfer_matrix.csv").is_file():
@@ -450,7 +482,7 @@ def report(folder: Path, out: Path | None = None) -> dict[str, Any]:
 
 
 def report_command(
-    folder: Path = typer.Argument(..., help="A results folder: searched recursively for finished results and run folders."),
+    folder: Path = typer.Argument(..., metavar="FOLDER", help="A results folder: searched recursively for finished results and run folders."),
     out: Optional[Path] = typer.Option(None, help="Folder for report.md and report.html (default: FOLDER)."),
 ) -> None:
     """One Markdown page and one self-contained HTML page for a results folder.

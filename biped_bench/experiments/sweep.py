@@ -34,6 +34,7 @@ import concurrent.futures as cf
 import itertools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -135,6 +136,13 @@ def _read_json(path: Path) -> dict[str, Any] | None:
         return json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return ""
 
 
 def _is_run(run: Path) -> bool:
@@ -299,11 +307,7 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
     out = Path(out)
     run = out / spec.name
     t0 = time.perf_counter()
-    if _is_debris(run):
-        for p in run.iterdir():
-            if p.name != LOG_NAME:
-                p.unlink()
-    elif run.exists():
+    if run.exists() and not _is_debris(run):
         if not _is_run(run):
             return _row(spec, run, "failed", 0, 0.0,
                         f"{run} exists but is not a run folder (no config.json and status.json); move it away")
@@ -312,13 +316,18 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
             return _row(spec, run, "failed", 0, 0.0, f"{run} holds a different run: {mismatch}; use another --out")
         if (_read_json(run / "status.json") or {}).get("state") == "finished":
             return _row(spec, run, "skipped", 0, 0.0)
-    attempts, error = 0, ""
+    attempts = 0
     while True:
         attempts += 1
-        resume = _is_run(run)
-        cmd = _train_command(spec, run, steps, overrides, train_args, resume)
+        earlier_log = ""
+        if _is_debris(run):
+            # `train --name` refuses an existing folder, and there is nothing in it to resume:
+            # start the run anew, keeping what its log said.
+            earlier_log = _read_text(run / LOG_NAME)
+            shutil.rmtree(run)
+        cmd = _train_command(spec, run, steps, overrides, train_args, resume=_is_run(run))
         started = time.time()
-        header = (f"== biped-bench sweep: attempt {attempts} of {retries + 1}, "
+        header = earlier_log + (f"== biped-bench sweep: attempt {attempts} of {retries + 1}, "
                   f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime(started))}, host {os.uname().nodename}: "
                   f"{' '.join(cmd[2:])}\n")
         rc, tail = _attempt(cmd, run, header)
@@ -326,7 +335,8 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
             return _row(spec, run, "finished", attempts, time.perf_counter() - t0)
         error = _error_text(rc, tail, _read_json(run / "status.json"), started, run)
         if stop is not None and stop.is_set():
-            return _row(spec, run, "interrupted", attempts, time.perf_counter() - t0, error)
+            return _row(spec, run, "interrupted", attempts, time.perf_counter() - t0,
+                        "the sweep was interrupted; the run resumes from its last checkpoint in the next sweep")
         if rc == EXIT_BAD_INPUT or attempts > retries:
             return _row(spec, run, "failed", attempts, time.perf_counter() - t0,
                         f"{error} (exit code {rc}, attempt {attempts})")
@@ -394,6 +404,7 @@ class _Summary:
         if self.live is None:
             return
         from rich.table import Table
+        from rich.text import Text
 
         now_steps, target, running = 0, 0, []
         for spec in self.specs:
@@ -408,8 +419,12 @@ class _Summary:
         failed = sum(r["status"] == "failed" for r in self.rows.values())
         queued = len(self.specs) - len(self.rows) - len(running)
         left = f"~{_duration((target - now_steps) / rate)} left" if rate > 0 else "time left: after the first checkpoints"
-        table = Table(title=f"sweep: {len(self.rows)}/{len(self.specs)} done ({failed} failed), {len(running)} running, "
-                            f"{queued} queued; {rate:,.0f} steps/s; {left}", title_justify="left")
+        line = (f"sweep: {len(self.rows)}/{len(self.specs)} done ({failed} failed), {len(running)} running, "
+                f"{queued} queued; {rate:,.0f} steps/s; {left}")
+        if not running:
+            self.live.update(Text(line))
+            return
+        table = Table(title=line, title_justify="left")
         table.add_column("running")
         table.add_column("steps (last checkpoint)", justify="right")
         for name, n in running:

@@ -28,6 +28,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -100,21 +101,29 @@ def is_run(path: Path) -> bool:
     return (Path(path) / "config.json").is_file() and (Path(path) / "status.json").is_file()
 
 
-def find_runs(paths: list[Path]) -> list[Path]:
-    """Run folders among ``paths``: each is a run, or a folder searched recursively for runs."""
-    found: list[Path] = []
-    for path in map(Path, paths):
-        if not path.exists():
-            raise ValueError(f"{path}: no such file or folder")
-        if is_run(path):
-            found.append(path)
-        elif path.is_dir():
-            found += sorted(p.parent for p in path.rglob("config.json") if is_run(p.parent))
-    found = list(dict.fromkeys(found))
+def find_runs(paths: Sequence[Path]) -> list[Path]:
+    """Run folders among ``paths``: each a run folder or a folder searched recursively.
+
+    Raises ValueError when none is found (or a path does not exist).
+    """
+    found: dict[Path, Path] = {}
+    for p in map(Path, paths):
+        if not p.exists():
+            raise ValueError(f"{p}: no such file or folder")
+        if is_run(p):
+            found.setdefault(p.resolve(), p)
+            continue
+        if not p.is_dir():
+            raise ValueError(f"{p}: not a run folder (it needs config.json and status.json)")
+        for cfg in sorted(p.rglob("config.json")):
+            run = cfg.parent
+            # A run's checkpoints or eval folders are not runs of their own.
+            if is_run(run) and not any(is_run(a) for a in run.parents if a != run and p in (a, *a.parents)):
+                found.setdefault(run.resolve(), run)
     if not found:
-        raise ValueError(f"no run folders in {', '.join(map(str, paths))} "
+        raise ValueError(f"no run folders in {', '.join(str(p) for p in paths) or '(no paths given)'} "
                          "(a run folder holds config.json and status.json, as 'biped-bench train' writes)")
-    return found
+    return sorted(found.values(), key=lambda r: str(r))
 
 
 def read_status(run: Path) -> dict[str, Any]:
