@@ -403,6 +403,30 @@ def speed(
     console.print(f"wrote {', '.join(str(f) for f in files)}")
 
 
+@app.command()
+def bench(
+    quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): one seed per engine, the fast preset, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG with 5 seeds per engine."),
+    out: Path = typer.Option(Path("results/bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Parallel training runs (default: one per core)."),
+) -> None:
+    """The whole pipeline in one command: train every engine x seed, then curves, speed,
+    transfer, gait and the report.
+
+    Each step is the biped-bench command of its own name, run into a sub-folder of --out; an
+    interrupted bench, run again, resumes its unfinished runs and keeps every finished step.
+    """
+    from biped_bench.experiments import bench as bn
+
+    plan = bn.PLANS["quick" if quick else "full"]
+    try:
+        result = bn.bench(plan, out, workers, echo=lambda text: err.print(f"[bold cyan]{text}[/]"))
+    except RuntimeError as exc:
+        fail(f"{exc}; what finished is kept in {out}; run the same command again to go on", code=1)
+    console.print(f"bench {plan.name} finished in {result['total_s'] / 60:.1f} min: "
+                  + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()))
+    console.print(f"report: {out / 'report.md'} and {out / 'report.html'}")
+
+
 def _register_commands_defined_elsewhere() -> None:
     """Commands whose typer functions live beside their experiment (those modules import
     nothing heavy at import time, so --help stays quick)."""

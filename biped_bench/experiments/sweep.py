@@ -22,6 +22,9 @@ Two executors give the same results layout:
   (a shared filesystem such as NFS), and have the same Python environment with biped-bench
   installed: the runs communicate only through their run folders.
 
+Run one sweep per results folder at a time: two sweeps over the same folder would resume the
+same runs twice over.
+
 ``OUT/sweep.csv`` gets one row per grid point (its status, attempts, wall time, steps and final
 evaluation) when the sweep ends; each run's stdout and stderr are appended to
 ``OUT/NAME/sweep.log``.
