@@ -432,7 +432,9 @@ def _register_commands_defined_elsewhere() -> None:
     nothing heavy at import time, so --help stays quick)."""
     from biped_bench.experiments.curves import curves_command
     from biped_bench.experiments.report import report_command
+    from biped_bench.experiments.sweep import sweep_command
 
+    app.command("sweep")(sweep_command)
     app.command("curves")(curves_command)
     app.command("report")(report_command)
 

@@ -25,11 +25,8 @@ GRID_NAMES = [f"{b}-ddpg-fast-s{s}" for b in ("mujoco", "pybullet") for s in (0,
 
 
 def sweep_argv() -> list[str]:
-    """The sweep command line: ``biped-bench sweep`` once cli.py registers it, else the module itself."""
-    from biped_bench import cli
-
-    names = {c.name or c.callback.__name__ for c in cli.app.registered_commands}
-    return ["-m", "biped_bench.cli", "sweep"] if "sweep" in names else ["-m", "biped_bench.experiments.sweep"]
+    """The sweep command line: ``biped-bench sweep``."""
+    return ["-m", "biped_bench.cli", "sweep"]
 
 
 def sweep_cmd(*args: str) -> list[str]:

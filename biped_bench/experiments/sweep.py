@@ -330,9 +330,9 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
             shutil.rmtree(run)
         cmd = _train_command(spec, run, steps, overrides, train_args, resume=_is_run(run))
         started = time.time()
-        header = earlier_log + (f"== biped-bench sweep: attempt {attempts} of {retries + 1}, "
-                  f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime(started))}, host {os.uname().nodename}: "
-                  f"{' '.join(cmd[2:])}\n")
+        when = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started))
+        header = (f"{earlier_log}== biped-bench sweep: attempt {attempts} of {retries + 1}, {when}, "
+                  f"host {os.uname().nodename}: {' '.join(cmd[2:])}\n")
         rc, tail = _attempt(cmd, run, header)
         if rc == 0:
             return _row(spec, run, "finished", attempts, time.perf_counter() - t0)
@@ -598,6 +598,7 @@ def sweep_command(
     eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
     checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
+    stop_on_success: bool = typer.Option(False, help="End each run at its first evaluation in which every episode succeeds."),
 ) -> None:
     """Train every combination of engines x algorithms x presets x seeds; writes OUT/sweep.csv.
 
@@ -644,7 +645,7 @@ def sweep_command(
     if out.exists() and not out.is_dir():
         fail(f"{out} exists and is not a folder")
     train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
-                  "--checkpoint-every", str(checkpoint_every)]
+                  "--checkpoint-every", str(checkpoint_every), *(["--stop-on-success"] if stop_on_success else [])]
     err.print(f"sweep: {len(specs)} run{'' if len(specs) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
               f"{'cluster CPUs' if address else f'{workers or default_workers()} workers'})", highlight=False)
     t0 = time.perf_counter()
@@ -665,10 +666,3 @@ def sweep_command(
         err.print(f"[bold red]{counts['failed']} run(s) failed[/]; see the error column of sweep.csv and each "
                   f"run's {LOG_NAME}; rerun the same command to retry them")
         raise typer.Exit(1)
-
-
-if __name__ == "__main__":  # python -m biped_bench.experiments.sweep ... (the same as biped-bench sweep)
-    # Import the module under its real name so Ray pickles run_one by reference, not as __main__.
-    from biped_bench.experiments import sweep as _module
-
-    typer.run(_module.sweep_command)
