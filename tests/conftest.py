@@ -31,3 +31,17 @@ def run_cli(*args: str, cwd: Path | None = None, timeout: float = 600,
     full_env = {**os.environ, "PYTHONHASHSEED": "0", **(env or {})}
     return subprocess.run([sys.executable, "-m", "biped_bench.cli", *args], cwd=cwd or ROOT,
                           capture_output=True, text=True, timeout=timeout, env=full_env)
+
+
+def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
+    """progress.csv continues without a gap or a duplicate: episodes 1..n, each starting
+    where the last ended."""
+    train = [r for r in rows if r["kind"] == "train"]
+    assert [int(r["episode"]) for r in train] == list(range(1, len(train) + 1)), "episodes numbered without gaps"
+    previous = 0
+    for r in train:
+        assert int(r["timesteps"]) == previous + int(r["length"]), r  # each episode continues the last
+        previous = int(r["timesteps"])
+    assert previous <= total
+    steps = [int(r["timesteps"]) for r in rows]
+    assert steps == sorted(steps)

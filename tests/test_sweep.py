@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from biped_bench.experiments.sweep import RunSpec, expand_grid, parse_seeds, run_one
-from tests.conftest import ROOT
+from tests.conftest import ROOT, assert_gap_free
 
 TINY_SET = ["--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
 TINY = ["--presets", "fast", *TINY_SET, "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100"]
@@ -56,16 +56,6 @@ def tree_state(folder: Path) -> dict[str, tuple[str, int]]:
 def curve(run: Path) -> list[dict[str, str]]:
     """progress.csv without its wall-clock column: what a seeded run must reproduce."""
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in read(run / "progress.csv")]
-
-
-def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
-    train = [r for r in rows if r["kind"] == "train"]
-    assert [int(r["episode"]) for r in train] == list(range(1, len(train) + 1)), "episodes numbered without gaps"
-    previous = 0
-    for r in train:
-        assert int(r["timesteps"]) == previous + int(r["length"]), r  # each episode continues the last
-        previous = int(r["timesteps"])
-    assert previous <= total
 
 
 def status(run: Path) -> dict:

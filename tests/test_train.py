@@ -16,7 +16,7 @@ import pytest
 from biped_bench.backends import BACKEND_NAMES
 from biped_bench.experiments.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS
 from biped_bench.experiments.train import PROGRESS_COLUMNS
-from tests.conftest import ROOT, run_cli
+from tests.conftest import ROOT, assert_gap_free, run_cli
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
         "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
@@ -36,18 +36,6 @@ def only_run(out: Path) -> Path:
 def tree_digest(folder: Path) -> dict[str, str]:
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
-    train = [r for r in rows if r["kind"] == "train"]
-    assert [int(r["episode"]) for r in train] == list(range(1, len(train) + 1)), "episodes numbered without gaps"
-    previous = 0
-    for r in train:
-        assert int(r["timesteps"]) == previous + int(r["length"]), r  # each episode continues the last
-        previous = int(r["timesteps"])
-    assert previous <= total
-    steps = [int(r["timesteps"]) for r in rows]
-    assert steps == sorted(steps)
 
 
 @pytest.fixture(scope="module")
