@@ -1,5 +1,5 @@
 # Two commands do all of the set-up themselves on a fresh machine with Python 3.11:
-#   make demo   - create .venv, install, run the main job
+#   make demo   - create .venv, install, run the main job (the quick benchmark, < 10 min)
 #   make test   - create .venv, install, run the test suite
 PYTHON ?= python3.11
 VENV ?= .venv
@@ -20,7 +20,8 @@ $(BIN)/biped-bench: pyproject.toml
 install: $(BIN)/biped-bench
 
 demo: install
-	$(BIN)/biped-bench check --out $(OUT)/check
+	$(BIN)/biped-bench check --out $(OUT)/check --overwrite
+	$(BIN)/biped-bench bench --quick --out $(OUT)
 
 test: install
 	$(BIN)/python -m pytest -q

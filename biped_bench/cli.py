@@ -408,6 +408,10 @@ def bench(
     quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): one seed per engine, the fast preset, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG with 5 seeds per engine."),
     out: Path = typer.Option(Path("results/bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
     workers: Optional[int] = typer.Option(None, min=1, help="Parallel training runs (default: one per core)."),
+    backends: Optional[str] = typer.Option(None, help="Engines (default: all three)."),
+    seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0-4 (default: the plan's)."),
+    steps: Optional[int] = typer.Option(None, min=1, help="Training steps per run (default: the plan's)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run."),
 ) -> None:
     """The whole pipeline in one command: train every engine x seed, then curves, speed,
     transfer, gait and the report.
@@ -417,7 +421,15 @@ def bench(
     """
     from biped_bench.experiments import bench as bn
 
+    import dataclasses
+
     plan = bn.PLANS["quick" if quick else "full"]
+    changes = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps)) if v is not None}
+    if set_:
+        changes["overrides"] = (*plan.overrides, *set_)
+    plan = dataclasses.replace(plan, **changes)
+    if backends:
+        _backends(backends)
     try:
         result = bn.bench(plan, out, workers, echo=lambda text: err.print(f"[bold cyan]{text}[/]"))
     except RuntimeError as exc:

@@ -1,0 +1,75 @@
+"""Training throughput: env steps per second during DDPG training with the paper's network
+and batch, biped-bench's paper preset against plain SB3 DDPG, in one run.
+
+    .venv/bin/python benchmarks/train_speed.py [--engine mujoco] [--steps 1000] [--out results/benchmarks]
+
+Rows (all on one core, after 300 warm-up steps so that every timed step trains):
+- plain SB3 DDPG, MlpPolicy 400-300, batch 64, torch's default thread count;
+- the same with one torch thread;
+- biped-bench's ddpg/paper preset (batch-normalised actor, critic L2), one torch thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from biped_bench.io import write_csv
+
+CHILD = r"""
+import sys, time, numpy as np, torch, gymnasium as gym, biped_bench
+from stable_baselines3 import DDPG
+from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+from biped_bench.experiments.speed import measure_training
+kind, engine, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
+if kind == "preset":
+    print(measure_training(engine, steps, preset="paper"))
+else:
+    if kind == "sb3-1thread":
+        torch.set_num_threads(1)
+    env = gym.make("BipedBench-v0", backend=engine)
+    model = DDPG("MlpPolicy", env, learning_rate=1e-3, buffer_size=steps + 300, learning_starts=150, batch_size=64,
+                 tau=0.001, gamma=0.99, policy_kwargs={"net_arch": [400, 300]}, seed=0, device="cpu",
+                 action_noise=OrnsteinUhlenbeckActionNoise(np.zeros(4), 0.1 * np.ones(4), theta=0.15, dt=0.01))
+    model.learn(300)
+    t0 = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    print(steps / (time.perf_counter() - t0))
+"""
+
+KINDS = {"sb3": "plain SB3 DDPG, default torch threads", "sb3-1thread": "plain SB3 DDPG, 1 torch thread",
+         "preset": "biped-bench ddpg/paper, 1 torch thread"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--engine", default="mujoco")
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds; the best of each is kept")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    best: dict[str, float] = {}
+    for _ in range(args.rounds):
+        for kind in KINDS:
+            # Each measurement in a fresh process pinned to one core, so none inherits another's threads.
+            out = subprocess.run(["taskset", "-c", "1", sys.executable, "-c", CHILD, kind, args.engine, str(args.steps)],
+                                 capture_output=True, text=True, check=True)
+            best[kind] = max(best.get(kind, 0.0), float(out.stdout.strip().splitlines()[-1]))
+    base = best["sb3"]
+    print(f"{args.engine}, {args.steps} training steps, best of {args.rounds} rounds, one core")
+    print("| configuration | steps/s | vs plain SB3 |")
+    print("|---|---:|---:|")
+    rows = []
+    for kind, label in KINDS.items():
+        print(f"| {label} | {best[kind]:.0f} | {best[kind] / base:.2f}x |")
+        rows.append({"configuration": label, "engine": args.engine, "steps_per_s": best[kind],
+                     "ratio_to_plain_sb3": best[kind] / base})
+    if args.out:
+        print("wrote", write_csv(args.out / "train_speed.csv", rows, list(rows[0])))
+
+
+if __name__ == "__main__":
+    main()
