@@ -92,14 +92,20 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> 
     return config
 
 
+def algorithm_class(algo: str):
+    """The stable-baselines3 class of ``algo`` (imports SB3 now)."""
+    from stable_baselines3 import DDPG, SAC, TD3
+
+    return {"ddpg": DDPG, "td3": TD3, "sac": SAC}[check_algo(algo)]
+
+
 def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: int):
     """An SB3 model for ``env`` from a resolved preset ``config``."""
     import numpy as np
     import torch
-    from stable_baselines3 import DDPG, SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-    cls = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[check_algo(algo)]
+    cls = algorithm_class(algo)
     n_actions = env.action_space.shape[0]
     kwargs = {k: v for k, v in config.items() if k not in OWN_KEYS}
     # A buffer larger than the run never fills: same algorithm, a fraction of the memory.

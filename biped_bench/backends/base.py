@@ -10,6 +10,7 @@ live above it, in :mod:`biped_bench.env`, and never in a backend.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
@@ -113,6 +114,12 @@ class Backend(ABC):
     @abstractmethod
     def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Gravity plus Coriolis/centrifugal generalised forces (6) at ``(q, qd)``. Changes the state."""
+
+    @abstractmethod
+    def raw_loop(self) -> Callable[[np.ndarray], None]:
+        """For benchmarks: one control step written straight against the engine's API (set 4
+        torques, run the substeps, read 6 positions, 6 velocities, 2 foot contacts), with no
+        abstraction in between: the floor that the env's cost is measured against."""
 
     @abstractmethod
     def loaded_model(self) -> LoadedModel:

@@ -127,6 +127,20 @@ class DartBackend(Backend):
         self.set_state(q, qd)
         return np.asarray(self.robot.getCoriolisAndGravityForces())[self._dof]
 
+    def raw_loop(self):
+        world, robot, feet, legs, n = self.world, self.robot, self._feet, self._legs, self._nstep
+        forces = np.zeros(robot.getNumDofs())
+
+        def step(tau: np.ndarray) -> None:
+            forces[legs] = tau
+            robot.setForces(forces)
+            for _ in range(n):
+                world.step(False)
+            robot.getPositions(), robot.getVelocities()
+            result = world.getLastCollisionResult()
+            result.inCollision(feet[0]), result.inCollision(feet[1])
+        return step
+
     def loaded_model(self) -> LoadedModel:
         masses, inertias, coms, geoms = {}, {}, {}, {}
         for bn in self.robot.getBodyNodes():

@@ -121,6 +121,16 @@ class MujocoBackend(Backend):
         self.set_state(q, qd)
         return self.data.qfrc_bias[self._vadr].copy()
 
+    def raw_loop(self):
+        m, d, n = self.model, self.data, self._nstep
+        qadr, vadr, sadr = self._qadr, self._vadr, self._sensor_adr
+
+        def step(tau: np.ndarray) -> None:
+            d.ctrl[:] = tau
+            mujoco.mj_step(m, d, nstep=n)
+            d.qpos[qadr], d.qvel[vadr], d.sensordata[sadr]
+        return step
+
     def loaded_model(self) -> LoadedModel:
         m = self.model
         geoms = {}

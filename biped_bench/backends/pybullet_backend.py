@@ -145,6 +145,16 @@ class PybulletBackend(Backend):
             physicsClientId=self._cid))
         return tau[self._perm]
 
+    def raw_loop(self):
+        cid, robot, ground, legs, dof = self._cid, self._robot, self._ground, self._legs, self._dof
+
+        def step(tau: np.ndarray) -> None:
+            pb.setJointMotorControlArray(robot, legs, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            pb.getJointStates(robot, dof, physicsClientId=cid)
+            [p[3] for p in pb.getContactPoints(robot, ground, physicsClientId=cid) if p[8] <= 0]
+        return step
+
     def loaded_model(self) -> LoadedModel:
         cid, robot = self._cid, self._robot
         masses, inertias, coms, geoms = {}, {}, {}, {}

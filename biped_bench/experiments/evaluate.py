@@ -131,13 +131,11 @@ def eval_out_dir(run: Path, backend: str, seed: int, episodes: int) -> Path:
 
 def load_policy(run: Path, config=None):
     """The final SB3 model of a finished run (CPU)."""
-    from stable_baselines3 import DDPG, SAC, TD3
-
+    from biped_bench.agents import algorithm_class
     from biped_bench.experiments.train import read_config
 
     config = config or read_config(run)
-    cls = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[config.algo]
-    return cls.load(Path(run) / "model.zip", device="cpu")
+    return algorithm_class(config.algo).load(Path(run) / "model.zip", device="cpu")
 
 
 def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed: int = 0,

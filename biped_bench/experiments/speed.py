@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -35,49 +34,6 @@ def pin_to_one_core() -> int | None:
         return core
     except (AttributeError, OSError):
         return None
-
-
-def _raw_loop(backend) -> Callable[[np.ndarray], None]:
-    """One control step straight on the engine's API, for ``backend``'s engine and model."""
-    name = backend.name
-    if name == "mujoco":
-        import mujoco
-
-        m, d, n = backend.model, backend.data, backend.physics.substeps
-        qadr, vadr, sadr = backend._qadr, backend._vadr, backend._sensor_adr
-
-        def step(tau: np.ndarray) -> None:
-            d.ctrl[:] = tau
-            mujoco.mj_step(m, d, nstep=n)
-            d.qpos[qadr], d.qvel[vadr], d.sensordata[sadr]
-        return step
-    if name == "pybullet":
-        import pybullet as pb
-
-        cid, robot, ground = backend._cid, backend._robot, backend._ground
-        legs, dof, feet = backend._legs, backend._dof, backend._feet
-
-        def step(tau: np.ndarray) -> None:
-            pb.setJointMotorControlArray(robot, legs, pb.TORQUE_CONTROL, forces=tau.tolist(),
-                                         physicsClientId=cid)
-            pb.stepSimulation(physicsClientId=cid)
-            pb.getJointStates(robot, dof, physicsClientId=cid)
-            [p[3] for p in pb.getContactPoints(robot, ground, physicsClientId=cid) if p[8] <= 0]
-        return step
-    if name == "dart":
-        world, robot, feet = backend.world, backend.robot, backend._feet
-        forces, legs, n = np.zeros(robot.getNumDofs()), backend._legs, backend.physics.substeps
-
-        def step(tau: np.ndarray) -> None:
-            forces[legs] = tau
-            robot.setForces(forces)
-            for _ in range(n):
-                world.step(False)
-            robot.getPositions(), robot.getVelocities()
-            result = world.getLastCollisionResult()
-            result.inCollision(feet[0]), result.inCollision(feet[1])
-        return step
-    raise ValueError(f"no raw loop for {name!r}")
 
 
 @dataclass
@@ -128,7 +84,7 @@ def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: 
             resets[k + 1] = env.unwrapped.joint_state
             t_episode = 0
     actions64 = actions.astype(np.float64)
-    raw_step = _raw_loop(backend)
+    raw_step = backend.raw_loop()
 
     def run_env() -> float:
         t0 = time.process_time()

@@ -444,6 +444,10 @@ def _duration(seconds: float) -> str:
 
 # -- executors -----------------------------------------------------------------------------
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def default_workers() -> int:
     """The number of cores this process may use."""
     try:
@@ -647,7 +651,7 @@ def sweep_command(
     train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
                   "--checkpoint-every", str(checkpoint_every), *(["--stop-on-success"] if stop_on_success else [])]
     err.print(f"sweep: {len(specs)} run{'' if len(specs) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
-              f"{'cluster CPUs' if address else f'{workers or default_workers()} workers'})", highlight=False)
+              f"{'cluster CPUs' if address else _plural(workers or default_workers(), 'worker')})", highlight=False)
     t0 = time.perf_counter()
     try:
         rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries)

@@ -314,7 +314,6 @@ def train(run: Path, resume: bool = False, on_update=None) -> dict[str, Any]:
     checkpoint holds).
     """
     import torch
-    from stable_baselines3 import DDPG, SAC, TD3
 
     run = Path(run)
     config = read_config(run)
@@ -330,7 +329,7 @@ def train(run: Path, resume: bool = False, on_update=None) -> dict[str, Any]:
     counters: dict[str, Any] = {"episodes": 0, "episodes_at_eval": 0, "evals": 0, "wall_s_before": 0.0,
                                 "next_eval": config.eval_every_steps, "next_ckpt": config.checkpoint_every_steps,
                                 "resumes": 0}
-    cls = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[config.algo]
+    cls = agents.algorithm_class(config.algo)
     if ckpt is not None:
         try:
             state = json.loads((ckpt / "state.json").read_text())
