@@ -14,7 +14,7 @@ $(BIN)/biped-bench: pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	# CPU build of torch first: a plain 'torch' requirement would pull a multi-GB CUDA build.
 	$(BIN)/pip install -q torch==2.13.0 || $(BIN)/pip install -q torch --index-url https://download.pytorch.org/whl/cpu
-	$(BIN)/pip install -q -e '.[test,ray]'
+	$(BIN)/pip install -q -e '.[test,ray,sbx]'
 	touch $@
 
 install: $(BIN)/biped-bench

@@ -6,7 +6,8 @@ and batch, biped-bench's paper preset against plain SB3 DDPG, in one run.
 Rows (all on one core, after 300 warm-up steps so that every timed step trains):
 - plain SB3 DDPG, MlpPolicy 400-300, batch 64, torch's default thread count;
 - the same with one torch thread;
-- biped-bench's ddpg/paper preset (batch-normalised actor, critic L2), one torch thread.
+- biped-bench's ddpg/paper preset (batch-normalised actor, critic L2), one torch thread;
+- biped-bench's ddpg/paper-sbx preset: the same settings on SBX (JAX), no batch norm.
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
 from biped_bench.experiments.speed import measure_training
 kind, engine, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
-if kind == "preset":
-    print(measure_training(engine, steps, preset="paper"))
+if kind in ("preset", "preset-sbx"):
+    print(measure_training(engine, steps, preset="paper" if kind == "preset" else "paper-sbx"))
 else:
     if kind == "sb3-1thread":
         torch.set_num_threads(1)
@@ -41,7 +42,8 @@ else:
 """
 
 KINDS = {"sb3": "plain SB3 DDPG, default torch threads", "sb3-1thread": "plain SB3 DDPG, 1 torch thread",
-         "preset": "biped-bench ddpg/paper, 1 torch thread"}
+         "preset": "biped-bench ddpg/paper (SB3, batch-norm actor), 1 torch thread",
+         "preset-sbx": "biped-bench ddpg/paper-sbx (SBX, JAX)"}
 
 
 def main() -> None:

@@ -198,3 +198,24 @@ def test_corrupt_checkpoint_is_refused_and_nothing_changes(tmp_path):
     res = run_cli("train", "--resume", str(run), "--no-progress")
     assert res.returncode == 2 and "checkpoint is corrupt" in res.stderr and latest in res.stderr
     assert tree_digest(run) == before
+
+
+def test_sbx_implementation_trains_resumes_and_evaluates(tmp_path):
+    pytest.importorskip("sbx")
+    res = run_cli("train", "--backend", "mujoco", "--preset", "paper-sbx", "--steps", "300", "--out", str(tmp_path),
+                  "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
+                  "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress")
+    assert res.returncode == 0, res.stderr
+    run = only_run(tmp_path)
+    assert json.loads((run / "config.json").read_text())["preset"]["impl"] == "sbx"
+    # Pretend it was interrupted after its last checkpoint: resume loads the SBX checkpoint.
+    status = json.loads((run / "status.json").read_text())
+    status["state"] = "interrupted"
+    (run / "status.json").write_text(json.dumps(status))
+    (run / "model.zip").unlink()
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((run / "status.json").read_text())["timesteps"] == 300
+    assert_gap_free(read(run / "progress.csv"), 300)
+    res = run_cli("eval", str(run), "--episodes", "1")
+    assert res.returncode == 0, res.stderr

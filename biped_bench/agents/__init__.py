@@ -18,7 +18,10 @@ ALGORITHMS = ("ddpg", "td3", "sac")
 DEFAULT_ALGO = "ddpg"
 DEFAULT_PRESET = "paper"
 # Keys of a preset that are biped-bench's own; every other key goes to the SB3 constructor.
-OWN_KEYS = {"policy", "net_arch", "activation", "noise", "reward", "env", "_doc"}
+OWN_KEYS = {"policy", "net_arch", "activation", "noise", "reward", "env", "impl", "_doc"}
+# Implementations: stable-baselines3 itself (torch), or SBX, its JAX sibling with the same API
+# (optional: pip install 'biped-bench[sbx]'), which trains several times faster on a CPU.
+IMPLEMENTATIONS = ("sb3", "sbx")
 # SB3 constructor keywords a preset may set (per algorithm, beyond OWN_KEYS).
 SB3_KEYS = {
     "ddpg": {"learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
@@ -89,13 +92,23 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> 
         raise PresetError(f"policy must be 'mlp' or 'paper', got {config['policy']!r}")
     if config.get("policy") == "paper" and algo != "ddpg":
         raise PresetError("the 'paper' policy (batch-normalised actor) is for ddpg only")
+    if config.get("impl", "sb3") not in IMPLEMENTATIONS:
+        raise PresetError(f"impl must be one of {', '.join(IMPLEMENTATIONS)}, got {config['impl']!r}")
+    if config.get("impl") == "sbx" and config.get("policy") == "paper":
+        raise PresetError("the 'paper' policy (batch-normalised actor) exists for impl=sb3 only; "
+                          "use --set policy=mlp with impl=sbx")
     return config
 
 
-def algorithm_class(algo: str):
-    """The stable-baselines3 class of ``algo`` (imports SB3 now)."""
-    from stable_baselines3 import DDPG, SAC, TD3
-
+def algorithm_class(algo: str, impl: str = "sb3"):
+    """The stable-baselines3 (or SBX) class of ``algo``, imported now."""
+    if impl == "sbx":
+        try:
+            from sbx import DDPG, SAC, TD3
+        except ImportError as exc:
+            raise PresetError(f"impl=sbx needs SBX ({exc}): pip install 'biped-bench[sbx]'") from exc
+    else:
+        from stable_baselines3 import DDPG, SAC, TD3
     return {"ddpg": DDPG, "td3": TD3, "sac": SAC}[check_algo(algo)]
 
 
@@ -105,14 +118,22 @@ def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: 
     import torch
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-    cls = algorithm_class(algo)
+    impl = config.get("impl", "sb3")
+    cls = algorithm_class(algo, impl)
     n_actions = env.action_space.shape[0]
     kwargs = {k: v for k, v in config.items() if k not in OWN_KEYS}
     # A buffer larger than the run never fills: same algorithm, a fraction of the memory.
     kwargs["buffer_size"] = int(min(kwargs.get("buffer_size", 1_000_000), max(total_steps, 1)))
     if isinstance(kwargs.get("train_freq"), list):
         kwargs["train_freq"] = tuple(kwargs["train_freq"])
-    activation = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[config.get("activation", "relu")]
+    if impl == "sbx":
+        import flax.linen
+
+        activation = {"relu": flax.linen.relu, "tanh": flax.linen.tanh}[config.get("activation", "relu")]
+        if algo in ("ddpg", "td3"):  # SBX gives the critic a learning rate of its own
+            kwargs["qf_learning_rate"] = kwargs.get("learning_rate", 1e-3)
+    else:
+        activation = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[config.get("activation", "relu")]
     policy_kwargs: dict[str, Any] = {"net_arch": list(config.get("net_arch", [256, 256])),
                                      "activation_fn": activation}
     policy: Any = "MlpPolicy"

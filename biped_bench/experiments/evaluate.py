@@ -135,7 +135,7 @@ def load_policy(run: Path, config=None):
     from biped_bench.experiments.train import read_config
 
     config = config or read_config(run)
-    return algorithm_class(config.algo).load(Path(run) / "model.zip", device="cpu")
+    return algorithm_class(config.algo, config.resolved().get("impl", "sb3")).load(Path(run) / "model.zip", device="cpu")
 
 
 def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed: int = 0,

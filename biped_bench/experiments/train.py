@@ -329,7 +329,7 @@ def train(run: Path, resume: bool = False, on_update=None) -> dict[str, Any]:
     counters: dict[str, Any] = {"episodes": 0, "episodes_at_eval": 0, "evals": 0, "wall_s_before": 0.0,
                                 "next_eval": config.eval_every_steps, "next_ckpt": config.checkpoint_every_steps,
                                 "resumes": 0}
-    cls = agents.algorithm_class(config.algo)
+    cls = agents.algorithm_class(config.algo, resolved.get("impl", "sb3"))
     if ckpt is not None:
         try:
             state = json.loads((ckpt / "state.json").read_text())
