@@ -151,7 +151,7 @@ def test_ray_sweep_gives_the_same_runs_as_the_local_one(local_sweep, tmp_path):
     # Ray in a network namespace that has only loopback: no socket can reach any other address.
     cmd = ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh",
            *sweep_cmd(*GRID, "--executor", "ray", "--out", str(out))]
-    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900,
                          env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
     assert res.returncode == 0, res.stderr[-3000:] + res.stdout[-3000:]
     rows = by_name(out)

@@ -355,7 +355,9 @@ def train(run: Path, resume: bool = False, on_update=None) -> dict[str, Any]:
     callback.init_callback(model)
     remaining = config.total_steps - done_steps
     _set_status(run, "running", timesteps=done_steps, pid=os.getpid())
-    previous = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    # Ctrl-C and SIGTERM both end the run cleanly. SIGINT is set explicitly because a process
+    # started in the background by a non-interactive shell inherits it ignored.
+    previous = {sig: signal.signal(sig, _raise_keyboard_interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
     stopped_early = False
     try:
         if remaining > 0:
@@ -375,7 +377,8 @@ def train(run: Path, resume: bool = False, on_update=None) -> dict[str, Any]:
         _set_status(run, "failed", timesteps=int(model.num_timesteps), error=f"{type(exc).__name__}: {exc}")
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         env.close()
         eval_env.close()
     write_csv(run / "progress.csv", progress_rows, PROGRESS_COLUMNS)
