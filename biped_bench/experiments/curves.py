@@ -10,8 +10,9 @@ Reads run folders made by ``biped-bench train`` and, for every group of runs wit
   how many seeds walked the goal distance and how soon;
 - ``final_seeds.csv``: the same numbers per seed, to check the summary by hand.
 
-Runs of different tasks (a different ``config["env"]``: reward, goal distance...) or
-budgets (``total_steps``) are refused unless ``allow_mixed``: their curves do not compare.
+Runs of different tasks (a different ``config["env"]``: reward, goal distance...) are
+refused unless ``allow_mixed``: their curves do not compare. Step budgets may differ (a run
+that stopped on success is held at its last evaluation up to its own budget).
 """
 
 from __future__ import annotations
@@ -77,8 +78,8 @@ class RunCurves:
 
     @property
     def task(self) -> str:
-        """What must be equal for curves to compare: the env config and the step budget."""
-        return json.dumps({"env": self.env, "total_steps": self.total_steps}, sort_keys=True)
+        """What must be equal for curves to compare: the env config (the task itself)."""
+        return json.dumps({"env": self.env}, sort_keys=True)
 
 
 # -- finding and reading runs -------------------------------------------------------------
@@ -140,7 +141,7 @@ def group_runs(runs: Sequence[RunCurves], allow_mixed: bool = False) -> dict[str
             tasks.setdefault(r.task, []).append(r)
         if len(tasks) > 1:
             lines = "; ".join(f"task {t} : {', '.join(str(r.path) for r in rs)}" for t, rs in tasks.items())
-            raise ValueError(f"the runs are of {len(tasks)} different tasks (env settings or total_steps), "
+            raise ValueError(f"the runs are of {len(tasks)} different tasks (env settings), "
                              f"whose curves do not compare: {lines}. Pass fewer runs, or --allow-mixed")
     groups: dict[str, list[RunCurves]] = {}
     for r in sorted(runs, key=lambda r: (_engine_key(r.backend), r.algo, r.preset, r.seed, str(r.path))):

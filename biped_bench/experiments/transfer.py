@@ -101,7 +101,7 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
     fig = matplotlib.figure.Figure(figsize=(12, 4.8))
     axes = fig.subplots(1, 2)
     panels = [("success_rate", "success", "Success rate (10 m without a fall)", 0.0, 1.0, "{:.0%}"),
-              ("distance_m", "distance", "Mean distance walked (m)", None, None, "{:.2f} m")]
+              ("distance_m", "distance", "Mean distance walked (m)", None, None, "{:.1f}")]
     n_seeds = max((m["n_seeds"] for m in matrix), default=0)
     for ax, (key, ci, title, vmin, vmax, fmt) in zip(axes, panels):
         data = np.full((len(rows), len(cols)), np.nan)
