@@ -1,0 +1,40 @@
+"""Every preset in presets.json resolves and builds the model it describes."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+from biped_bench import agents
+
+ALL = [(algo, preset) for algo in agents.ALGORITHMS for preset in agents.presets(algo)]
+
+
+def test_the_paper_preset_is_the_papers_ddpg():
+    p = agents.resolve("ddpg", "paper")
+    assert (p["net_arch"], p["learning_rate"], p["tau"], p["gamma"], p["buffer_size"], p["learning_starts"],
+            p["batch_size"]) == ([400, 300], 1e-3, 0.001, 0.99, 1_000_000, 10_000, 64)
+    assert p["noise"] == {"type": "ou", "sigma": 0.1, "theta": 0.15, "dt": 0.01}
+    assert p["policy"] == "paper" and p["reward"] == "original"
+
+
+@pytest.mark.parametrize("algo,preset", ALL)
+def test_preset_builds_what_it_says(algo, preset):
+    config = agents.resolve(algo, preset)
+    if config.get("impl") == "sbx":
+        pytest.importorskip("sbx")
+    env = gym.make("BipedBench-v0", backend="mujoco", reward=config.get("reward", "original"))
+    model = agents.build_model(algo, config, env, seed=0, total_steps=5000)
+    assert model.batch_size == config["batch_size"] and model.gamma == config["gamma"] and model.tau == config["tau"]
+    assert model.buffer_size == 5000  # capped at the run's length
+    noise = config.get("noise")
+    if algo == "sac" or not noise:
+        assert model.action_noise is None
+    else:
+        assert isinstance(model.action_noise, OrnsteinUhlenbeckActionNoise if noise["type"] == "ou" else NormalActionNoise)
+    assert type(model).__module__.split(".")[0] == ("sbx" if config.get("impl") == "sbx" else "stable_baselines3")
+    if config.get("impl", "sb3") == "sb3":
+        linear = [m.out_features for m in model.actor.modules() if m.__class__.__name__ == "Linear"]
+        assert linear[:len(config["net_arch"])] == config["net_arch"] and linear[len(config["net_arch"])] == 4
+    env.close()
