@@ -24,6 +24,7 @@ class BenchPlan:
     """What a bench trains and measures."""
 
     name: str
+    algo: str
     preset: str
     seeds: str
     steps: int
@@ -38,10 +39,11 @@ class BenchPlan:
 
 
 PLANS = {
-    # Under 10 minutes on this 2-core machine: one seed per engine, the fast preset.
-    "quick": BenchPlan("quick", preset="fast", seeds="0", steps=30_000, eval_every=2500),
+    # Under 10 minutes on this 2-core machine: one seed per engine, the preset that walks
+    # soonest (TD3, velocity-shaped reward, on SBX), stopped once it walks.
+    "quick": BenchPlan("quick", algo="td3", preset="fast-sbx", seeds="0", steps=40_000, eval_every=2500),
     # The reference benchmark: the paper's DDPG, 5 seeds per engine.
-    "full": BenchPlan("full", preset="paper", seeds="0-4", steps=200_000, eval_every=5000, eval_episodes=5,
+    "full": BenchPlan("full", algo="ddpg", preset="paper", seeds="0-4", steps=200_000, eval_every=5000, eval_episodes=5,
                       transfer_episodes=10, speed_args=("--steps", "500", "--rounds", "31", "--train-steps", "0")),
 }
 
@@ -49,7 +51,7 @@ PLANS = {
 def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str, list[str]]]:
     """The bench as a list of (step name, biped-bench arguments)."""
     runs = out / "runs"
-    sweep = ["sweep", "--backends", plan.backends, "--algos", "ddpg", "--presets", plan.preset,
+    sweep = ["sweep", "--backends", plan.backends, "--algos", plan.algo, "--presets", plan.preset,
              "--seeds", plan.seeds, "--steps", str(plan.steps), "--out", str(runs),
              "--eval-every", str(plan.eval_every), "--eval-episodes", str(plan.eval_episodes)]
     if workers:
@@ -92,7 +94,7 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
         if proc.returncode != 0:
             raise RuntimeError(f"bench step {name!r} failed with exit code {proc.returncode}: {shlex.join(command)}")
     total = time.perf_counter() - t_start
-    write_json(out / "bench.json", {"plan": plan.name, "preset": plan.preset, "seeds": plan.seeds,
+    write_json(out / "bench.json", {"plan": plan.name, "algo": plan.algo, "preset": plan.preset, "seeds": plan.seeds,
                                     "steps": plan.steps, "timings_s": timings, "total_s": total,
                                     "command": "biped-bench " + " ".join(sys.argv[1:])})
     return {"timings_s": timings, "total_s": total}
