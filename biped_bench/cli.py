@@ -91,8 +91,7 @@ def check(
     files.append(write_csv(out / "replay.csv", chk.replay_rows(runs), chk.REPLAY_COLUMNS))
     div = chk.divergence_rows(runs)
     files.append(write_csv(out / "divergence.csv", div, chk.DIVERGENCE_COLUMNS))
-    if len(engines) > 0:
-        files.append(chk.plot_replay(runs, out / "replay.png"))
+    files.append(chk.plot_replay(runs, out / "replay.png"))
     summary = Table(title=f"Cross-engine replay: {steps} steps ({steps * 0.02:g} s), same torques, same start")
     for col in ("pair", "max |dz| first 0.5 s (m)", "max |dz| (m)", "max |dq| first 0.5 s (rad)", "max |dq| (rad)"):
         summary.add_column(col)

@@ -259,14 +259,20 @@ def _f(text: str) -> float:
         return float("nan")
 
 
+def _group_by(rows: list[dict], key: str) -> dict[str, list[dict]]:
+    """Rows grouped by the value of column ``key``, in order of first appearance."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r[key], []).append(r)
+    return groups
+
+
 def _check_section(doc: Doc, res: SubResult, folder: Path) -> None:
     model_path, div_path = res.path / "model.csv", res.path / "divergence.csv"
     if model_path.is_file():
         try:
             rows = _read(model_path)
-            per: dict[str, list[dict]] = {}
-            for r in rows:
-                per.setdefault(r["engine"], []).append(r)
+            per = _group_by(rows, "engine")
             table = []
             for engine, rs in per.items():
                 bad = [r for r in rs if r["ok"] not in ("1", "True", "true")]
@@ -286,9 +292,7 @@ def _check_section(doc: Doc, res: SubResult, folder: Path) -> None:
     if div_path.is_file():
         try:
             rows = _read(div_path)
-            pairs: dict[str, list[dict]] = {}
-            for r in rows:
-                pairs.setdefault(r["pair"], []).append(r)
+            pairs = _group_by(rows, "pair")
             table = []
             for pair, rs in pairs.items():
                 early = [r for r in rs if _f(r["t_s"]) <= 0.5 + 1e-9] or rs
