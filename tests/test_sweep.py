@@ -97,6 +97,25 @@ def test_existing_folder_of_another_run_is_not_touched(tmp_path):
     assert tree_state(run) == before
 
 
+@pytest.mark.parametrize("done, stopped, expected", [(150, True, "skipped"), (250, True, "failed"),
+                                                     (150, False, "failed")])
+def test_finished_run_that_stopped_on_success_within_both_budgets_is_skipped(tmp_path, done, stopped, expected):
+    """A run that stopped at its first walk before either step budget is the sweep's run
+    whatever its budget said; one that used more steps than the sweep allows is not."""
+    from biped_bench.experiments.train import TrainConfig, create_run
+    from biped_bench.io import write_json
+
+    spec = RunSpec("mujoco", "ddpg", "fast", 0)
+    run = create_run(TrainConfig(backend="mujoco", preset="fast", seed=0, total_steps=999), tmp_path, spec.name)
+    write_json(run / "status.json", {"state": "finished", "timesteps": done, "stopped_on_success": stopped})
+    before = tree_state(run)
+    row = run_one(spec, tmp_path, 200, retries=0)
+    assert row["status"] == expected and row["attempts"] == 0, row
+    if expected == "failed":
+        assert "total_steps 999 (sweep: 200)" in row["error"]
+    assert tree_state(run) == before
+
+
 # -- slow: real sweeps ---------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

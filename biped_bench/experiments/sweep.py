@@ -160,8 +160,20 @@ def _config_mismatch(run: Path, spec: RunSpec, steps: int, overrides: dict[str, 
         return "its config.json is unreadable"
     have = data["train"]
     want = {**asdict(spec), "total_steps": steps, "overrides": overrides}
+    if _stopped_on_success_within(run, have, steps):
+        # It stopped at its first walk before either step budget ran out: a longer or
+        # shorter budget would have made the very same run.
+        want["total_steps"] = have.get("total_steps")
     diff = [f"{k} {have.get(k)!r} (sweep: {v!r})" for k, v in want.items() if have.get(k) != v]
     return ", ".join(diff) or None
+
+
+def _stopped_on_success_within(run: Path, have: dict[str, Any], steps: int) -> bool:
+    """Whether the finished run in ``run`` stopped on success before ``steps`` and its own budget."""
+    status = _read_json(run / "status.json") or {}
+    done = status.get("timesteps")
+    return (status.get("state") == "finished" and bool(status.get("stopped_on_success"))
+            and isinstance(done, int) and done < min(steps, int(have.get("total_steps") or 0)))
 
 
 def _die_with_parent() -> None:
