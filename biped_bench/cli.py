@@ -251,22 +251,43 @@ def transfer(
     seed: int = typer.Option(0, help="Seed of the first evaluation episode's reset noise."),
     out: Path = typer.Option(Path("results/transfer"), help="Folder for transfer.csv, transfer_matrix.csv and transfer.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished transfer result in --out."),
+    train: bool = typer.Option(False, "--train", help="First train the runs that are missing (--backends x --seeds) into the one PATH folder, through 'biped-bench sweep' (finished runs are kept, unfinished ones resumed)."),
+    seeds: str = typer.Option("0-4", help="With --train: seeds per engine, '0-4' or '0,2,5'."),
+    algo: str = typer.Option("ddpg", help="With --train: algorithm."),
+    preset: str = typer.Option("paper", help="With --train: preset."),
+    steps: int = typer.Option(200_000, min=1, help="With --train: step budget per run (each stops at its first walk)."),
+    workers: Optional[int] = typer.Option(None, min=1, help="With --train: runs at a time (default: the cores here)."),
+    set_: list[str] = typer.Option([], "--set", help="With --train: override a preset field, as in 'biped-bench train'."),
 ) -> None:
     """Sim-to-sim transfer: evaluate every policy on every engine and build the matrix.
 
     Rows: the engine trained on; columns: the engine evaluated on. Each cell gives the success
     rate (goal distance without a fall), mean distance and mean return with a 95 % bootstrap
     interval over seeds and episodes, and the transfer gap (the cell minus its row's diagonal,
-    paired by seed). Evaluations are kept in each run's eval/ folder and reused.
+    paired by seed). Evaluations are kept in each run's eval/ folder and reused. With --train,
+    the runs (ENGINE-ALGO-PRESET-sSEED) are first trained into PATH by the sweep runner.
     """
+    import subprocess
+
     from biped_bench.experiments import transfer as tf
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
 
     engines = _backends(backends)
+    if train and len(paths) != 1:
+        fail(f"--train trains into one folder: give exactly one PATH (got {len(paths)})")
     try:
         prepare_out_dir(out, overwrite)
     except ResultExistsError as exc:
         fail(str(exc))
+    if train:
+        argv = ["sweep", "--backends", ",".join(engines), "--algos", algo, "--presets", preset, "--seeds", seeds,
+                "--steps", str(steps), "--out", str(paths[0]), "--eval-every", "5000", "--stop-on-success",
+                *(["--workers", str(workers)] if workers else []), *[a for item in set_ for a in ("--set", item)]]
+        err.print(f"[transfer --train] biped-bench {' '.join(argv)}", highlight=False)
+        rc = subprocess.run([sys.executable, "-m", "biped_bench.cli", *argv]).returncode
+        if rc != 0:
+            fail(f"training the missing runs failed (biped-bench sweep exited with {rc}); nothing written to {out}",
+                 code=rc if rc in (1, 2) else 1)
     try:
         with err.status("evaluating") as status:
             per_seed, matrix = tf.transfer(paths, engines, episodes, seed,

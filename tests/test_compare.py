@@ -73,6 +73,31 @@ def test_transfer_refuses_mixed_tasks_and_empty_folders(runs, tmp_path):
     assert not (tmp_path / "t2" / "manifest.json").exists()
 
 
+def test_transfer_train_trains_the_missing_runs_then_builds_the_matrix(tmp_path):
+    """--train: the sweep runner trains what is missing (here: everything); a second call trains
+    nothing and its matrix is the same; more than one PATH is refused before anything runs."""
+    runs = tmp_path / "runs"
+    args = ["transfer", str(runs), "--train", "--backends", "mujoco,pybullet", "--seeds", "0", "--preset", "fast",
+            "--steps", "150", "--episodes", "1", "--set", "learning_starts=50", "--set", "net_arch=[16,16]"]
+    res = run_cli(*args, "--out", str(tmp_path / "t1"))
+    assert res.returncode == 0, res.stderr
+    names = sorted(p.name for p in runs.iterdir() if p.is_dir())
+    assert names == ["mujoco-ddpg-fast-s0", "pybullet-ddpg-fast-s0"]
+    for name in names:
+        assert json.loads((runs / name / "status.json").read_text())["state"] == "finished"
+    matrix = read(tmp_path / "t1" / "transfer_matrix.csv")
+    assert sorted((r["train_backend"], r["eval_backend"]) for r in matrix) == [
+        (a, b) for a in ("mujoco", "pybullet") for b in ("mujoco", "pybullet")]
+    models = {name: (runs / name / "model.zip").stat().st_mtime_ns for name in names}
+    res = run_cli(*args, "--out", str(tmp_path / "t2"))
+    assert res.returncode == 0, res.stderr
+    assert "skipped" in res.stderr + res.stdout
+    assert {name: (runs / name / "model.zip").stat().st_mtime_ns for name in names} == models
+    assert read(tmp_path / "t2" / "transfer_matrix.csv") == matrix
+    res = run_cli("transfer", str(runs), str(tmp_path), "--train", "--out", str(tmp_path / "t3"))
+    assert res.returncode == 2 and "exactly one PATH" in res.stderr and not (tmp_path / "t3").exists()
+
+
 def test_gait_command_on_a_real_run(runs):
     out, made = runs
     res = run_cli("gait", str(made["mujoco"]), "--out", str(out / "gait"))
