@@ -18,8 +18,8 @@ def test_bench_runs_every_step_and_a_second_run_keeps_them(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     for step in ("curves", "speed", "transfer", "gait"):
         assert (out / step / "manifest.json").exists(), step
-    assert sorted(p.name for p in (out / "runs").iterdir() if p.is_dir()) == ["dart-td3-fast-sbx-s0",
-                                                                              "mujoco-td3-fast-sbx-s0"]
+    assert sorted(p.name for p in (out / "runs").iterdir() if p.is_dir()) == ["dart-td3-sprint-s0",
+                                                                              "mujoco-td3-sprint-s0"]
     report = (out / "report.md").read_text()
     for section in ("curves", "transfer", "speed", "gait"):
         assert section in report.lower()
