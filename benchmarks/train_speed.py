@@ -1,5 +1,6 @@
 """Training throughput: env steps per second during DDPG training with the paper's network
-and batch, biped-bench's paper preset against plain SB3 DDPG, in one run.
+and batch, biped-bench's paper preset against plain SB3 DDPG, in one run; and the TD3 presets
+behind the time-to-walk figures, SB3 against SBX.
 
     .venv/bin/python benchmarks/train_speed.py [--engine mujoco] [--steps 1000] [--out results/benchmarks]
 
@@ -7,7 +8,9 @@ Rows (all on one core, after 300 warm-up steps so that every timed step trains):
 - plain SB3 DDPG, MlpPolicy 400-300, batch 64, torch's default thread count;
 - the same with one torch thread;
 - biped-bench's ddpg/paper preset (batch-normalised actor, critic L2), one torch thread;
-- biped-bench's ddpg/paper-sbx preset: the same settings on SBX (JAX), no batch norm.
+- biped-bench's ddpg/paper-sbx preset: the same settings on SBX (JAX), no batch norm;
+- td3/fast (SB3, 256-256, batch 256), td3/fast-sbx (the same on SBX) and td3/sprint (fast-sbx
+  with its updates fused 8 at a time), against td3/fast.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from biped_bench.experiments.speed import measure_training
 kind, engine, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
 if kind in ("preset", "preset-sbx"):
     print(measure_training(engine, steps, preset="paper" if kind == "preset" else "paper-sbx"))
+elif kind.startswith("td3/"):
+    print(measure_training(engine, steps, algo="td3", preset=kind.split("/")[1]))
 else:
     if kind == "sb3-1thread":
         torch.set_num_threads(1)
@@ -43,7 +48,12 @@ else:
 
 KINDS = {"sb3": "plain SB3 DDPG, default torch threads", "sb3-1thread": "plain SB3 DDPG, 1 torch thread",
          "preset": "biped-bench ddpg/paper (SB3, batch-norm actor), 1 torch thread",
-         "preset-sbx": "biped-bench ddpg/paper-sbx (SBX, JAX)"}
+         "preset-sbx": "biped-bench ddpg/paper-sbx (SBX, JAX)",
+         "td3/fast": "biped-bench td3/fast (SB3, 256-256, batch 256)",
+         "td3/fast-sbx": "biped-bench td3/fast-sbx (the same on SBX)",
+         "td3/sprint": "biped-bench td3/sprint (fast-sbx, updates fused 8 at a time)"}
+# Each row's ratio is against the first row of its group.
+BASELINE = {kind: ("td3/fast" if kind.startswith("td3/") else "sb3") for kind in KINDS}
 
 
 def main() -> None:
@@ -60,15 +70,15 @@ def main() -> None:
             out = subprocess.run(["taskset", "-c", "1", sys.executable, "-c", CHILD, kind, args.engine, str(args.steps)],
                                  capture_output=True, text=True, check=True)
             best[kind] = max(best.get(kind, 0.0), float(out.stdout.strip().splitlines()[-1]))
-    base = best["sb3"]
     print(f"{args.engine}, {args.steps} training steps, best of {args.rounds} rounds, one core")
-    print("| configuration | steps/s | vs plain SB3 |")
+    print("| configuration | steps/s | vs the group's first row |")
     print("|---|---:|---:|")
     rows = []
     for kind, label in KINDS.items():
-        print(f"| {label} | {best[kind]:.0f} | {best[kind] / base:.2f}x |")
+        ratio = best[kind] / best[BASELINE[kind]]
+        print(f"| {label} | {best[kind]:.0f} | {ratio:.2f}x |")
         rows.append({"configuration": label, "engine": args.engine, "steps_per_s": best[kind],
-                     "ratio_to_plain_sb3": best[kind] / base})
+                     "baseline": KINDS[BASELINE[kind]], "ratio_to_baseline": ratio})
     if args.out:
         print("wrote", write_csv(args.out / "train_speed.csv", rows, list(rows[0])))
 
