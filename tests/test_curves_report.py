@@ -148,9 +148,9 @@ def test_final_iqm_interval_and_first_walk(tmp_path):
     m, d = final["mujoco ddpg/paper"], final["dart ddpg/paper"]
     assert float(m["final_success_rate_mean"]) == pytest.approx((1.0 + 1.0 + 0.6 + 1.0) / 4)
     assert m["walked"] == "3/4" and m["n_walked"] == "3"
-    assert float(m["median_first_walk_steps"]) == 3000.0  # median of 3000, 2000, 4000
-    assert float(m["median_first_walk_wall_s"]) == pytest.approx(np.median([wall(0, 3000), wall(1, 2000),
-                                                                            wall(3, 4000)]))
+    # Over all 4 seeds, the one that never walked the slowest: median of 2000, 3000, 4000, never.
+    assert float(m["median_first_walk_steps"]) == 3500.0
+    assert float(m["median_first_walk_wall_s"]) == pytest.approx((wall(0, 3000) + wall(3, 4000)) / 2)
     assert d["walked"] == "0/4" and d["median_first_walk_steps"] == "" and d["median_first_walk_wall_s"] == ""
 
     seeds = read(out / "final_seeds.csv")

@@ -7,7 +7,8 @@ Reads run folders made by ``biped-bench train`` and, for every group of runs wit
   percentile-bootstrap band, against environment steps and against wall-clock time;
 - ``final.csv``: per group, the final evaluation summarised the rliable way (interquartile
   mean over seeds with a bootstrap interval), the mean final distance and success rate, and
-  how many seeds walked the goal distance and how soon;
+  how many seeds walked the goal distance and how soon (the median over all seeds, one that
+  never walked counting as the slowest: empty when half or more never walked);
 - ``final_seeds.csv``: the same numbers per seed, to check the summary by hand.
 
 Runs of different tasks (a different ``config["env"]``: reward, goal distance...) are
@@ -229,6 +230,14 @@ def seed_rows(label: str, runs: Sequence[RunCurves]) -> list[dict[str, Any]]:
     return rows
 
 
+def _median_of_all(seeds: list[dict], key: str) -> float | str:
+    """Median of ``key`` over every seed, a seed that never walked counting as slower than all
+    that did (it would have walked after its budget, if ever); "" when half or more never walked."""
+    values = [np.inf if s[key] is None else float(s[key]) for s in seeds]
+    median = float(np.median(values)) if values else np.inf
+    return median if np.isfinite(median) else ""
+
+
 def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: str, n_boot: int,
               seed: int) -> dict[str, Any]:
     """Per group: IQM over seeds of the final metric with its bootstrap interval, and more."""
@@ -245,8 +254,8 @@ def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: 
         "final_distance_m_mean": float(np.mean([s["final_distance_m"] for s in seeds])),
         "final_success_rate_mean": float(np.mean([s["final_success_rate"] for s in seeds])),
         "walked": f"{len(walked)}/{len(runs)}", "n_walked": len(walked),
-        "median_first_walk_steps": float(np.median([s["first_walk_steps"] for s in walked])) if walked else "",
-        "median_first_walk_wall_s": float(np.median([s["first_walk_wall_s"] for s in walked])) if walked else "",
+        "median_first_walk_steps": _median_of_all(seeds, "first_walk_steps"),
+        "median_first_walk_wall_s": _median_of_all(seeds, "first_walk_wall_s"),
         "confidence": CONFIDENCE, "n_boot": n_boot,
         "n_unfinished": sum(r.state != "finished" for r in runs)}
 
@@ -406,7 +415,8 @@ def curves_command(
     steps and against wall-clock time (curves.png, curves.csv). final.csv summarises each
     group's final evaluation by its interquartile mean over seeds with a bootstrap interval,
     and counts the seeds that walked the goal distance, with the median steps and time it
-    took; final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
+    took over all seeds (a seed that never walked counts as the slowest, so the median is
+    empty when half or more never walked); final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
     last evaluation to the end of the step budget.
     """
     from biped_bench.io import MANIFEST, ResultExistsError
