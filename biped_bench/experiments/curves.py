@@ -13,7 +13,7 @@ Reads run folders made by ``biped-bench train`` and, for every group of runs wit
 
 Runs of different tasks (a different ``config["env"]``: reward, goal distance...) are
 refused unless ``allow_mixed``: their curves do not compare. Step budgets may differ (a run
-that stopped on success is held at its last evaluation up to its own budget).
+that stopped on success is held at its last evaluation up to the group's largest budget).
 """
 
 from __future__ import annotations
@@ -177,8 +177,7 @@ def _curve(r: RunCurves, axis: str, metric: str, hold_to: float | None) -> tuple
     keep = np.append(np.diff(x) > 0, True)
     x, y = x[keep], y[keep]
     if hold_to is not None and hold_to > x[-1]:
-        # A run that stopped because it walked keeps its last evaluation to the end of the
-        # budget; otherwise the common x range of the group would end at its stop.
+        # Otherwise the common x range of the group would end where it stopped.
         x, y = np.append(x, hold_to), np.append(y, y[-1])
     return x, y
 
@@ -204,11 +203,10 @@ def aggregate_group(runs: Sequence[RunCurves], metric: str, n_boot: int, seed: i
 
     out = {}
     for axis in ("steps", "wall_s"):
-        if axis == "steps":
-            hold = [float(r.total_steps) if r.stopped_on_success else None for r in runs]
-        else:
-            end = max(float(r.wall_s[-1]) for r in runs)
-            hold = [end if r.stopped_on_success else None for r in runs]
+        # A run that stopped on success would have gone on walking: held to the group's
+        # largest budget (steps) or latest time (wall-clock), whatever its own budget was.
+        end = max(float(r.total_steps) for r in runs) if axis == "steps" else max(float(r.wall_s[-1]) for r in runs)
+        hold = [end if r.stopped_on_success else None for r in runs]
         curves = [_curve(r, axis, metric, h) for r, h in zip(runs, hold)]
         out[axis] = aggregate_curves(curves, grid=_grid(curves), n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
     return out
@@ -417,7 +415,7 @@ def curves_command(
     and counts the seeds that walked the goal distance, with the median steps and time it
     took over all seeds (a seed that never walked counts as the slowest, so the median is
     empty when half or more never walked); final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
-    last evaluation to the end of the step budget.
+    last evaluation to the end of the group's largest step budget.
     """
     from biped_bench.io import MANIFEST, ResultExistsError
 
