@@ -61,13 +61,14 @@ def main() -> None:
     parser.add_argument("--engine", default="mujoco")
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds; the best of each is kept")
+    parser.add_argument("--core", type=int, default=1, help="the core every measurement is pinned to")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     best: dict[str, float] = {}
     for _ in range(args.rounds):
         for kind in KINDS:
             # Each measurement in a fresh process pinned to one core, so none inherits another's threads.
-            out = subprocess.run(["taskset", "-c", "1", sys.executable, "-c", CHILD, kind, args.engine, str(args.steps)],
+            out = subprocess.run(["taskset", "-c", str(args.core), sys.executable, "-c", CHILD, kind, args.engine, str(args.steps)],
                                  capture_output=True, text=True, check=True)
             best[kind] = max(best.get(kind, 0.0), float(out.stdout.strip().splitlines()[-1]))
     print(f"{args.engine}, {args.steps} training steps, best of {args.rounds} rounds, one core")
