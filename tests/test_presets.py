@@ -38,3 +38,12 @@ def test_preset_builds_what_it_says(algo, preset):
         linear = [m.out_features for m in model.actor.modules() if m.__class__.__name__ == "Linear"]
         assert linear[:len(config["net_arch"])] == config["net_arch"] and linear[len(config["net_arch"])] == 4
     env.close()
+
+
+def test_one_thread_xla_keeps_other_flags_and_is_idempotent():
+    from biped_bench.agents import ONE_THREAD_XLA_FLAGS, one_thread_xla
+
+    env = one_thread_xla({"XLA_FLAGS": "--xla_dump_to=/tmp/x"})
+    assert env["XLA_FLAGS"] == f"--xla_dump_to=/tmp/x {ONE_THREAD_XLA_FLAGS}"
+    assert one_thread_xla(dict(env)) == env
+    assert one_thread_xla({})["XLA_FLAGS"] == ONE_THREAD_XLA_FLAGS

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import sys
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -100,9 +102,24 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> 
     return config
 
 
+# XLA's CPU backend spreads even a 256x256 matmul over every core: slower for networks this
+# small, unfair to runs beside it, and its results then depend on the machine's core count.
+ONE_THREAD_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def one_thread_xla(environ: dict[str, str]) -> dict[str, str]:
+    """``environ`` with XLA held to one thread (kept flags of its own); changes ``environ``."""
+    flags = environ.get("XLA_FLAGS", "")
+    if ONE_THREAD_XLA_FLAGS not in flags:
+        environ["XLA_FLAGS"] = f"{flags} {ONE_THREAD_XLA_FLAGS}".strip()
+    return environ
+
+
 def algorithm_class(algo: str, impl: str = "sb3"):
     """The stable-baselines3 (or SBX) class of ``algo``, imported now."""
     if impl == "sbx":
+        if "jax" not in sys.modules:  # the flags are read once, when jax starts
+            one_thread_xla(os.environ)
         try:
             from sbx import DDPG, SAC, TD3
         except ImportError as exc:

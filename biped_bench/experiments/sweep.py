@@ -202,12 +202,12 @@ _PRCTL = _load_prctl()
 
 
 def _child_env() -> dict[str, str]:
+    from biped_bench import agents
+
     env = dict(os.environ)
     # One thread per run: parallel runs would otherwise oversubscribe the cores.
     env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    # ...JAX (SBX presets) included: XLA's CPU backend otherwise spreads a matmul over every core.
-    single = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-    env["XLA_FLAGS"] = f"{env['XLA_FLAGS']} {single}" if env.get("XLA_FLAGS") else single
+    agents.one_thread_xla(env)  # ...JAX (SBX presets) included, as every biped-bench process does
     # Seeded runs give the same learning curve whatever executor or node runs them.
     env.setdefault("PYTHONHASHSEED", "0")
     return env
