@@ -100,8 +100,9 @@ def test_existing_folder_of_another_run_is_not_touched(tmp_path):
 @pytest.mark.parametrize("done, stopped, expected", [(150, True, "skipped"), (250, True, "failed"),
                                                      (150, False, "failed")])
 def test_finished_run_that_stopped_on_success_within_both_budgets_is_skipped(tmp_path, done, stopped, expected):
-    """A run that stopped at its first walk before either step budget is the sweep's run
-    whatever its budget said; one that used more steps than the sweep allows is not."""
+    """A run that stopped at its first walk before either step budget counts as the grid
+    point's finished run whatever its budget said; one that used more steps than the sweep
+    allows, or did not stop on success, does not."""
     from biped_bench.experiments.train import TrainConfig, create_run
     from biped_bench.io import write_json
 
