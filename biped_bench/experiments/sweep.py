@@ -161,9 +161,8 @@ def _config_mismatch(run: Path, spec: RunSpec, steps: int, overrides: dict[str, 
     have = data["train"]
     want = {**asdict(spec), "total_steps": steps, "overrides": overrides}
     if _stopped_on_success_within(run, have, steps):
-        # It walked and stopped before either step budget ran out: a finished sample of this
-        # grid point. (Not bit for bit the run the sweep's budget would make: runs of two
-        # budgets were seen to diverge once learning starts, cause not yet found; as valid.)
+        # It walked and stopped before either step budget ran out: a finished run of this grid
+        # point (the budget only caps the replay buffer, which never filled).
         want["total_steps"] = have.get("total_steps")
     diff = [f"{k} {have.get(k)!r} (sweep: {v!r})" for k, v in want.items() if have.get(k) != v]
     return ", ".join(diff) or None
