@@ -280,9 +280,10 @@ def transfer(
     except ResultExistsError as exc:
         fail(str(exc))
     if train:
-        argv = ["sweep", "--backends", ",".join(engines), "--algos", algo, "--presets", preset, "--seeds", seeds,
-                "--steps", str(steps), "--out", str(paths[0]), "--eval-every", "5000", "--stop-on-success",
-                *(["--workers", str(workers)] if workers else []), *[a for item in set_ for a in ("--set", item)]]
+        from biped_bench.experiments.sweep import sweep_args
+
+        argv = sweep_args(",".join(engines), algo, preset, seeds, steps, paths[0], eval_every=5000,
+                          workers=workers, overrides=set_)
         err.print(f"[transfer --train] biped-bench {' '.join(argv)}", highlight=False)
         rc = subprocess.run([sys.executable, "-m", "biped_bench.cli", *argv]).returncode
         if rc != 0:

@@ -50,16 +50,12 @@ PLANS = {
 
 def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str, list[str]]]:
     """The bench as a list of (step name, biped-bench arguments)."""
+    from biped_bench.experiments.sweep import sweep_args
+
     runs = out / "runs"
-    sweep = ["sweep", "--backends", plan.backends, "--algos", plan.algo, "--presets", plan.preset,
-             "--seeds", plan.seeds, "--steps", str(plan.steps), "--out", str(runs),
-             "--eval-every", str(plan.eval_every), "--eval-episodes", str(plan.eval_episodes)]
-    if workers:
-        sweep += ["--workers", str(workers)]
-    if plan.stop_on_success:
-        sweep += ["--stop-on-success"]
-    for item in plan.overrides:
-        sweep += ["--set", item]
+    sweep = sweep_args(plan.backends, plan.algo, plan.preset, plan.seeds, plan.steps, runs,
+                       eval_every=plan.eval_every, eval_episodes=plan.eval_episodes, workers=workers,
+                       stop_on_success=plan.stop_on_success, overrides=plan.overrides)
     return [
         ("sweep", sweep),
         ("curves", ["curves", str(runs), "--out", str(out / "curves")]),

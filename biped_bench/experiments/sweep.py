@@ -582,6 +582,23 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
     return ordered
 
 
+def sweep_args(backends: str, algo: str, preset: str, seeds: str, steps: int, out: Path, *, eval_every: int,
+               eval_episodes: int | None = None, workers: int | None = None, stop_on_success: bool = True,
+               overrides: Sequence[str] = ()) -> list[str]:
+    """The ``biped-bench sweep`` arguments for one algorithm and preset (for bench and transfer --train)."""
+    args = ["sweep", "--backends", backends, "--algos", algo, "--presets", preset, "--seeds", seeds,
+            "--steps", str(steps), "--out", str(out), "--eval-every", str(eval_every)]
+    if eval_episodes is not None:
+        args += ["--eval-episodes", str(eval_episodes)]
+    if workers:
+        args += ["--workers", str(workers)]
+    if stop_on_success:
+        args += ["--stop-on-success"]
+    for item in overrides:
+        args += ["--set", item]
+    return args
+
+
 # -- the command ---------------------------------------------------------------------------
 
 def results_table(rows: Sequence[dict[str, Any]], title: str):
