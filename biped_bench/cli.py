@@ -11,17 +11,24 @@ from typing import Optional
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from biped_bench.console import make_console, widen_help
+from biped_bench.paths import DEFAULT_OUT_ROOT, check_out_dir, command_line, default_out
+
+widen_help()
 app = typer.Typer(
     name="biped-bench",
     help="How much do your results depend on the physics engine? One planar biped walker, "
          "three engines (PyBullet, MuJoCo, DART), one gymnasium env, one command per experiment. "
-         "Every command writes CSV and PNG files into a results folder.",
+         f"Every command writes CSV and PNG files into a results folder, by default under ./{DEFAULT_OUT_ROOT}/ "
+         "(git-ignored; BIPED_BENCH_OUT moves it). Shared results are replayed from their exported "
+         "policies (data); pickles (model.zip, replay buffers) open only if this machine wrote them, or with --trust.",
     no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
-console = Console(soft_wrap=True)  # never break a path or a command across lines
-err = Console(stderr=True, soft_wrap=True)
+console = make_console()
+err = make_console(stderr=True)
+TRUST_HELP = ("Open pickles (model.zip) this machine did not write. A pickle runs code when opened: "
+              "only for runs from someone you trust. Runs with an exported policy (policy.json) never need it.")
 
 
 @app.callback()
@@ -48,7 +55,7 @@ def _backends(text: str) -> list[str]:
 @app.command()
 def check(
     backends: str = typer.Option("all", help="Engines to check, comma-separated, or 'all'."),
-    out: Path = typer.Option(Path("results/check"), help="Folder for model.csv, replay.csv, divergence.csv and replay.png."),
+    out: Path = typer.Option(default_out("check"), help="Folder for model.csv, replay.csv, divergence.csv and replay.png."),
     steps: int = typer.Option(150, min=1, help="Control steps (50 Hz) of the cross-engine replay."),
     seed: int = typer.Option(0, help="Seed of the open-loop torque sequence."),
     overwrite: bool = typer.Option(False, help="Replace a finished check in --out."),
@@ -65,9 +72,11 @@ def check(
 
     engines = _backends(backends)
     try:
+        check_out_dir(out)
         prepare_out_dir(out, overwrite)
-    except ResultExistsError as exc:
+    except (ValueError, ResultExistsError) as exc:
         fail(str(exc))
+    _say_version_drift()
     rows = []
     for engine in engines:
         rows += [r.as_dict() for r in chk.compare_model(engine)]
@@ -101,11 +110,25 @@ def check(
         summary.add_row(pair, f"{max(r['dz_m'] for r in early):.2e}", f"{max(r['dz_m'] for r in prs):.2e}",
                         f"{max(r['max_joint_rad'] for r in early):.2e}", f"{max(r['max_joint_rad'] for r in prs):.2e}")
     console.print(summary)
-    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files)
+    finish_out_dir(out, command_line(), files)
     console.print(f"wrote {', '.join(str(f) for f in files)}")
     if bad:
         err.print(f"[bold red]{len(bad)} loaded values differ from the URDF[/]")
         raise typer.Exit(1)
+
+
+def _say_version_drift(paths: list[Path] | None = None) -> None:
+    """Warn (on stderr) when this machine runs other versions than the runs under ``paths``
+    were made with; with no paths, than the locked versions of this checkout."""
+    from biped_bench import runs
+
+    try:
+        recorded = [runs.read_versions(r) for r in runs.find_runs(paths)] if paths else [runs.locked_versions()]
+    except ValueError:
+        return  # the command itself says what is wrong with the paths
+    warning = runs.drift_warning([v for v in recorded if v])
+    if warning:
+        err.print(f"[yellow]note:[/] {warning}", highlight=False)
 
 
 def _progress(total: int, label: str, enabled: bool):
@@ -141,7 +164,7 @@ def train(
     preset: str = typer.Option("paper", help="Preset from biped_bench/agents/presets.json: 'paper' (the paper's DDPG), 'fast', ...; td3/sprint-small walks soonest."),
     seed: int = typer.Option(0, help="Seed of the network, the noise and the env."),
     steps: int = typer.Option(200_000, min=1, help="Environment steps (50 Hz control steps) to train for."),
-    out: Path = typer.Option(Path("results/runs"), help="Folder in which the run folder is made."),
+    out: Path = typer.Option(default_out("runs"), help="Folder in which the run folder is made."),
     name: Optional[str] = typer.Option(None, help="Run folder name (default: engine-algo-preset-seed-time)."),
     set_: list[str] = typer.Option([], "--set", help="Override a preset field: --set batch_size=128 --set 'net_arch=[64,64]' --set noise.sigma=0.2."),
     eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
@@ -152,41 +175,43 @@ def train(
     stop_on_success: bool = typer.Option(False, help="Stop at the first evaluation in which every episode succeeds."),
     resume: Optional[Path] = typer.Option(None, help="Resume this interrupted run folder from its last checkpoint (other options are ignored)."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
+    trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
 ) -> None:
     """Train DDPG (or TD3, SAC) on the walker in one engine; writes a run folder.
 
     The run folder holds config.json (resolved configuration and versions), progress.csv
     (one row per training episode and per evaluation), checkpoints/ and, when finished,
-    model.zip. Ctrl-C or a kill loses at most the steps since the last checkpoint:
-    'biped-bench train --resume RUN' goes on from there. An SBX preset (-sbx, td3/sprint,
+    policy.json + policy.npz (the policy as data, to share) and model.zip (a pickle, to go on
+    training). Ctrl-C or a kill loses at most the steps since the last checkpoint:
+    'biped-bench train --resume RUN' goes on from there; one process trains a run at a time. An SBX preset (-sbx, td3/sprint,
     td3/sprint-small) runs on one CPU, the idlest free one, so that a seed gives the same
     curve anywhere; pin it yourself with taskset -c N.
     """
-    from biped_bench import agents
+    from biped_bench import agents, runs
     from biped_bench.experiments import train as tr
 
     try:
         if resume is not None:
             run = resume
-            config = tr.read_config(run)
+            config = runs.read_config(run)
         else:
-            config = tr.TrainConfig(
+            _backends(backend)
+            config = runs.TrainConfig(
                 backend=backend, algo=agents.check_algo(algo), preset=preset, seed=seed, total_steps=steps,
                 overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
                 eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
                 checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
                 stop_on_success=stop_on_success)
-            _backends(backend)
-            run = tr.create_run(config, out, name)
-    except (agents.PresetError, tr.RunError) as exc:
+            run = runs.create_run(config, out, name, command=command_line())
+    except ValueError as exc:  # a bad engine, preset, field, value, physics setting or --out; not a run
         fail(str(exc))
     console.print(f"run folder: [bold]{run}[/]")
     progress, update = _progress(config.total_steps, f"{config.backend} {config.algo}/{config.preset} s{config.seed}",
                                  progress_bar and err.is_terminal)
     try:
         with progress:
-            final = tr.train(run, resume=resume is not None, on_update=update)
-    except tr.RunError as exc:
+            final = tr.train(run, resume=resume is not None, on_update=update, trust=trust, command=command_line())
+    except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
         fail(str(exc))
     except KeyboardInterrupt:
         err.print(f"[yellow]interrupted[/]: {run} is consistent up to its last checkpoint; "
@@ -196,8 +221,8 @@ def train(
         fail(f"training failed: {type(exc).__name__}: {exc} (recorded in {run}/status.json)", code=1)
     fe = final["final_eval"]
     console.print(f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
-                  f"final evaluation: return {fe['return']:.1f}, distance {float(fe['distance_m']):.2f} m, "
-                  f"success {float(fe['success_rate']):.0%}")
+                  f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "
+                  f"success {fe['success_rate']:.0%}")
     if final["first_walk_timesteps"] is not None:
         console.print(f"first walked the goal in every evaluation episode after {final['first_walk_timesteps']} steps "
                       f"({final['first_walk_wall_s']:.0f} s)")
@@ -209,9 +234,10 @@ def evaluate(
     backend: Optional[str] = typer.Option(None, help="Engine to evaluate on (default: the run's own)."),
     episodes: int = typer.Option(10, min=1, help="Deterministic episodes."),
     seed: int = typer.Option(0, help="Seed of the first episode's reset noise (episode i uses seed + i)."),
-    out: Optional[Path] = typer.Option(None, help="Output folder (default: RUN/eval/ENGINE-seedS-nN)."),
+    out: Optional[Path] = typer.Option(None, help=f"Output folder (default: {DEFAULT_OUT_ROOT}/eval/RUN-POLICY/ENGINE-seedS-nN; the run folder is never written)."),
     overwrite: bool = typer.Option(False, help="Replace a finished evaluation in the output folder."),
     physics: list[str] = typer.Option([], "--physics", help="Change a physics setting of the run's task, e.g. --physics mujoco_contact_timeconst_s=0.002 (null: the default); the default folder's name says so."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
 ) -> None:
     """Evaluate a run's policy deterministically; writes eval.csv and trajectory.csv.
 
@@ -219,19 +245,20 @@ def evaluate(
     distance without a fall); trajectory.csv one row per control step (time, waist x and z,
     every joint angle and velocity, both foot contacts, the four torques).
     """
+    from biped_bench import runs
     from biped_bench.experiments import evaluate as ev
-    from biped_bench.experiments import train as tr
     from biped_bench.io import ResultExistsError
 
     engine = _backends(backend)[0] if backend else None
     try:
-        config = tr.read_config(run)
+        config = runs.read_config(run)
         engine = engine or config.backend
         changes = ev.parse_physics(physics)
+        _say_version_drift([run])
         with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):
             out, eps = ev.evaluate_run(run, engine, episodes, seed, out, overwrite,
-                                       command="biped-bench " + " ".join(sys.argv[1:]), physics=changes)
-    except (ValueError, ResultExistsError) as exc:  # RunError, bad --physics, a physics value refused
+                                       command=command_line(), physics=changes, trust=trust)
+    except (ValueError, ResultExistsError) as exc:  # RunError, bad --physics or --out, an untrusted pickle
         fail(str(exc))
     files = [out / "eval.csv", out / "trajectory.csv"]
     table = Table(title=f"{run.name}: trained on {config.backend}, evaluated on {engine}{ev.physics_tag(changes)}")
@@ -253,7 +280,7 @@ def transfer(
     backends: str = typer.Option("all", help="Engines to evaluate on, comma-separated, or 'all'."),
     episodes: int = typer.Option(10, min=1, help="Seeded evaluation episodes per policy and engine."),
     seed: int = typer.Option(0, help="Seed of the first evaluation episode's reset noise."),
-    out: Path = typer.Option(Path("results/transfer"), help="Folder for transfer.csv, transfer_matrix.csv and transfer.png."),
+    out: Path = typer.Option(default_out("transfer"), help="Folder for transfer.csv, transfer_matrix.csv and transfer.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished transfer result in --out."),
     train: bool = typer.Option(False, "--train", help="First train the runs that are missing (--backends x --seeds) into the one PATH folder, through 'biped-bench sweep' (finished runs are kept, unfinished ones resumed)."),
     seeds: str = typer.Option("0-4", help="With --train: seeds per engine, '0-4' or '0,2,5'."),
@@ -263,13 +290,15 @@ def transfer(
     workers: Optional[int] = typer.Option(None, min=1, help="With --train: runs at a time (default: the cores here)."),
     set_: list[str] = typer.Option([], "--set", help="With --train: override a preset field, as in 'biped-bench train'."),
     physics: list[str] = typer.Option([], "--physics", help="Evaluate with a physics setting changed in every engine, e.g. --physics friction=0.6 (as in 'biped-bench eval')."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
 ) -> None:
     """Sim-to-sim transfer: evaluate every policy on every engine and build the matrix.
 
     Rows: the engine trained on; columns: the engine evaluated on. Each cell gives the success
     rate (goal distance without a fall), mean distance and mean return with a 95 % bootstrap
     interval over seeds and episodes, and the transfer gap (the cell minus its row's diagonal,
-    paired by seed). Evaluations are kept in each run's eval/ folder and reused. With --train,
+    paired by seed). Evaluations are cached (a run's own eval/ folder is read where it has them;
+    new ones go to out/eval/) and reused. With --train,
     the runs (ENGINE-ALGO-PRESET-sSEED) are first trained into PATH by the sweep runner.
     """
     import subprocess
@@ -286,8 +315,15 @@ def transfer(
     if train and len(paths) != 1:
         fail(f"--train trains into one folder: give exactly one PATH (got {len(paths)})")
     try:
+        check_out_dir(out)
+        if train:
+            from biped_bench.experiments.sweep import parse_seeds
+
+            parse_seeds(seeds)
+        else:
+            _say_version_drift(paths)
         prepare_out_dir(out, overwrite)
-    except ResultExistsError as exc:
+    except (ValueError, ResultExistsError) as exc:
         fail(str(exc))
     if train:
         from biped_bench.experiments.sweep import sweep_args
@@ -301,14 +337,14 @@ def transfer(
                  code=rc if rc in (1, 2) else 1)
     try:
         with err.status("evaluating") as status:
-            per_seed, matrix = tf.transfer(paths, engines, episodes, seed, physics=changes,
+            per_seed, matrix = tf.transfer(paths, engines, episodes, seed, physics=changes, trust=trust,
                                            progress=lambda text: status.update(f"evaluating {text}"))
     except ValueError as exc:
         fail(f"{exc} (nothing written to {out})")
     files = [write_csv(out / "transfer.csv", per_seed + matrix, tf.TRANSFER_COLUMNS),
              write_csv(out / "transfer_matrix.csv", matrix, tf.MATRIX_COLUMNS),
              tf.plot_transfer(matrix, engines, out / "transfer.png", episodes, changes)]
-    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files, {"physics": changes} if changes else None)
+    finish_out_dir(out, command_line(), files, {"physics": changes} if changes else None)
     table = Table(title=f"Transfer: success rate [95 % CI], mean distance; {episodes} episodes per policy and engine"
                         f"{physics_tag(changes)}")
     table.add_column("trained on \\ evaluated on")
@@ -328,8 +364,9 @@ def gait(
     runs: list[Path] = typer.Argument(..., help="Run folders (one per engine, say), or folders holding them."),
     reference: Optional[Path] = typer.Option(None, help="A reference gait CSV to overlay (t_s or gait_phase, hip_rad, knee_rad; see biped_bench/analysis/gait.py)."),
     seed: int = typer.Option(0, help="Seed of the evaluation episode analysed."),
-    out: Path = typer.Option(Path("results/gait"), help="Folder for gait.csv and gait.png."),
+    out: Path = typer.Option(default_out("gait"), help="Folder for gait.csv and gait.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished gait result in --out."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
 ) -> None:
     """The learned gait against the paper's: hip and knee angles over time, gait cycles and features.
 
@@ -338,29 +375,35 @@ def gait(
     ratio (the paper: 2), stride length, cadence, duty factor and average speed.
     """
     from biped_bench.analysis import gait as ga
-    from biped_bench.experiments.evaluate import eval_out_dir, evaluation
-    from biped_bench.experiments.train import find_runs, read_config
+    from biped_bench.experiments.evaluate import evaluation_dir
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.runs import find_runs, read_config
 
     try:
         found = find_runs(runs)
+        configs = {run: read_config(run) for run in found}
         ref = ga.read_reference(reference) if reference else None
+        check_out_dir(out)
+        _say_version_drift(found)
         prepare_out_dir(out, overwrite)
     except (ValueError, ResultExistsError) as exc:
         fail(str(exc))
     trajectories, rows = {}, []
     for run in found:
-        config = read_config(run)
-        with err.status(f"evaluating {run.name}"):
-            evaluation(run, config.backend, 1, seed)
-        traj = ga.read_trajectory(eval_out_dir(run, config.backend, seed, 1) / "trajectory.csv")
-        label = config.backend if sum(read_config(r).backend == config.backend for r in found) == 1 \
+        config = configs[run]
+        try:
+            with err.status(f"evaluating {run.name}"):
+                folder = evaluation_dir(run, config.backend, 1, seed, trust=trust)
+            traj = ga.read_trajectory(folder / "trajectory.csv")
+        except ValueError as exc:  # an unfinished run, an untrusted pickle, a broken trajectory
+            fail(f"{exc} (nothing written to {out})")
+        label = config.backend if sum(c.backend == config.backend for c in configs.values()) == 1 \
             else f"{config.backend} s{config.seed}"
         trajectories[label] = traj
         rows.append({"label": label, "backend": config.backend, "run": run.name, **ga.gait_features(traj).as_row()})
     columns = ["label", "backend", "run", *[k for k in rows[0] if k not in ("label", "backend", "run")]]
     files = [write_csv(out / "gait.csv", rows, columns), ga.plot_gait(trajectories, out / "gait.png", reference=ref)]
-    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files)
+    finish_out_dir(out, command_line(), files)
     table = Table(title="Learned gait vs the paper's (hips about 180 deg apart, knees at 2x the hip frequency)")
     for col in ("", "hip phase (deg)", "knee/hip freq", "stride (m)", "cadence (steps/min)", "duty factor",
                 "speed (m/s)", "paper-like"):
@@ -383,7 +426,7 @@ def speed(
     train_steps: int = typer.Option(500, min=0, help="Steps of a short DDPG training per engine (0: skip)."),
     preset: str = typer.Option("paper", help="Preset whose network and batch the training uses."),
     runs: list[Path] = typer.Option([], "--run", help="Finished runs to take training speed from instead (repeatable)."),
-    out: Path = typer.Option(Path("results/speed"), help="Folder for speed.csv and speed.png."),
+    out: Path = typer.Option(default_out("speed"), help="Folder for speed.csv and speed.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished speed result in --out."),
 ) -> None:
     """Steps per second of each engine's raw loop, of the env, and of training, on one core.
@@ -394,11 +437,12 @@ def speed(
     preset's network and batch, or from finished runs given with --run.
     """
     from biped_bench.experiments import speed as sp
-    from biped_bench.experiments.train import find_runs, read_config
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.runs import find_runs, read_config
 
     engines = _backends(backends)
     try:
+        check_out_dir(out)
         dts = [float(v) for v in dt.split(",")]
         run_rates = {}
         for run in (find_runs(runs) if runs else []):
@@ -423,7 +467,7 @@ def speed(
                     r["train_steps_per_s"] = sp.measure_training(engine, train_steps, preset=preset)
                 rows.append(r)
     files = [write_csv(out / "speed.csv", rows, sp.SPEED_COLUMNS), sp.plot_speed(rows, out / "speed.png")]
-    finish_out_dir(out, "biped-bench " + " ".join(sys.argv[1:]), files, {"cpu_core": core})
+    finish_out_dir(out, command_line(), files, {"cpu_core": core})
     table = Table(title=f"Control steps per second on one core (core {core})")
     for col in ("engine", "dt (ms)", "raw loop", "env", "env overhead", "training"):
         table.add_column(col, justify="right")
@@ -438,7 +482,7 @@ def speed(
 @app.command()
 def bench(
     quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): three seeds per engine, TD3 with the sprint-small preset (needs SBX), each stopped once it walks, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG with 5 seeds per engine."),
-    out: Path = typer.Option(Path("results/bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
+    out: Path = typer.Option(default_out("bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
     workers: Optional[int] = typer.Option(None, min=1, help="Parallel training runs (default: one per core)."),
     backends: Optional[str] = typer.Option(None, help="Engines (default: all three)."),
     seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0-4 (default: the plan's)."),
@@ -462,6 +506,14 @@ def bench(
     plan = dataclasses.replace(plan, **changes)
     if backends:
         _backends(backends)
+    try:
+        check_out_dir(out)
+        if seeds:
+            from biped_bench.experiments.sweep import parse_seeds
+
+            parse_seeds(seeds)
+    except ValueError as exc:
+        fail(str(exc))
     try:
         result = bn.bench(plan, out, workers, echo=lambda text: err.print(f"[bold cyan]{text}[/]"))
     except RuntimeError as exc:

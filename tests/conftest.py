@@ -16,6 +16,28 @@ ROOT = Path(__file__).resolve().parents[1]
 ENGINE_PAIRS = list(itertools.combinations(BACKEND_NAMES, 2))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_state(tmp_path_factory):
+    """This test session's own record of the pickles it wrote (trust), its own CPU locks: a
+    second clone testing at once, or a user's runs, neither see nor disturb them."""
+    state = tmp_path_factory.mktemp("state")
+    saved = {k: os.environ.get(k) for k in ("BIPED_BENCH_STATE_DIR", "BIPED_BENCH_LOCK_DIR")}
+    os.environ["BIPED_BENCH_STATE_DIR"] = str(state / "trust")
+    os.environ["BIPED_BENCH_LOCK_DIR"] = str(state / "locks")
+    yield state
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture(autouse=True)
+def _default_out(tmp_path, monkeypatch):
+    """Default outputs of the commands a test runs go to its own folder, not the checkout's out/."""
+    monkeypatch.setenv("BIPED_BENCH_OUT", str(tmp_path / "default-out"))
+
+
 @pytest.fixture(scope="session")
 def backends():
     """One backend per engine, default walker and physics."""

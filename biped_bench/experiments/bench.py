@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from biped_bench.io import MANIFEST, write_json
+from biped_bench.paths import command_line
 
 
 @dataclass(frozen=True)
@@ -93,5 +94,5 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
     total = time.perf_counter() - t_start
     write_json(out / "bench.json", {"plan": plan.name, "algo": plan.algo, "preset": plan.preset, "seeds": plan.seeds,
                                     "steps": plan.steps, "timings_s": timings, "total_s": total,
-                                    "command": "biped-bench " + " ".join(sys.argv[1:])})
+                                    "command": command_line()})
     return {"timings_s": timings, "total_s": total}

@@ -28,10 +28,11 @@ from typing import Any
 
 import numpy as np
 import typer
-from rich.console import Console
+from biped_bench.console import make_console
 from rich.table import Table
 
-from biped_bench.experiments.train import find_runs
+from biped_bench.paths import default_out
+from biped_bench.runs import find_runs
 
 METRICS: dict[str, str] = {
     "return": "evaluation return (sum of rewards)",
@@ -52,8 +53,8 @@ LINE_STYLES = ("-", "--", ":", "-.")
 # Columns of progress.csv this command reads.
 _NEEDED = ("kind", "timesteps", "wall_s", "return", "distance_m", "success_rate")
 
-out_console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
+out_console = make_console()
+err_console = make_console(stderr=True)
 
 
 @dataclass
@@ -86,38 +87,25 @@ class RunCurves:
 
 # -- finding and reading runs -------------------------------------------------------------
 
-def _float(path: Path, row_no: int, col: str, text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"{path}: row {row_no}, column {col!r} is not a number ({text!r})") from None
-
-
 def load_runs(runs: Sequence[Path]) -> list[RunCurves]:
     """Config and evaluation rows of every run; ValueError naming the file for a bad one."""
-    from biped_bench.experiments.train import RunError, read_config, read_status
-    from biped_bench.io import read_csv
+    from biped_bench import runs as rf
 
     out = []
     for run in map(Path, runs):
-        try:
-            config = read_config(run)
-            status = read_status(run)
-            raw = json.loads((run / "config.json").read_text())
-        except RunError as exc:
-            raise ValueError(str(exc)) from exc
-        path = run / "progress.csv"
-        rows = read_csv(path, _NEEDED)
-        evals = [(i + 2, r) for i, r in enumerate(rows) if r["kind"] == "eval"]
+        config = rf.read_config(run)  # RunError (a ValueError) names the file
+        raw = rf.read_config_json(run)
+        status = rf.read_status(run)
+        evals = [r for r in rf.read_progress(run) if r["kind"] == "eval"]
         if not evals:
-            raise ValueError(f"{run}: has no evaluation yet ({path} has no kind=eval row); "
+            raise ValueError(f"{run}: has no evaluation yet ({run / rf.PROGRESS} has no kind=eval row); "
                              "wait for its first evaluation or leave it out")
-        cols = {c: np.array([_float(path, n, c, r[c]) for n, r in evals]) for c in _NEEDED[1:]}
+        cols = {c: np.array([float(r[c]) for r in evals]) for c in _NEEDED[1:]}
         if np.any(np.diff(cols["timesteps"]) <= 0) or np.any(np.diff(cols["wall_s"]) < 0):
-            raise ValueError(f"{path}: evaluation rows are not in increasing step and time order")
+            raise ValueError(f"{run / rf.PROGRESS}: evaluation rows are not in increasing step and time order")
         out.append(RunCurves(
             path=run, backend=config.backend, algo=config.algo, preset=config.preset, seed=int(config.seed),
-            total_steps=int(config.total_steps), state=str(status.get("state", "unknown")),
+            total_steps=int(config.total_steps), state=rf.run_state(run),
             stopped_on_success=bool(status.get("stopped_on_success", False)),
             env=raw.get("env", {}), preset_config=raw.get("preset", {}),
             steps=cols["timesteps"], wall_s=cols["wall_s"],
@@ -350,11 +338,11 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
 # -- the command --------------------------------------------------------------------------
 
 def _command_text(paths: Sequence[Path], out: Path, metric: str, allow_mixed: bool, n_boot: int, seed: int) -> str:
-    parts = ["biped-bench", "curves", *map(str, paths), "--out", str(out), "--metric", metric,
-             "--n-boot", str(n_boot), "--seed", str(seed)]
-    if allow_mixed:
-        parts.append("--allow-mixed")
-    return " ".join(shlex.quote(p) for p in parts)
+    from biped_bench.paths import command_line
+
+    parts = ["curves", *map(str, paths), "--out", str(out), "--metric", metric, "--n-boot", str(n_boot),
+             "--seed", str(seed)]
+    return command_line([*parts, *(["--allow-mixed"] if allow_mixed else [])])
 
 
 def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int = 2000, seed: int = 0,
@@ -366,12 +354,13 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
     ValueError for bad input and ResultExistsError for a finished ``out`` (unless overwrite).
     """
     from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.paths import check_out_dir, relative_to
 
     if metric not in METRICS:
         raise ValueError(f"unknown metric {metric!r}: choose one of {', '.join(METRICS)}")
     if n_boot < 1:
         raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    out = Path(out)
+    out = check_out_dir(Path(out))
     runs = load_runs(find_runs(paths))
     groups = group_runs(runs, allow_mixed)
     aggregated = {label: aggregate_group(rs, metric, n_boot, seed) for label, rs in groups.items()}
@@ -396,7 +385,7 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
              plot_curves(groups, aggregated, metric, out / "curves.png")]
     finish_out_dir(out, command or _command_text(paths, out, metric, allow_mixed, n_boot, seed), files,
                    {"metric": metric, "n_boot": n_boot, "seed": seed, "confidence": CONFIDENCE,
-                    "runs": [str(r.path.resolve()) for rs in groups.values() for r in rs]})
+                    "runs": [relative_to(r.path, out) for rs in groups.values() for r in rs]})
     return {"files": files, "final": final, "seeds": seeds, "groups": groups}
 
 
@@ -427,7 +416,7 @@ def final_table(final: list[dict], metric: str) -> Table:
 def curves_command(
     paths: list[Path] = typer.Argument(..., metavar="RUNS_OR_FOLDER...",
                                        help="Run folders, or folders searched recursively for run folders."),
-    out: Path = typer.Option(Path("results/curves"), help="Folder for curves.csv, curves.png, final.csv and final_seeds.csv."),
+    out: Path = typer.Option(default_out("curves"), help="Folder for curves.csv, curves.png, final.csv and final_seeds.csv."),
     metric: str = typer.Option("return", help="Evaluation metric: return, distance_m or success_rate."),
     n_boot: int = typer.Option(2000, "--n-boot", min=1, help="Bootstrap resamples (over seeds) for the bands and intervals."),
     seed: int = typer.Option(0, help="Seed of the bootstrap: the same seed gives the same files."),

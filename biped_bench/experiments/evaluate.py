@@ -126,8 +126,9 @@ def summarize(episodes: list[Episode]) -> dict[str, float]:
 
 
 def eval_out_dir(run: Path, backend: str, seed: int, episodes: int, physics: dict[str, Any] | None = None) -> Path:
-    """Where ``biped-bench eval`` writes by default: one folder per engine, seed, count and
-    physics change (``mujoco-seed0-n10``, ``mujoco-seed0-n10-mujoco_contact_timeconst_s=null``)."""
+    """The folder of an evaluation inside a run's own ``eval/`` (where earlier versions wrote
+    them, and committed results keep them): one per engine, seed, count and physics change
+    (``mujoco-seed0-n10``, ``mujoco-seed0-n10-mujoco_contact_timeconst_s=null``)."""
     return Path(run) / "eval" / f"{backend}-seed{seed}-n{episodes}{physics_tag(physics, '-')}"
 
 
@@ -143,6 +144,7 @@ def parse_physics(items: Sequence[str]) -> dict[str, Any]:
 
     from biped_bench.agents import parse_overrides
     from biped_bench.backends.base import PhysicsConfig
+    from biped_bench.runs import check_env_kwargs
 
     valid = [f.name for f in dataclasses.fields(PhysicsConfig)]
     out = parse_overrides(list(items))
@@ -151,6 +153,10 @@ def parse_physics(items: Sequence[str]) -> dict[str, Any]:
             raise ValueError(f"--physics {key}: expected KEY=VALUE with KEY one of {', '.join(valid)}")
         if isinstance(value, bool) or not (value is None or isinstance(value, (int, float))):
             raise ValueError(f"--physics {key}={value!r}: the value is not a number or null")
+    try:
+        check_env_kwargs({"physics": {k: v for k, v in out.items() if v is not None}})
+    except ValueError as exc:
+        raise ValueError(f"--physics: {exc}") from None
     return out
 
 
@@ -162,57 +168,107 @@ def with_physics(env_kwargs: dict[str, Any], physics: dict[str, Any] | None) -> 
     return {**env_kwargs, "physics": {k: v for k, v in merged.items() if v is not None}}
 
 
-def load_policy(run: Path, config=None):
-    """The final SB3 model of a finished run (CPU)."""
-    from biped_bench.agents import algorithm_class
-    from biped_bench.experiments.train import read_config
+def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic policy of a finished run, as obs -> action.
 
-    config = config or read_config(run)
-    return algorithm_class(config.algo, config.resolved().get("impl", "sb3")).load(Path(run) / "model.zip", device="cpu")
+    From the exported ``policy.json`` + ``policy.npz`` (data: nothing in them runs) where the
+    run has them; else from ``model.zip``, a pickle, only if this machine wrote it or
+    ``trust`` (:class:`~biped_bench.trust.UntrustedFileError` otherwise).
+    """
+    from biped_bench import runs, trust as trust_mod
+    from biped_bench.agents import algorithm_class
+    from biped_bench.agents.policy import load_policy
+
+    run = Path(run)
+    if runs.has_policy(run):
+        return load_policy(run)
+    config = config or runs.read_config(run)
+    trust_mod.require_trusted(run / runs.MODEL, trust)
+    return sb3_actor(algorithm_class(config.algo, config.impl).load(run / runs.MODEL, device="cpu"))
+
+
+def policy_id(run: Path) -> str:
+    """A short name of what a run's policy is (its file's sha256), to key cached evaluations:
+    two runs of the same name in different folders are different policies."""
+    from biped_bench import runs
+    from biped_bench.agents.policy import sha256_file
+
+    run = Path(run)
+    path = run / runs.POLICY_NPZ if runs.has_policy(run) else run / runs.MODEL
+    return sha256_file(path)[:12]
+
+
+def _require_finished(run: Path) -> None:
+    from biped_bench import runs
+
+    if not (runs.has_policy(run) or (run / runs.MODEL).is_file()) or not runs.is_finished(run):
+        raise runs.RunError(f"{run}: no final policy (the run is not finished: {runs.run_state(run)}); "
+                            f"finish it with: biped-bench train --resume {run}")
 
 
 def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed: int = 0,
                  out: Path | None = None, overwrite: bool = False, command: str = "",
-                 physics: dict[str, Any] | None = None) -> tuple[Path, list[Episode]]:
+                 physics: dict[str, Any] | None = None, trust: bool = False) -> tuple[Path, list[Episode]]:
     """Evaluate a finished run's policy on ``backend`` (default: its own), with the run's task
     but ``physics`` fields changed if given, and write ``eval.csv`` and ``trajectory.csv`` into
-    ``out`` (default :func:`eval_out_dir`).
+    ``out`` (default :func:`default_eval_dir`, outside the run folder).
 
     Raises RunError for a folder that is not a finished run and ResultExistsError if
     ``out`` already holds a finished evaluation (unless ``overwrite``).
     """
-    from biped_bench.experiments.train import RunError, read_config, read_status
+    from biped_bench import runs
+    from biped_bench.paths import check_out_dir, command_line, relative_to
 
     run = Path(run)
-    config = read_config(run)
+    config = runs.read_config(run)
     engine = backend or config.backend
-    if not (run / "model.zip").is_file():
-        raise RunError(f"{run}: no model.zip (the run is not finished: {read_status(run).get('state')}); "
-                       f"finish it with: biped-bench train --resume {run}")
+    _require_finished(run)
     env_kwargs = with_physics(config.env_kwargs(), physics)
-    out = Path(out) if out else eval_out_dir(run, engine, seed, episodes, physics)
-    env = make_env(engine, env_kwargs)  # before anything is written: bad physics fails here
+    runs.check_env_kwargs(env_kwargs)  # before anything is written: bad physics fails here
+    out = Path(out) if out else default_eval_dir(run, engine, seed, episodes, physics)
+    check_out_dir(out)
+    act = policy_actor(run, config, trust)
+    env = make_env(engine, env_kwargs)
     try:
         prepare_out_dir(out, overwrite)
-        eps = run_episodes(sb3_actor(load_policy(run, config)), env, episodes, seed, record=True)
+        eps = run_episodes(act, env, episodes, seed, record=True)
     finally:
         env.close()
     files = [write_csv(out / "eval.csv", [e.as_row() for e in eps], EVAL_COLUMNS),
              write_csv(out / "trajectory.csv", [r for e in eps for r in e.trajectory], TRAJECTORY_COLUMNS)]
-    finish_out_dir(out, command or f"biped-bench eval {run} --backend {engine} --episodes {episodes} --seed {seed}",
-                   files, {"run": str(run), "backend": engine, "trained_on": config.backend,
-                           **({"physics": physics} if physics else {})})
+    finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
+                                                 "--seed", str(seed)]),
+                   files, {"run": relative_to(run, out), "policy": policy_id(run), "backend": engine,
+                           "trained_on": config.backend, **({"physics": physics} if physics else {})})
     return out, eps
 
 
+def default_eval_dir(run: Path, backend: str, seed: int, episodes: int, physics: dict[str, Any] | None = None) -> Path:
+    """Where ``biped-bench eval`` writes by default: ``out/eval/RUN-POLICY/ENGINE-seedS-nN``
+    (git-ignored, never inside the run folder, which may be shared or committed)."""
+    from biped_bench.paths import default_out
+
+    return default_out("eval") / f"{Path(run).name}-{policy_id(run)}" / eval_out_dir(run, backend, seed, episodes, physics).name
+
+
+def evaluation_dir(run: Path, backend: str, episodes: int, seed: int,
+                   physics: dict[str, Any] | None = None, trust: bool = False) -> Path:
+    """The folder of the finished evaluation (run, backend, episodes, seed, physics changes):
+    the run's own ``eval/`` one if it has it, else the evaluation cache's
+    (:func:`default_eval_dir`), made now if need be and kept for next time."""
+    cached = default_eval_dir(run, backend, seed, episodes, physics)
+    for out in (eval_out_dir(run, backend, seed, episodes, physics), cached):
+        if (out / "manifest.json").is_file():
+            return out
+    try:
+        evaluate_run(run, backend, episodes, seed, cached, physics=physics, trust=trust)
+    except ResultExistsError:  # another process finished it meanwhile
+        pass
+    return cached
+
+
 def evaluation(run: Path, backend: str, episodes: int, seed: int,
-               physics: dict[str, Any] | None = None) -> list[dict[str, str]]:
-    """The rows of ``eval.csv`` for (run, backend, episodes, seed, physics changes): read if a
-    finished evaluation exists, else made now (and kept for next time)."""
-    out = eval_out_dir(run, backend, seed, episodes, physics)
-    if not (out / "manifest.json").exists():
-        try:
-            evaluate_run(run, backend, episodes, seed, out, physics=physics)
-        except ResultExistsError:  # another process finished it meanwhile
-            pass
-    return read_csv(out / "eval.csv", EVAL_COLUMNS)
+               physics: dict[str, Any] | None = None, trust: bool = False) -> list[dict[str, str]]:
+    """The rows of ``eval.csv`` of :func:`evaluation_dir`'s evaluation (numbers checked finite)."""
+    out = evaluation_dir(run, backend, episodes, seed, physics, trust)
+    return read_csv(out / "eval.csv", EVAL_COLUMNS, numeric=EVAL_COLUMNS[1:])

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import typer
-from rich.console import Console
+from biped_bench.console import make_console
 
 MANIFEST = "manifest.json"
 # Section kind -> (title, files of which any one marks a result of that kind), in page order.
@@ -40,8 +40,8 @@ VERSION_KEYS = (("python", "Python"), ("stable-baselines3", "SB3"), ("torch", "t
                 ("gymnasium", "gymnasium"), ("pybullet", "pybullet"), ("mujoco", "mujoco"),
                 ("dartpy", "dartpy"))
 
-out_console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
+out_console = make_console()
+err_console = make_console(stderr=True)
 
 
 # -- a tiny document model, rendered to Markdown and to HTML --------------------------------

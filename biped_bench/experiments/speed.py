@@ -144,10 +144,14 @@ def measure_training(engine: str, n_steps: int = 1000, algo: str = "ddpg", prese
 
 def training_rate_of_run(run) -> float:
     """Mean training steps per second of a finished run (wall clock, evaluations included)."""
-    from biped_bench.experiments.train import read_status
+    from biped_bench.runs import read_status
 
     status = read_status(run)
-    return float(status["timesteps"]) / float(status["wall_s"])
+    try:
+        rate = float(status["timesteps"]) / float(status["wall_s"])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        raise ValueError(f"{run}: status.json has no training time (state {status['state']})") from None
+    return rate
 
 
 HATCHES = ("", "//", "..")

@@ -23,8 +23,10 @@ Two executors give the same results layout:
   (a shared filesystem such as NFS), and have the same Python environment with biped-bench
   installed: the runs communicate only through their run folders.
 
-Run one sweep per results folder at a time: two sweeps over the same folder would resume the
-same runs twice over.
+One sweep writes a results folder at a time: a second sweep into it is refused with the first
+one's pid and command (the folder's ``.sweep.lock``), and each run is trained by one process at a
+time (its own lock, see :mod:`biped_bench.runs`). Each ``train`` runs in the results folder, so
+what it records (its command, its log) names paths relative to it.
 
 ``OUT/sweep.csv`` gets one row per grid point (its status, attempts, wall time, steps and final
 evaluation) when the sweep ends; each run's stdout and stderr are appended to
@@ -51,12 +53,15 @@ from typing import Any, Optional
 
 import typer
 
-from biped_bench import placement
+from biped_bench import placement, runs
+from biped_bench.paths import check_out_dir, command_line, default_out
 
 SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempts", "wall_s", "timesteps",
                  "train_wall_s", "final_return", "final_distance_m", "final_success_rate", "error", "log")
 EXECUTORS = ("local", "ray")
 LOG_NAME = "sweep.log"
+SWEEP_LOCK = ".sweep.lock"
+MAX_SEEDS = 10_000  # a grid is trained run by run: more seeds than this is a typo (0-100000000)
 # Exit code of `biped-bench train` for bad input or an unusable run folder: retrying cannot help.
 EXIT_BAD_INPUT = 2
 # Ray retries a task whose worker process or node died; each retry resumes the run.
@@ -97,13 +102,18 @@ def parse_seeds(text: str) -> list[int]:
                 lo, hi = (int(x) for x in part.split("-", 1))
                 if lo > hi:
                     raise ValueError
+                if hi - lo + 1 + len(seeds) > MAX_SEEDS:
+                    raise ValueError(f"seeds {text!r} are {hi - lo + 1 + len(seeds):,} seeds: at most {MAX_SEEDS:,} "
+                                     "(each seed is a training run)")
                 seeds.extend(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
-        except ValueError:
+        except ValueError as exc:
+            if "at most" in str(exc):
+                raise
             raise ValueError(f"cannot parse seeds {text!r}: {forms}") from None
-    if not seeds or min(seeds) < 0:
-        raise ValueError(f"cannot parse seeds {text!r}: {forms}")
+    if not seeds or min(seeds) < 0 or max(seeds) >= 2 ** 31 or len(seeds) > MAX_SEEDS:
+        raise ValueError(f"cannot parse seeds {text!r}: {forms}, from 0 to {2 ** 31 - 1}, at most {MAX_SEEDS:,} of them")
     return list(dict.fromkeys(seeds))
 
 
@@ -137,11 +147,12 @@ _live_children: set[subprocess.Popen] = set()  # train processes of this sweep, 
 _children_lock = threading.Lock()
 
 
-def _read_json(path: Path) -> dict[str, Any] | None:
+def _status(run: Path) -> dict[str, Any]:
+    """The run's status.json, or {} where it has none (yet) or it is unreadable."""
     try:
-        return json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
+        return runs.read_status(run)
+    except (OSError, ValueError):
+        return {}
 
 
 def _read_text(path: Path) -> str:
@@ -151,17 +162,15 @@ def _read_text(path: Path) -> str:
         return ""
 
 
-def _is_run(run: Path) -> bool:
-    # As train.is_run; read here without importing train (and torch), so that skipping is quick.
-    return (run / "config.json").is_file() and (run / "status.json").is_file()
+_is_run = runs.is_run
 
 
 def _config_mismatch(run: Path, spec: RunSpec, steps: int, overrides: dict[str, Any]) -> str | None:
     """Why the existing run folder is not this grid point's run (None when it is)."""
-    data = _read_json(run / "config.json")
-    if data is None or "train" not in data:
-        return "its config.json is unreadable"
-    have = data["train"]
+    try:
+        have = runs.read_config_json(run)["train"]
+    except (KeyError, ValueError) as exc:
+        return f"its config.json is unreadable ({exc})"
     want = {**asdict(spec), "total_steps": steps, "overrides": overrides}
     if _stopped_on_success_within(run, have, steps):
         # It walked and stopped before either step budget ran out: a finished run of this grid
@@ -173,7 +182,7 @@ def _config_mismatch(run: Path, spec: RunSpec, steps: int, overrides: dict[str, 
 
 def _stopped_on_success_within(run: Path, have: dict[str, Any], steps: int) -> bool:
     """Whether the finished run in ``run`` stopped on success before ``steps`` and its own budget."""
-    status = _read_json(run / "status.json") or {}
+    status = _status(run)
     done = status.get("timesteps")
     return (status.get("state") == "finished" and bool(status.get("stopped_on_success"))
             and isinstance(done, int) and done < min(steps, int(have.get("total_steps") or 0)))
@@ -224,17 +233,21 @@ def _child_env() -> dict[str, str]:
     agents.one_thread_xla(env)  # ...JAX (SBX presets) included, as every biped-bench process does
     # Seeded runs give the same learning curve whatever executor or node runs them.
     env.setdefault("PYTHONHASHSEED", "0")
+    # The child runs in the results folder: it imports this biped_bench, installed or not.
+    package_root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join([package_root, *filter(None, [env.get("PYTHONPATH")])])
     return env
 
 
 def _train_command(spec: RunSpec, run: Path, steps: int, overrides: Sequence[str], train_args: Sequence[str],
                    resume: bool) -> list[str]:
+    """The ``train`` command of a grid point, to run in the results folder (``run.parent``)."""
     base = [sys.executable, "-m", "biped_bench.cli", "train"]
     if resume:
-        return [*base, "--resume", str(run), "--no-progress"]
+        return [*base, "--resume", run.name, "--no-progress"]
     sets = [x for item in overrides for x in ("--set", item)]
     return [*base, "--backend", spec.backend, "--algo", spec.algo, "--preset", spec.preset, "--seed", str(spec.seed),
-            "--steps", str(steps), "--out", str(run.parent), "--name", run.name, *sets, *train_args, "--no-progress"]
+            "--steps", str(steps), "--out", ".", "--name", run.name, *sets, *train_args, "--no-progress"]
 
 
 def _attempt(cmd: list[str], run: Path, header: str) -> tuple[int, list[str]]:
@@ -260,7 +273,7 @@ def _attempt(cmd: list[str], run: Path, header: str) -> tuple[int, list[str]]:
 
     emit(header)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            env=_child_env(), text=True, errors="replace", process_group=0,
+                            env=_child_env(), cwd=run.parent, text=True, errors="replace", process_group=0,
                             preexec_fn=_die_with_parent if _PRCTL is not None else None)
     with _children_lock:
         _live_children.add(proc)
@@ -287,7 +300,7 @@ def _error_text(rc: int, tail: list[str], status: dict[str, Any] | None, attempt
                 run: Path) -> str:
     """The error of a failed attempt: status.json's if this attempt wrote it, else the output's."""
     try:
-        fresh = (run / "status.json").stat().st_mtime >= attempt_started - 1.0
+        fresh = (run / runs.STATUS).stat().st_mtime >= attempt_started - 1.0
     except OSError:
         fresh = False
     if status and status.get("state") == "failed" and status.get("error") and fresh:
@@ -302,7 +315,7 @@ def _error_text(rc: int, tail: list[str], status: dict[str, Any] | None, attempt
 
 
 def _row(spec: RunSpec, run: Path, status: str, attempts: int, wall_s: float, error: str = "") -> dict[str, Any]:
-    st = _read_json(run / "status.json") or {}
+    st = _status(run)
     final = st.get("final_eval") or {}
 
     def num(key: str) -> float | str:
@@ -311,8 +324,10 @@ def _row(spec: RunSpec, run: Path, status: str, attempts: int, wall_s: float, er
     return {**asdict(spec), "name": spec.name, "status": status, "attempts": attempts, "wall_s": round(wall_s, 3),
             "timesteps": st.get("timesteps", ""), "train_wall_s": st.get("wall_s", ""),
             "final_return": num("return"), "final_distance_m": num("distance_m"),
-            "final_success_rate": num("success_rate"), "error": " ".join(error.split()),
-            "log": str(run / LOG_NAME) if (run / LOG_NAME).exists() else ""}
+            "final_success_rate": num("success_rate"),
+            # Paths in sweep.csv are relative to its folder (the run's parent): it travels.
+            "error": " ".join(error.replace(f"{run.parent.absolute()}{os.sep}", "").split()),
+            "log": f"{run.name}/{LOG_NAME}" if (run / LOG_NAME).exists() else ""}
 
 
 def _is_debris(run: Path) -> bool:
@@ -346,8 +361,12 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
         mismatch = _config_mismatch(run, spec, steps, agents.parse_overrides(list(overrides)))
         if mismatch:
             return _row(spec, run, "failed", 0, 0.0, f"{run} holds a different run: {mismatch}; use another --out")
-        if (_read_json(run / "status.json") or {}).get("state") == "finished":
+        if _status(run).get("state") == "finished":
             return _row(spec, run, "skipped", 0, 0.0)
+        holder = runs.lock_holder(run)
+        if holder is not None:  # trained by someone else now: not this sweep's to resume
+            return _row(spec, run, "failed", 0, 0.0, f"{run.name} is being trained by another process "
+                        f"(pid {holder.get('pid', '?')} on {holder.get('host', '?')}); rerun the sweep once it ends")
     attempts = 0
     while True:
         attempts += 1
@@ -365,7 +384,7 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
         rc, tail = _attempt(cmd, run, header)
         if rc == 0:
             return _row(spec, run, "finished", attempts, time.perf_counter() - t0)
-        error = _error_text(rc, tail, _read_json(run / "status.json"), started, run)
+        error = _error_text(rc, tail, _status(run), started, run)
         if stop is not None and stop.is_set():
             return _row(spec, run, "interrupted", attempts, time.perf_counter() - t0,
                         "the sweep was interrupted; the run resumes from its last checkpoint in the next sweep")
@@ -384,11 +403,11 @@ class _Summary:
     """
 
     def __init__(self, specs: Sequence[RunSpec], out: Path, steps: int, enabled: bool) -> None:
-        from rich.console import Console
+        from biped_bench.console import make_console
         from rich.live import Live
 
         self.specs, self.out, self.steps = list(specs), out, steps
-        self.console = Console(stderr=True, soft_wrap=True)
+        self.console = make_console(stderr=True)
         self.enabled = enabled and self.console.is_terminal
         self.t0 = time.time()
         self.rows: dict[str, dict[str, Any]] = {}
@@ -396,7 +415,7 @@ class _Summary:
         self.live = Live(console=self.console, refresh_per_second=2, transient=False) if self.enabled else None
 
     def _steps_of(self, spec: RunSpec) -> int:
-        st = _read_json(self.out / spec.name / "status.json") or {}
+        st = _status(self.out / spec.name)
         try:
             return int(st.get("timesteps") or 0)
         except (TypeError, ValueError):
@@ -404,7 +423,7 @@ class _Summary:
 
     def _started(self, spec: RunSpec) -> bool:
         # Started in this sweep: its log or status written since the sweep began.
-        for f in (LOG_NAME, "status.json"):
+        for f in (LOG_NAME, runs.STATUS):
             try:
                 if (self.out / spec.name / f).stat().st_mtime >= self.t0 - 1.0:
                     return True
@@ -579,8 +598,14 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or default_workers()
     call_args = {"steps": steps, "overrides": list(overrides), "train_args": list(train_args), "retries": retries}
-    rows: dict[str, dict[str, Any]] = {}  # filled as runs end, so an interruption keeps what is known
     summary = _Summary(specs, out, steps, live)
+    with runs.locked(out, command_line(), name=SWEEP_LOCK, doing="written by a sweep"):
+        return _sweep_locked(specs, out, workers, executor, address, call_args, summary)
+
+
+def _sweep_locked(specs: Sequence[RunSpec], out: Path, workers: int, executor: str, address: str | None,
+                  call_args: dict[str, Any], summary: "_Summary") -> list[dict[str, Any]]:
+    rows: dict[str, dict[str, Any]] = {}  # filled as runs end, so an interruption keeps what is known
     try:
         with summary:
             if executor == "local":
@@ -640,7 +665,7 @@ def sweep_command(
     presets: str = typer.Option("paper", help="Presets, comma-separated (biped_bench/agents/presets.json): paper, fast."),
     seeds: str = typer.Option("0-4", help="Seeds: a range '0-4' (both ends included), a list '0,2,5' or one '3'."),
     steps: int = typer.Option(200_000, min=1, help="Environment steps (50 Hz control steps) per run."),
-    out: Path = typer.Option(Path("results/sweep"), help="Results folder: one run folder per grid point, and sweep.csv."),
+    out: Path = typer.Option(default_out("sweep"), help="Results folder: one run folder per grid point, and sweep.csv."),
     workers: Optional[int] = typer.Option(None, min=1, help="Runs at a time (default: the number of cores). With --address, the cluster's CPUs decide."),
     executor: str = typer.Option("local", help="'local' (subprocesses on this machine) or 'ray' (one Ray task per run)."),
     address: Optional[str] = typer.Option(None, help="Ray cluster to join, e.g. 'auto' or 'HEAD:6379' (default: start a local one). Needs a results folder shared by every node."),
@@ -661,12 +686,12 @@ def sweep_command(
     run failed. '--executor ray' runs one Ray task per run, on a local Ray instance or, with
     --address, on a cluster whose nodes all mount OUT at the same path.
     """
-    from rich.console import Console
+    from biped_bench.console import make_console
 
     from biped_bench import agents
     from biped_bench.backends import parse_backends
 
-    err = Console(stderr=True, soft_wrap=True)
+    err = make_console(stderr=True)
 
     def fail(message: str) -> None:
         err.print(f"[bold red]error:[/] {message}", highlight=False)
@@ -693,8 +718,10 @@ def sweep_command(
 
         if importlib.util.find_spec("ray") is None:
             fail("--executor ray needs Ray: pip install 'biped-bench[ray]'")
-    if out.exists() and not out.is_dir():
-        fail(f"{out} exists and is not a folder")
+    try:
+        check_out_dir(out)
+    except ValueError as exc:
+        fail(str(exc))
     train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
                   "--checkpoint-every", str(checkpoint_every), *(["--stop-on-success"] if stop_on_success else [])]
     err.print(f"sweep: {len(specs)} run{'' if len(specs) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
@@ -702,14 +729,14 @@ def sweep_command(
     t0 = time.perf_counter()
     try:
         rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries)
+    except runs.RunLockedError as exc:  # another sweep writes this folder
+        fail(f"{exc}; nothing was started")
     except KeyboardInterrupt:
         err.print(f"[yellow]interrupted[/]: {out}/sweep.csv has what is known; every run folder is resumable: "
                   "run the same command again to go on")
         raise typer.Exit(130)
     counts = collections.Counter(r["status"] for r in rows)
-    console = Console(soft_wrap=True)
-    if not console.is_terminal:
-        console.width = 220  # a log file: do not cut run names and errors to 80 columns
+    console = make_console()
     console.print(results_table(rows, f"sweep: {len(rows)} runs in {time.perf_counter() - t0:.0f} s: "
                                       + ", ".join(f"{n} {s}" for s, n in counts.items())))
     console.print(f"wrote {out / 'sweep.csv'}", highlight=False)

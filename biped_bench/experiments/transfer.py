@@ -17,7 +17,7 @@ import numpy as np
 
 from biped_bench.analysis.stats import bootstrap_ci, hierarchical_bootstrap_ci
 from biped_bench.experiments.evaluate import evaluation, physics_tag
-from biped_bench.experiments.train import find_runs, read_config, read_status
+from biped_bench.runs import find_runs, read_config, run_state
 
 TRANSFER_COLUMNS = (
     "kind", "train_backend", "eval_backend", "seed", "run", "n_seeds", "episodes",
@@ -38,13 +38,15 @@ def _task(run: Path) -> tuple[str, str, str]:
 
 
 def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: int = 0,
-             n_boot: int = 2000, progress=None, physics: dict | None = None) -> tuple[list[dict], list[dict]]:
+             n_boot: int = 2000, progress=None, physics: dict | None = None,
+             trust: bool = False) -> tuple[list[dict], list[dict]]:
     """Per-seed rows and matrix rows; evaluations (with ``physics`` fields changed, if given)
     are cached in each run's ``eval/`` folder."""
-    runs = [r for r in find_runs(paths)]
-    unfinished = [r for r in runs if read_status(r).get("state") != "finished"]
+    runs = find_runs(paths)
+    configs = {r: read_config(r) for r in runs}  # every config checked before any evaluation
+    unfinished = [f"{r} ({run_state(r)})" for r in runs if run_state(r) != "finished"]
     if unfinished:
-        raise ValueError(f"runs not finished (resume them first): {', '.join(str(r) for r in unfinished)}")
+        raise ValueError(f"runs not finished (resume them first): {', '.join(unfinished)}")
     tasks = defaultdict(list)
     for r in runs:
         tasks[_task(r)].append(r)
@@ -54,11 +56,11 @@ def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: i
     per_seed: list[dict] = []
     episodes_of: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = defaultdict(list)
     for run in runs:
-        config = read_config(run)
+        config = configs[run]
         for engine in backends:
             if progress:
                 progress(f"{run.name} on {engine}")
-            rows = evaluation(run, engine, episodes, seed, physics)
+            rows = evaluation(run, engine, episodes, seed, physics, trust)
             success = np.array([float(r["success"]) for r in rows])
             distance = np.array([float(r["distance_m"]) for r in rows])
             ret = np.array([float(r["return"]) for r in rows])

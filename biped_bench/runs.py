@@ -1,0 +1,513 @@
+"""Run folders: the one module that knows their layout, reads them and writes their state.
+
+A run folder (``biped-bench train`` makes one) holds:
+
+- ``config.json``: the resolved configuration (:class:`TrainConfig`, the preset, the env
+  settings), the versions of everything that ran it, and the command;
+- ``status.json``: ``created``, ``running``, ``interrupted``, ``failed`` (with the error) or
+  ``finished`` (with the final evaluation and the first walk); :func:`run_state` tells a live
+  run from a ``dead`` one (status ``running``, but no process holds the folder's lock);
+- ``progress.csv``: one row per finished training episode (``kind=train``) and one per
+  periodic deterministic evaluation (``kind=eval``);
+- ``policy.json`` + ``policy.npz``: the final deterministic policy as data (weights and a
+  description of the network), which anyone can replay without running code;
+- ``model.zip`` and ``checkpoints/`` (model, replay buffer, counters): pickles, for resuming
+  one's own run; opening one this machine did not write needs ``--trust``;
+- ``.lock``: held by the one process that trains the run.
+
+Every other module reads runs through this one; none parses these files itself.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import json
+import math
+import os
+import platform
+import shutil
+import socket
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from biped_bench import agents
+from biped_bench.io import read_csv, write_csv, write_json
+
+CONFIG = "config.json"
+STATUS = "status.json"
+PROGRESS = "progress.csv"
+MODEL = "model.zip"
+POLICY_JSON = "policy.json"
+POLICY_NPZ = "policy.npz"
+CHECKPOINTS = "checkpoints"
+LOCK = ".lock"
+PROGRESS_COLUMNS = ("kind", "timesteps", "episode", "wall_s", "return", "length", "distance_m",
+                    "speed_mps", "fell", "success_rate", "eval_episodes")
+_INT_COLUMNS = ("timesteps", "episode")
+_FLOAT_COLUMNS = ("wall_s", "return", "length", "distance_m", "speed_mps", "fell", "success_rate")
+STATES = ("created", "running", "interrupted", "failed", "finished")
+KEEP_CHECKPOINTS = 2
+# Packages whose versions a run records, and whose differences eval, report and check point out.
+VERSIONED = ("biped-bench", "pybullet", "mujoco", "dartpy", "stable-baselines3", "torch", "gymnasium",
+             "numpy", "jax", "jaxlib", "flax", "sbx-rl")
+
+
+class RunError(ValueError):
+    """A run folder that cannot be used as asked (not a run, finished, corrupt, locked)."""
+
+
+class RunLockedError(RunError):
+    """Another process is training this run."""
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a run. Saved, resolved, in ``config.json``."""
+
+    backend: str = "mujoco"
+    algo: str = agents.DEFAULT_ALGO
+    preset: str = agents.DEFAULT_PRESET
+    seed: int = 0
+    total_steps: int = 200_000  # environment steps (50 Hz control steps)
+    overrides: dict[str, Any] = field(default_factory=dict)  # preset fields set on the command line
+    eval_every_steps: int = 10_000  # a deterministic evaluation at the first episode end after this many steps
+    eval_every_episodes: int = 100  # ... or after this many training episodes, as the paper's Fig. 4
+    eval_episodes: int = 5
+    checkpoint_every_steps: int = 20_000
+    goal_distance_m: float = 10.0
+    stop_on_success: bool = False  # end the run at the first evaluation with every episode a success
+    torch_threads: int = 1  # small networks train fastest on one thread per run
+
+    def resolved(self) -> dict[str, Any]:
+        return agents.resolve(self.algo, self.preset, self.overrides)
+
+    def env_kwargs(self) -> dict[str, Any]:
+        preset = self.resolved()
+        return {"reward": preset.get("reward", "original"), "goal_distance_m": self.goal_distance_m,
+                **preset.get("env", {})}
+
+    @property
+    def impl(self) -> str:
+        """``sb3`` or ``sbx``."""
+        return self.resolved().get("impl", "sb3")
+
+    def run_name(self, when: float) -> str:
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(when))
+        return f"{self.backend}-{self.algo}-{self.preset}-s{self.seed}-{stamp}"
+
+    def validate(self) -> "TrainConfig":
+        """Check every field before anything is written: the engine, the algorithm and preset,
+        each override's type, the env's physics, the counts. Raises ValueError naming the field."""
+        from biped_bench.backends import check_backend_name
+
+        self.backend = check_backend_name(self.backend)
+        self.algo = agents.check_algo(self.algo)
+        self.resolved()
+        for name in ("seed", "total_steps", "eval_every_steps", "eval_every_episodes", "eval_episodes",
+                     "checkpoint_every_steps", "torch_threads"):
+            value = getattr(self, name)
+            low = 0 if name == "seed" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < low or value >= 2 ** 31:
+                raise ValueError(f"{name} must be a whole number from {low} to {2 ** 31 - 1}, got {value!r}")
+        g = self.goal_distance_m
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not (math.isfinite(g) and 0 < g <= 1000):
+            raise ValueError(f"goal_distance_m must be a distance in metres in (0, 1000], got {g!r}")
+        check_env_kwargs(self.env_kwargs())
+        return self
+
+
+def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
+    """Refuse env settings the env would refuse (physics out of range, unknown keys), without
+    starting an engine. Raises ValueError."""
+    from biped_bench.backends.base import PhysicsConfig
+
+    physics = env_kwargs.get("physics") or {}
+    if not isinstance(physics, dict):
+        raise ValueError(f"env physics must be a mapping of settings, got {physics!r}")
+    valid = [f.name for f in fields(PhysicsConfig)]
+    unknown = sorted(set(physics) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown physics setting {', '.join(unknown)}: valid settings are {', '.join(valid)}")
+    try:
+        PhysicsConfig(**physics)
+    except TypeError as exc:
+        raise ValueError(f"physics settings {physics!r}: {exc}") from None
+
+
+# -- versions ------------------------------------------------------------------------------
+
+def versions() -> dict[str, str]:
+    """Versions of Python, the engines and the learning stack, and the machine."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for dist in VERSIONED:
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    out["machine"] = f"{platform.machine()} {platform.system()} {platform.release()}, {os.cpu_count()} CPUs"
+    return out
+
+
+def version_drift(recorded: dict[str, Any], keys: Sequence[str] | None = None) -> list[str]:
+    """``"mujoco 4.0.1 (now 4.1.0)"`` for each package whose running version differs from the
+    recorded one. Packages the record does not name are skipped (older runs name fewer)."""
+    now = versions()
+    keys = keys or ("python", *VERSIONED)
+    return [f"{k} {recorded[k]} (now {now[k]})" for k in keys
+            if k in recorded and k in now and str(recorded[k]) != str(now[k]) and k != "biped-bench"]
+
+
+def locked_versions() -> dict[str, str]:
+    """The versions pinned in this checkout's ``requirements.lock`` (empty when biped-bench is
+    installed without one, e.g. from a wheel)."""
+    lock = Path(__file__).resolve().parents[1] / "requirements.lock"
+    out: dict[str, str] = {}
+    try:
+        lines = lock.read_text().splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        name, sep, version = line.split("#", 1)[0].strip().partition("==")
+        if sep:
+            out[name.strip().lower().replace("_", "-")] = version.strip()
+    return out
+
+
+def drift_warning(runs_versions: Sequence[dict[str, Any]]) -> str | None:
+    """One line saying which versions differ from those the runs were made with (None: none)."""
+    drift = sorted({d for v in runs_versions for d in version_drift(v)})
+    if not drift:
+        return None
+    return ("this machine runs other versions than the run(s) were made with: " + ", ".join(drift)
+            + "; numbers may differ from the recorded ones (make install installs the locked versions)")
+
+
+# -- finding and reading runs --------------------------------------------------------------
+
+def is_run(path: Path) -> bool:
+    """Whether ``path`` is a run folder (config.json and status.json as regular files)."""
+    path = Path(path)
+    return (path / CONFIG).is_file() and (path / STATUS).is_file() and not (path / CONFIG).is_symlink()
+
+
+def find_runs(paths: Sequence[Path]) -> list[Path]:
+    """Run folders among ``paths``: each a run folder or a folder searched recursively (not
+    following symbolic links; a run's own sub-folders are not runs). Each run once.
+
+    Raises ValueError when none is found (or a path does not exist).
+    """
+    found: dict[Path, Path] = {}
+    for p in map(Path, paths):
+        if not p.exists():
+            raise ValueError(f"{p}: no such file or folder")
+        if is_run(p):
+            found.setdefault(p.resolve(), p)
+            continue
+        if not p.is_dir():
+            raise ValueError(f"{p}: not a run folder (it needs {CONFIG} and {STATUS})")
+        for root, dirs, _files in os.walk(p, followlinks=False):
+            here = Path(root)
+            if is_run(here):
+                found.setdefault(here.resolve(), here)
+                dirs.clear()  # checkpoints/ and eval/ of a run are not runs
+            else:
+                dirs.sort()
+    if not found:
+        raise ValueError(f"no run folders in {', '.join(str(p) for p in paths) or '(no paths given)'} "
+                         f"(a run folder holds {CONFIG} and {STATUS}, as 'biped-bench train' writes)")
+    return sorted(found.values(), key=lambda r: str(r))
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunError(f"{path}: {what} is unreadable ({exc})") from exc
+    if not isinstance(data, dict):
+        raise RunError(f"{path}: {what} is not a JSON object")
+    return data
+
+
+def read_config_json(run: Path) -> dict[str, Any]:
+    """The whole config.json of a run (train, preset, env, versions, command, created_utc)."""
+    run = Path(run)
+    if not run.is_dir():
+        raise RunError(f"{run}: no such run folder")
+    if not is_run(run):
+        raise RunError(f"{run}: not a run folder (it needs {CONFIG} and {STATUS}, as 'biped-bench train' writes)")
+    return _read_json(run / CONFIG, CONFIG)
+
+
+def read_config(run: Path) -> TrainConfig:
+    """A run's :class:`TrainConfig`, checked: RunError for a config.json that is not one, or
+    that names an engine, algorithm or preset this installation does not have."""
+    run = Path(run)
+    data = read_config_json(run)
+    try:
+        config = TrainConfig(**data["train"])
+        config.validate()
+    except (KeyError, TypeError) as exc:
+        raise RunError(f"{run / CONFIG}: not a biped-bench run configuration ({type(exc).__name__}: {exc})") from exc
+    except ValueError as exc:
+        raise RunError(f"{run / CONFIG}: {exc}") from exc
+    return config
+
+
+def read_versions(run: Path) -> dict[str, Any]:
+    """The versions a run was made with (from config.json)."""
+    return dict(read_config_json(run).get("versions") or {})
+
+
+def read_status(run: Path) -> dict[str, Any]:
+    """status.json as written (see :func:`run_state` for whether a ``running`` run is alive)."""
+    status = _read_json(Path(run) / STATUS, STATUS)
+    if status.get("state") not in STATES:
+        raise RunError(f"{Path(run) / STATUS}: unknown state {status.get('state')!r} (one of {', '.join(STATES)})")
+    return status
+
+
+def run_state(run: Path) -> str:
+    """``created``, ``running`` (a process holds the run now), ``dead`` (status says running,
+    but the process that wrote it is gone: killed, or its machine lost), ``interrupted``,
+    ``failed`` or ``finished``."""
+    state = read_status(run)["state"]
+    if state == "running" and lock_holder(run) is None:
+        return "dead"
+    return state
+
+
+def is_finished(run: Path) -> bool:
+    return read_status(run)["state"] == "finished"
+
+
+def read_progress(run: Path, until_steps: int | None = None) -> list[dict[str, Any]]:
+    """progress.csv as typed rows (ints for steps and episodes, floats for the rest, ``None``
+    for a train row's ``eval_episodes``); ValueError naming the file and line for a row that is
+    not one (a non-finite number, an unknown kind): :class:`RunError`. ``until_steps``: rows up
+    to that step only."""
+    path = Path(run) / PROGRESS
+    if not path.exists():
+        return []
+    rows = read_csv(path, PROGRESS_COLUMNS)
+    out = []
+    for line, r in enumerate(rows, start=2):
+        def num(col: str) -> float:
+            try:
+                v = float(r[col])
+            except ValueError:
+                raise RunError(f"{path}, line {line}: {col} is not a number ({r[col]!r})") from None
+            if not math.isfinite(v):
+                raise RunError(f"{path}, line {line}: {col} is {r[col]}, not a finite number")
+            return v
+
+        if r["kind"] not in ("train", "eval"):
+            raise RunError(f"{path}, line {line}: kind must be train or eval, got {r['kind']!r}")
+        row: dict[str, Any] = {"kind": r["kind"]}
+        for col in _INT_COLUMNS:
+            row[col] = int(num(col))
+        for col in _FLOAT_COLUMNS:
+            row[col] = num(col)
+        row["eval_episodes"] = int(num("eval_episodes")) if r["kind"] == "eval" else None
+        if until_steps is None or row["timesteps"] <= until_steps:
+            out.append(row)
+    return out
+
+
+def write_progress(run: Path, rows: Sequence[dict[str, Any]]) -> None:
+    write_csv(Path(run) / PROGRESS, [{**r, "eval_episodes": "" if r.get("eval_episodes") is None
+                                      else r["eval_episodes"]} for r in rows], PROGRESS_COLUMNS)
+
+
+def first_walk(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The first evaluation row in which every episode succeeded (None: never)."""
+    return next((r for r in rows if r["kind"] == "eval" and float(r["success_rate"]) == 1.0), None)
+
+
+def has_policy(run: Path) -> bool:
+    return (Path(run) / POLICY_JSON).is_file() and (Path(run) / POLICY_NPZ).is_file()
+
+
+# -- writing -------------------------------------------------------------------------------
+
+def _utc(when: float | None = None) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(when))
+
+
+def set_status(run: Path, state: str, **extra: Any) -> None:
+    """Write status.json (atomically): the state, when, and ``extra``."""
+    assert state in STATES, state
+    write_json(Path(run) / STATUS, {"state": state, "updated_utc": _utc(), **extra})
+
+
+def create_run(config: TrainConfig, out: Path, name: str | None = None, command: str = "") -> Path:
+    """Make a new run folder under ``out``, after checking the whole configuration; never
+    reuse an existing folder. Raises ValueError (nothing written) for a bad configuration."""
+    from biped_bench.paths import check_out_dir
+
+    config.validate()
+    check_out_dir(out)
+    resolved = config.resolved()
+    if name is not None and (not name or "/" in name or name in (".", "..") or name.startswith(".")):
+        raise RunError(f"--name {name!r}: a run name is one folder name, not starting with a dot")
+    now = time.time()
+    base = Path(out) / (name or config.run_name(now))
+    run, k = base, 1
+    while True:
+        try:
+            run.mkdir(parents=True, exist_ok=False)
+            break
+        except FileExistsError:
+            if name:
+                raise RunError(f"{run} already exists: biped-bench never overwrites a run; "
+                               "pick another --name, or resume it with --resume") from None
+            k += 1
+            run = base.with_name(f"{base.name}-{k}")
+    write_json(run / CONFIG, {"train": asdict(config), "preset": resolved, "env": config.env_kwargs(),
+                              "versions": versions(), "command": command, "created_utc": _utc(now)})
+    set_status(run, "created", timesteps=0)
+    return run
+
+
+# -- one writer: the run's lock ------------------------------------------------------------
+
+def lock_holder(run: Path, name: str = LOCK) -> dict[str, Any] | None:
+    """Who trains ``run`` now (pid, host, since, command), or None if nobody does."""
+    path = Path(run) / name
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            try:
+                return json.loads(os.pread(fd, 4096, 0) or b"{}") or {"pid": "?"}
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                return {"pid": "?"}
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def _holder_text(holder: dict[str, Any]) -> str:
+    return (f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}, since {holder.get('since_utc', '?')}"
+            + (f": {holder['command']}" if holder.get("command") else ""))
+
+
+@contextmanager
+def locked(run: Path, command: str = "", name: str = LOCK, doing: str = "trained") -> Iterator[None]:
+    """Hold ``run``'s lock for the block: the one process that may write it. Raises
+    :class:`RunLockedError` naming the holder if another process has it. The lock is the
+    kernel's (flock), so a killed holder lets go at once and nothing stale is left to clean.
+    (``name``, ``doing``: the same for another folder, e.g. a sweep's.)"""
+    path = Path(run) / name
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if exc.errno not in (errno.EAGAIN, errno.EACCES):
+            raise
+        holder = lock_holder(run, name) or {}
+        raise RunLockedError(f"{run} is being {doing} by another process ({_holder_text(holder)}); "
+                             "wait for it to end, or stop it (the run then resumes from its last checkpoint)") from None
+    try:
+        info = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since_utc": _utc(),
+                           "command": command}).encode()
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, info, 0)
+        yield
+    finally:
+        os.ftruncate(fd, 0)  # a finished run's lock file says nothing of who ran it
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def clean_leftovers(run: Path) -> list[Path]:
+    """Remove what an interrupted write left (``checkpoints/.tmp-*``, ``.NAME.*.tmp`` files);
+    call it holding the lock. Returns what was removed."""
+    run = Path(run)
+    removed = []
+    for p in [*run.glob(".*.tmp"), *run.glob(".*.tmp.zip"), *(run / CHECKPOINTS).glob(".tmp-*"),
+              *(run / CHECKPOINTS).glob(".*.tmp")]:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
+
+
+# -- checkpoints ---------------------------------------------------------------------------
+
+def latest_checkpoint(run: Path) -> Path | None:
+    """The folder of the run's latest complete checkpoint (None if it has none)."""
+    pointer = Path(run) / CHECKPOINTS / "latest.json"
+    if not pointer.exists():
+        return None
+    try:
+        name = json.loads(pointer.read_text())["checkpoint"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise RunError(f"{pointer}: corrupt checkpoint pointer ({exc})") from exc
+    if not isinstance(name, str) or "/" in name or not name.startswith("step"):
+        raise RunError(f"{pointer}: corrupt checkpoint pointer (names {name!r})")
+    path = pointer.parent / name
+    if not (path / MODEL).is_file() or not (path / "state.json").is_file():
+        raise RunError(f"{path}: checkpoint is incomplete (needs {MODEL} and state.json)")
+    return path
+
+
+def read_checkpoint_state(ckpt: Path) -> dict[str, Any]:
+    return _read_json(Path(ckpt) / "state.json", "checkpoint state.json")
+
+
+def save_checkpoint(run: Path, model, state: dict[str, Any]) -> Path:
+    """Save model, replay buffer and counters as ``checkpoints/stepNNNNNNNNN`` (written under a
+    temporary name, then renamed), point ``latest.json`` at it, keep the last two."""
+    from biped_bench import trust
+
+    root = Path(run) / CHECKPOINTS
+    root.mkdir(exist_ok=True)
+    name = f"step{state['timesteps']:09d}"
+    tmp = root / f".tmp-{name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    model.save(tmp / MODEL)
+    model.save_replay_buffer(tmp / "replay_buffer.pkl")
+    for pickled in (tmp / MODEL, tmp / "replay_buffer.pkl"):
+        trust.record_written(pickled)  # this machine wrote them: it may open them again
+    write_json(tmp / "state.json", state)
+    final = root / name
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(tmp, final)
+    write_json(root / "latest.json", {"checkpoint": name, "timesteps": state["timesteps"]})
+    for old in sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step"))[:-KEEP_CHECKPOINTS]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def save_final(run: Path, model, config: TrainConfig) -> dict[str, Any]:
+    """The finished run's policy: ``model.zip`` (a pickle, to go on training it) and the
+    exported ``policy.json`` + ``policy.npz`` (data, to replay it). Returns the policy's record
+    for status.json (its files and sha256)."""
+    from biped_bench import trust
+    from biped_bench.agents.policy import export_policy, sha256_file
+
+    run = Path(run)
+    tmp = run / f".{MODEL}.{os.getpid()}.tmp.zip"  # SB3 appends .zip to a name without it
+    model.save(tmp)
+    trust.record_written(tmp)
+    os.replace(tmp, run / MODEL)
+    export_policy(model, config.algo, config.impl, run)
+    return {"files": [POLICY_JSON, POLICY_NPZ], "sha256": sha256_file(run / POLICY_NPZ)}

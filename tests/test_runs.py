@@ -1,0 +1,248 @@
+"""Run folders anyone can share and trust: one writer, live from dead, resumes that lose
+nothing, bad input refused before anything is written, no absolute path in any file.
+
+Real engines, real SB3, the real CLI in subprocesses."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from biped_bench import runs
+from tests.conftest import ROOT, assert_gap_free, run_cli
+
+TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
+        "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def start_train(*args: str, cwd: Path = ROOT) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "biped_bench.cli", "train", *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONHASHSEED": "0"})
+
+
+def wait_for(condition, proc: subprocess.Popen | None = None, timeout: float = 240) -> None:
+    deadline = time.time() + timeout
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"process ended early ({proc.returncode}): {proc.stderr.read()}")
+        assert time.time() < deadline, "timed out"
+        time.sleep(0.2)
+
+
+def checkpoint_steps(run: Path) -> int:
+    try:
+        return json.loads((run / "checkpoints" / "latest.json").read_text())["timesteps"]
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def kill(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+
+
+def test_second_resume_is_refused_while_the_first_trains_and_a_killed_run_reads_dead(tmp_path):
+    first = start_train("--backend", "mujoco", "--steps", "100000", "--out", str(tmp_path), "--name", "r", *TINY)
+    run = tmp_path / "r"
+    try:
+        wait_for(lambda: checkpoint_steps(run) >= 100, first)
+        assert runs.run_state(run) == "running"
+        holder = runs.lock_holder(run)
+        assert holder["pid"] == first.pid and "train" in holder["command"]
+        before = read(run / "progress.csv")
+        second = run_cli("train", "--resume", str(run), "--no-progress")
+        assert second.returncode == 2, second.stderr
+        assert "being trained by another process" in second.stderr and f"pid {first.pid}" in second.stderr
+        assert first.poll() is None  # the first goes on, untouched
+        assert len(read(run / "progress.csv")) >= len(before)
+    finally:
+        kill(first)
+    # Killed without a chance to say so: status.json still says running, but nobody holds it.
+    assert runs.read_status(run)["state"] == "running"
+    assert runs.run_state(run) == "dead"
+    assert runs.lock_holder(run) is None
+
+
+def test_interrupted_checkpoint_write_is_cleaned_and_resume_after_a_first_walk_finishes(tmp_path):
+    # A goal 1 cm away is walked at once: the run first walks at its first evaluation.
+    res = run_cli("train", "--backend", "pybullet", "--steps", "400", "--out", str(tmp_path), "--name", "r",
+                  "--goal-distance", "0.01", *TINY)
+    assert res.returncode == 0, res.stderr
+    run = tmp_path / "r"
+    status = runs.read_status(run)
+    assert isinstance(status["first_walk_timesteps"], int) and status["first_walk_timesteps"] <= 400
+    # Make it a run interrupted after its last checkpoint, with a checkpoint write cut short.
+    ckpt = runs.latest_checkpoint(run)
+    runs.set_status(run, "interrupted", timesteps=checkpoint_steps(run))
+    for name in ("model.zip", "policy.json", "policy.npz"):
+        (run / name).unlink()
+    debris = run / "checkpoints" / ".tmp-step000000999"
+    debris.mkdir()
+    (debris / "model.zip").write_bytes(b"half a zip")
+    (run / ".status.json.abc.tmp").write_text("{")
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 0, res.stderr + res.stdout  # was: ValueError: Unknown format code 'f' ... 'str'
+    assert "first walked the goal" in res.stdout
+    assert not debris.exists() and not (run / ".status.json.abc.tmp").exists()
+    status = runs.read_status(run)
+    assert status["state"] == "finished" and status["timesteps"] == 400 and ckpt.exists()
+    walk = runs.first_walk(runs.read_progress(run))
+    assert status["first_walk_timesteps"] == walk["timesteps"] and isinstance(status["first_walk_wall_s"], float)
+    assert_gap_free(read(run / "progress.csv"), 400)
+
+
+@pytest.mark.parametrize("preset", ["sb3-train-freq-8", "sprint-small"])
+def test_a_killed_run_with_train_freq_8_resumes_gap_free(tmp_path, preset):
+    if preset == "sprint-small":
+        pytest.importorskip("sbx")
+        args = ["--algo", "td3", "--preset", "sprint-small", "--set", "learning_starts=50",
+                "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
+    else:
+        args = [*TINY[:8], "--set", "train_freq=8"]
+    args += ["--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
+    proc = start_train("--backend", "mujoco", "--steps", "1200", "--out", str(tmp_path), "--name", "r", *args)
+    run = tmp_path / "r"
+    try:
+        wait_for(lambda: checkpoint_steps(run) >= 300, proc)
+    finally:
+        kill(proc)
+    # Checkpoints are taken where an episode ended on a rollout boundary: the last train row
+    # before the checkpoint ends exactly at it.
+    ckpt = checkpoint_steps(run)
+    assert ckpt % 8 == 0
+    assert [r for r in runs.read_progress(run, until_steps=ckpt) if r["kind"] == "train"][-1]["timesteps"] == ckpt
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 0, res.stderr
+    assert runs.read_status(run)["timesteps"] == 1200
+    assert_gap_free(read(run / "progress.csv"), 1200)
+
+
+def test_an_error_that_says_it_was_recorded_is_recorded_and_a_broken_progress_csv_changes_nothing(tmp_path):
+    res = run_cli("train", "--backend", "mujoco", "--steps", "300", "--out", str(tmp_path), "--name", "r", *TINY)
+    assert res.returncode == 0, res.stderr
+    run = tmp_path / "r"
+    runs.set_status(run, "interrupted", timesteps=checkpoint_steps(run))
+    for name in ("model.zip", "policy.json", "policy.npz"):
+        (run / name).unlink()
+    # A NaN in progress.csv: the folder is refused as it is (exit 2), naming the file and line.
+    good = (run / "progress.csv").read_text()
+    lines = good.splitlines()
+    fields = lines[1].split(",")
+    fields[3] = "nan"
+    (run / "progress.csv").write_text("\n".join([lines[0], ",".join(fields), *lines[2:]]) + "\n")
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 2 and "progress.csv, line 2: wall_s is nan" in res.stderr, res.stderr
+    assert runs.read_status(run)["state"] == "interrupted"
+    # A failure while training (here its checkpoints cannot be written): recorded, as it says.
+    (run / "progress.csv").write_text(good)
+    runs.set_status(run, "created", timesteps=0)
+    subprocess.run(["rm", "-r", str(run / "checkpoints")], check=True)
+    (run / "checkpoints").write_text("in the way")
+    res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 1, res.stderr
+    assert "recorded in" in res.stderr
+    status = runs.read_status(run)
+    assert status["state"] == "failed" and "FileExistsError" in status["error"]
+
+
+def test_bad_values_exit_2_before_a_run_folder_is_made(tmp_path):
+    out = tmp_path / "runs"
+    cases = [
+        (["--set", 'env={"physics": {"friction": -1}}'], "friction"),
+        (["--set", 'env={"physics": {"friction": NaN}}'], "friction"),
+        (["--set", 'env={"physics": {"gravity_mps2": -9.81}}'], "gravity"),
+        (["--set", 'env={"physics": {"gravity_mps2": 1e308}}'], "gravity"),
+        (["--set", 'env={"physics": {"stiffness": 3}}'], "unknown physics setting stiffness"),
+        (["--set", "batch_size=abc"], "batch_size"),
+        (["--set", "batch_size=0"], "batch_size"),
+        (["--goal-distance", "nan"], "goal_distance_m"),
+    ]
+    for extra, message in cases:
+        res = run_cli("train", "--backend", "mujoco", "--steps", "300", "--out", str(out), *extra, "--no-progress")
+        assert res.returncode == 2 and message in res.stderr, (extra, res.stderr)
+        assert "Traceback" not in res.stderr
+    assert not out.exists()
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    for target, message in ((afile, "is not a folder"), (Path("/"), "filesystem root")):
+        res = run_cli("train", "--out", str(target), "--no-progress")
+        assert res.returncode == 2 and message in res.stderr, res.stderr
+        res = run_cli("check", "--out", str(target))
+        assert res.returncode == 2 and message in res.stderr, res.stderr
+    assert afile.read_text() == "x"
+    for argv in (["sweep", "--seeds", "0-100000000", "--out", str(out)],
+                 ["transfer", str(tmp_path), "--train", "--seeds", "0-100000000", "--out", str(tmp_path / "t")],
+                 ["bench", "--seeds", "0-100000000", "--out", str(tmp_path / "b")]):
+        res = run_cli(*argv, timeout=60)
+        assert res.returncode == 2 and "at most 10,000" in res.stderr, (argv, res.stderr)
+    assert not out.exists() and not (tmp_path / "t").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_config_naming_an_unknown_engine_and_nan_in_progress_are_refused(tmp_path):
+    res = run_cli("train", "--backend", "dart", "--steps", "200", "--out", str(tmp_path / "runs"), "--name", "r", *TINY)
+    assert res.returncode == 0, res.stderr
+    run = tmp_path / "runs" / "r"
+    clone = tmp_path / "runs" / "odd"
+    subprocess.run(["cp", "-r", str(run), str(clone)], check=True)
+    config = json.loads((clone / "config.json").read_text())
+    config["train"]["backend"] = "ode"
+    (clone / "config.json").write_text(json.dumps(config))
+    res = run_cli("transfer", str(tmp_path / "runs"), "--episodes", "1", "--out", str(tmp_path / "t"))
+    assert res.returncode == 2 and "unknown" in res.stderr and "ode" in res.stderr and "odd" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "t" / "manifest.json").exists()
+    assert not (tmp_path / "t" / "transfer.csv").exists()
+    # inf in a progress.csv: an error naming the file and the line, no finished curve of nan.
+    lines = (run / "progress.csv").read_text().splitlines()
+    fields = lines[3].split(",")
+    fields[4] = "inf"
+    lines[3] = ",".join(fields)
+    (run / "progress.csv").write_text("\n".join(lines) + "\n")
+    res = run_cli("curves", str(run), "--out", str(tmp_path / "c"))
+    assert res.returncode == 2 and "progress.csv, line 4: return is inf" in res.stderr, res.stderr
+    assert not (tmp_path / "c" / "manifest.json").exists()
+
+
+def test_no_written_file_holds_an_absolute_path(tmp_path):
+    """Train (through a sweep, with a resume), evaluate, transfer, curves and gait, all with
+    absolute paths on the command line: no file anywhere names the folder they ran in."""
+    work = tmp_path / "work"
+    argv = ["sweep", "--backends", "pybullet", "--seeds", "0", "--steps", "200", "--out", str(work / "sweep"),
+            "--presets", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
+            "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100"]
+    res = run_cli(*argv)
+    assert res.returncode == 0, res.stderr
+    run = work / "sweep" / "pybullet-ddpg-fast-s0"
+    for args in (["eval", str(run), "--episodes", "1", "--out", str(work / "eval")],
+                 ["transfer", str(work / "sweep"), "--episodes", "1", "--backends", "pybullet,mujoco",
+                  "--out", str(work / "transfer")],
+                 ["curves", str(work / "sweep"), "--out", str(work / "curves")],
+                 ["gait", str(run), "--out", str(work / "gait")],
+                 ["report", str(work)]):
+        res = run_cli(*args)
+        assert res.returncode == 0, (args, res.stderr)
+    needles = [str(tmp_path).encode(), str(ROOT).encode(), os.path.realpath(tmp_path).encode()]
+    default_out = Path(os.environ["BIPED_BENCH_OUT"])
+    for folder in (work, default_out):
+        for path in folder.rglob("*"):
+            if path.is_file():
+                data = path.read_bytes()
+                assert not any(n in data for n in needles), f"{path} holds an absolute path"
+    row = read(work / "sweep" / "sweep.csv")[0]
+    assert row["log"] == "pybullet-ddpg-fast-s0/sweep.log" and (work / "sweep" / row["log"]).is_file()
+    manifest = json.loads((work / "curves" / "manifest.json").read_text())
+    assert [(work / "curves" / r).resolve() for r in manifest["runs"]] == [run.resolve()]
