@@ -170,7 +170,7 @@ class BipedBenchEnv(gym.Env):
         efforts = [self.spec_.joints[j].effort for j in self.spec_.leg_joints]
         if torque_scale_nm > min(efforts):
             raise ValueError(f"torque_scale_nm {torque_scale_nm} exceeds the URDF's effort limit {min(efforts)} N m")
-        self.physics = PhysicsConfig(**physics) if isinstance(physics, dict) else (physics or PhysicsConfig())
+        self.physics = PhysicsConfig.from_dict(physics) if isinstance(physics, dict) else (physics or PhysicsConfig())
         self.rewards = RewardConfig.preset(reward, **reward_weights)
         self.reward_name = reward
         self.torque_scale_nm = float(torque_scale_nm)

@@ -9,9 +9,11 @@ live above it, in :mod:`biped_bench.env`, and never in a backend.
 
 from __future__ import annotations
 
+import math
+import numbers
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,13 +25,44 @@ class PhysicsDivergedError(RuntimeError):
     """The simulation produced a non-finite or unstable state: the episode cannot go on."""
 
 
+# Accepted ranges of the physics settings, (low, high) inclusive; why each bound:
+# - dt_s <= 0.05 s: one physics step per 20 Hz control step. MuJoCo already diverges there
+#   (its default contact time constant, 0.02 s, wants a step of 0.01 s or less); a longer step
+#   is no simulation of this walker.
+# - substeps <= 1000: a control step of at most a thousand physics steps (1 s at 1 ms).
+# - gravity_mps2 <= 100 m/s^2: about 10 g, four times Jupiter's surface gravity. Every engine
+#   still runs the walker at 100 (it cannot stand); far beyond, the numbers overflow inside
+#   an engine (1e308 gave a traceback in one) instead of being refused here.
+# - friction <= 10: a Coulomb coefficient; rubber on dry concrete is about 1, and above a few
+#   no foot slips anyway, so a larger value is a typing error, not an experiment.
+# - ground_half_extent_m <= 1e4 m: the walker covers about 10 m per episode.
+PHYSICS_RANGES: dict[str, tuple[float, float]] = {
+    "dt_s": (0.0, 0.05),  # low exclusive
+    "substeps": (1, 1000),
+    "gravity_mps2": (0.0, 100.0),  # low exclusive, unless allow_upward_gravity: then [-100, 100]
+    "friction": (0.0, 10.0),
+    "ground_half_extent_m": (0.0, 1e4),  # low exclusive
+}
+
+
+def _is_number(value: Any) -> bool:
+    """A real number and not a bool (``True`` is an ``int`` in Python, and a typing error here)."""
+    return isinstance(value, (numbers.Real, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
 @dataclass(frozen=True)
 class PhysicsConfig:
-    """The one physics configuration that every engine runs with."""
+    """The one physics configuration that every engine runs with.
+
+    Every value is checked when the config is made (ValueError naming the field, the value
+    and the accepted range, see :data:`PHYSICS_RANGES`): a run with impossible physics is
+    refused before an engine is built, rather than marked finished with wrong physics.
+    Integers are accepted for the float fields (and stored as floats); bools never are.
+    """
 
     dt_s: float = 0.001  # physics step (s); Gazebo's default, which the paper used
     substeps: int = 20  # physics steps per control step: 20 x 1 ms = 50 Hz control
-    gravity_mps2: float = 9.81  # downward, along -z
+    gravity_mps2: float = 9.81  # magnitude, pulling along -z; must be > 0 unless allow_upward_gravity
     friction: float = 1.0  # Coulomb friction between feet and ground (combined value)
     # Joint limits are enforced as stiff constraints in every engine; where an engine makes
     # limits soft (MuJoCo), its backend sets the stiffest stable value (see that module).
@@ -37,16 +70,69 @@ class PhysicsConfig:
     # MuJoCo only, for experiments: the time constant (s) of its soft contacts (solref), which
     # MuJoCo defaults to 0.02 s; None keeps that default. The other engines' contacts are rigid.
     mujoco_contact_timeconst_s: float | None = None
+    # gravity_mps2 = 0 (weightless) or < 0 (pulling up, along +z) is a deliberate experiment,
+    # never a default: it is accepted only with this set (then |gravity_mps2| <= 100).
+    allow_upward_gravity: bool = False
 
     def __post_init__(self) -> None:
-        if not (self.dt_s > 0 and np.isfinite(self.dt_s)):
-            raise ValueError(f"dt_s must be a positive number of seconds, got {self.dt_s}")
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise ValueError(f"substeps must be a whole number >= 1, got {self.substeps!r}")
+        given = {name: getattr(self, name) for name in PHYSICS_RANGES}  # as typed, for the messages
+        if not isinstance(self.allow_upward_gravity, (bool, np.bool_)):
+            raise ValueError(f"allow_upward_gravity={self.allow_upward_gravity!r}: expected true or false")
+        object.__setattr__(self, "allow_upward_gravity", bool(self.allow_upward_gravity))
+        for name in ("dt_s", "gravity_mps2", "friction", "ground_half_extent_m"):
+            value = getattr(self, name)
+            if not _is_number(value) or not math.isfinite(value):
+                raise ValueError(f"{name}={value!r}: expected a finite number, {self._range_text(name)}")
+            object.__setattr__(self, name, float(value))
+        if not (isinstance(self.substeps, (int, np.integer)) and not isinstance(self.substeps, (bool, np.bool_))):
+            raise ValueError(f"substeps={self.substeps!r}: must be a whole number, {self._range_text('substeps')}")
+        object.__setattr__(self, "substeps", int(self.substeps))
+        for name in PHYSICS_RANGES:
+            if not self._in_range(name, getattr(self, name)):
+                hint = ("; 0 or upward gravity needs allow_upward_gravity=true"
+                        if name == "gravity_mps2" and not self.allow_upward_gravity and -100 <= self.gravity_mps2 <= 0 else "")
+                raise ValueError(f"{name}={given[name]!r}: out of range, {self._range_text(name)}{hint}")
         tc = self.mujoco_contact_timeconst_s
-        if tc is not None and not (tc >= 2 * self.dt_s and np.isfinite(tc)):
-            raise ValueError(f"mujoco_contact_timeconst_s must be at least 2 physics steps ({2 * self.dt_s} s; "
-                             f"stiffer is unstable), got {tc}")
+        if tc is not None:
+            if not _is_number(tc) or not math.isfinite(tc):
+                raise ValueError(f"mujoco_contact_timeconst_s={tc!r}: expected a finite number of seconds "
+                                 "(at least 2 physics steps) or null for MuJoCo's default")
+            if not tc >= 2 * self.dt_s:
+                raise ValueError(f"mujoco_contact_timeconst_s must be at least 2 physics steps ({2 * self.dt_s} s; "
+                                 f"stiffer is unstable), got {tc}")
+            object.__setattr__(self, "mujoco_contact_timeconst_s", float(tc))
+
+    def _in_range(self, name: str, value: float) -> bool:
+        low, high = PHYSICS_RANGES[name]
+        if name == "gravity_mps2" and self.allow_upward_gravity:
+            return -high <= value <= high
+        if name in ("dt_s", "gravity_mps2", "ground_half_extent_m"):
+            return low < value <= high
+        return low <= value <= high
+
+    def _range_text(self, name: str) -> str:
+        low, high = PHYSICS_RANGES[name]
+        if name == "gravity_mps2":
+            return (f"accepted range [{-high:g}, {high:g}] m/s^2 (with allow_upward_gravity)" if self.allow_upward_gravity
+                    else f"accepted range (0, {high:g}] m/s^2 (the downward magnitude)")
+        unit = {"dt_s": " s", "ground_half_extent_m": " m", "substeps": "", "friction": ""}[name]
+        opening = "(" if name in ("dt_s", "ground_half_extent_m") else "["
+        return f"accepted range {opening}{low:g}, {high:g}]{unit}"
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any] | None) -> "PhysicsConfig":
+        """A config from a dict of fields (as config.json and ``--physics`` give them): unknown
+        keys are refused, listing the valid ones; a ``None`` value keeps that field's default."""
+        values = dict(values or {})
+        bad = [k for k in values if k not in cls.field_names()]
+        if bad:
+            raise ValueError(f"unknown physics setting{'s' if len(bad) > 1 else ''} {', '.join(map(repr, bad))}: "
+                             f"valid settings are {', '.join(cls.field_names())}")
+        return cls(**{k: v for k, v in values.items() if v is not None})
 
     @property
     def control_dt_s(self) -> float:
@@ -65,6 +151,21 @@ class PhysicsConfig:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def check_physics(values: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Validate a dict of physics overrides (``{"friction": 0.6}``) by making the
+    :class:`PhysicsConfig` they describe; returns a copy of ``values`` unchanged.
+
+    Raises ValueError for an unknown key (listing the valid ones) or a value out of range
+    (naming the field, the value and the accepted range). ``None`` means the field's default,
+    as ``--physics KEY=null`` writes it. Call it on what a user typed, before anything is
+    written or an engine is built.
+    """
+    if values is not None and not isinstance(values, Mapping):
+        raise ValueError(f"physics settings must be a JSON object of KEY: VALUE, got {values!r}")
+    PhysicsConfig.from_dict(values)
+    return dict(values or {})
 
 
 @dataclass
