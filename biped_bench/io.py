@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import tempfile
 import time
@@ -63,24 +64,49 @@ def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], columns: Sequence[s
     return atomic_write_text(path, csv_text(rows, columns))
 
 
-def read_csv(path: Path, required: Sequence[str] = ()) -> list[dict[str, str]]:
-    """Read a CSV into dicts; a missing file, an empty file or missing columns raise ValueError."""
+def read_csv(path: Path, required: Sequence[str] = (), numeric: Sequence[str] = (),
+             allow_empty: Sequence[str] = ()) -> list[dict[str, str]]:
+    """Read a CSV into dicts of strings; raise ValueError naming the file for a bad one.
+
+    A missing file, an empty file, missing ``required`` columns and a row with the wrong
+    number of fields are refused. Every column in ``numeric`` must be present and hold a
+    finite number (``float`` parses it, and it is neither NaN nor infinite) in every row:
+    else the error names the file, the line (1-based, the header is line 1), the column and
+    the value. A column also in ``allow_empty`` may be empty instead (progress.csv leaves
+    ``eval_episodes`` empty on its training rows); an empty field elsewhere is refused.
+    The values are returned as the strings they are; the caller converts them.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: file not found")
+    rows: list[dict[str, str]] = []
+    lines: list[int] = []  # the line on which each row ends (a quoted field may span lines)
     try:
         with path.open(newline="") as fh:
             reader = csv.DictReader(fh)
-            rows = list(reader)
+            for row in reader:
+                rows.append(row)
+                lines.append(reader.line_num)
             header = reader.fieldnames or []
     except (csv.Error, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not a readable CSV ({exc})") from exc
-    missing = [c for c in required if c not in header]
+    missing = [c for c in (*required, *(c for c in numeric if c not in required)) if c not in header]
     if missing:
         raise ValueError(f"{path}: missing columns {missing} (has {header})")
-    for i, row in enumerate(rows):
+    for row, line in zip(rows, lines):
         if None in row or any(v is None for v in row.values()):
-            raise ValueError(f"{path}: row {i + 2} has the wrong number of fields")
+            raise ValueError(f"{path}: row {line} has the wrong number of fields")
+        for col in numeric:
+            text = row[col]
+            if text == "" and col in allow_empty:
+                continue
+            try:
+                ok = math.isfinite(float(text))
+            except ValueError:
+                ok = False
+            if not ok:
+                what = "empty" if text == "" else "not a finite number"
+                raise ValueError(f"{path}: line {line}, column {col!r}: {text!r} is {what}")
     return rows
 
 
