@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import os
 import sys
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -24,21 +26,28 @@ OWN_KEYS = {"policy", "net_arch", "activation", "noise", "reward", "env", "impl"
 # Implementations: stable-baselines3 itself (torch), or SBX, its JAX sibling with the same API
 # (optional: pip install 'biped-bench[sbx]'), which trains several times faster on a CPU.
 IMPLEMENTATIONS = ("sb3", "sbx")
-# SB3 constructor keywords a preset may set (per algorithm, beyond OWN_KEYS).
-SB3_KEYS = {
-    "ddpg": {"learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
-             "train_freq", "gradient_steps", "optimize_memory_usage"},
-    "td3": {"learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
-            "train_freq", "gradient_steps", "policy_delay", "target_policy_noise",
-            "target_noise_clip", "optimize_memory_usage"},
-    "sac": {"learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
-            "train_freq", "gradient_steps", "ent_coef", "target_update_interval",
-            "target_entropy", "use_sde", "optimize_memory_usage"},
-}
+POLICIES = ("mlp", "paper")
+ACTIVATIONS = ("relu", "tanh")
+NOISE_TYPES = ("normal", "ou")
+NOISE_KEYS = ("type", "sigma", "theta", "dt")
+# Parameters of the SB3/SBX constructors that a preset may not set: biped-bench sets them
+# itself (policy, env, seed, device, verbose, policy_kwargs, action_noise: from the keys of
+# its own above), no JSON value can be one (replay_buffer_class), or they would write outside
+# the run folder (tensorboard_log). Names starting with "_" are private and left out too.
+NOT_SETTABLE = frozenset({"self", "policy", "env", "seed", "device", "verbose", "policy_kwargs",
+                          "action_noise", "replay_buffer_class", "tensorboard_log"})
+# Keys whose value is a JSON object: only these take a dotted --set (noise.sigma=0.3).
+DICT_KEYS = ("noise", "env", "replay_buffer_kwargs")
 
 
 class PresetError(ValueError):
-    """An unknown algorithm, preset or preset field."""
+    """An unknown algorithm, preset or preset field, or a field's value of the wrong type.
+
+    For a bad value, ``field``, ``value`` and ``expected`` (text) say which and why."""
+
+    def __init__(self, message: str, field: str | None = None, value: Any = None, expected: str | None = None):
+        super().__init__(message)
+        self.field, self.value, self.expected = field, value, expected
 
 
 @lru_cache(maxsize=1)
@@ -74,32 +83,332 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 
 def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The preset ``algo/preset`` with ``overrides`` applied, validated."""
+    """The preset ``algo/preset`` with ``overrides`` applied, validated.
+
+    Every key must be one of biped-bench's own (:data:`OWN_KEYS`) or a parameter of the
+    algorithm's constructor (SB3's, or SBX's for ``impl=sbx``: see :func:`constructor_fields`),
+    and every value must fit: the constructor's own annotation and range for its parameters
+    (:func:`check_constructor_value`), :func:`check_own_field` for biped-bench's. A bad one
+    raises :class:`PresetError` naming the field, the value and what was expected, e.g.
+    ``--set batch_size='abc': expected an integer``. Reads the constructor from
+    stable-baselines3 (or SBX), imported on the first call.
+    """
     algo = check_algo(algo)
     table = presets(algo)
     if preset not in table:
         raise PresetError(f"unknown preset {preset!r} for {algo}: valid presets are {', '.join(table)}")
     config = copy.deepcopy(table[preset])
     config.pop("_doc", None)
-    valid = OWN_KEYS | SB3_KEYS[algo]
-    for key, value in (overrides or {}).items():
-        head = key.split(".", 1)[0]
+    overrides = dict(overrides or {})
+    impl = overrides.get("impl", config.get("impl", "sb3"))
+    if not (isinstance(impl, str) and impl in IMPLEMENTATIONS):
+        expected = " or ".join(map(repr, IMPLEMENTATIONS))
+        where = "--set impl" if "impl" in overrides else f"preset {algo}/{preset} field impl"
+        raise PresetError(f"{where}={impl!r}: expected {expected}", "impl", impl, expected)
+    fields = constructor_fields(algo, impl)
+    valid = (OWN_KEYS - {"_doc"}) | set(fields)
+    given: dict[str, list[str]] = {}  # field -> the --set items that changed it
+    for key, value in overrides.items():
+        head, _, sub = str(key).partition(".")
         if head not in valid:
-            raise PresetError(f"unknown preset field {key!r} for {algo}: valid fields are {', '.join(sorted(valid - {'_doc'}))}")
-        if "." in key:  # noise.sigma=0.3
-            config.setdefault(head, {})[key.split(".", 1)[1]] = value
+            raise PresetError(f"unknown preset field {key!r} for {algo} (impl={impl}): "
+                              f"valid fields are {', '.join(sorted(valid))}", head)
+        if sub:  # noise.sigma=0.3
+            if head not in DICT_KEYS:
+                raise PresetError(f"--set {key}={value!r}: {head} is not a JSON object; "
+                                  f"set it whole with --set {head}=VALUE", head, value)
+            if config.get(head) is None:
+                config[head] = {}
+            if not isinstance(config[head], dict):
+                raise PresetError(f"--set {key}={value!r}: {head} is {config[head]!r}, not a JSON object", head, value)
+            config[head][sub] = value
         else:
             config[key] = value
-    if config.get("policy", "mlp") not in ("mlp", "paper"):
-        raise PresetError(f"policy must be 'mlp' or 'paper', got {config['policy']!r}")
+        given.setdefault(head, []).append(f"--set {key}={value!r}")
+    for key, value in config.items():
+        if key in OWN_KEYS:
+            problem = check_own_field(key, value, algo)
+        elif key in fields:
+            problem = check_constructor_value(key, value, fields[key])
+        else:  # a preset of presets.json with a field this constructor lacks
+            raise PresetError(f"preset {algo}/{preset} field {key!r}: {algo} (impl={impl}) has no such "
+                              f"parameter: valid fields are {', '.join(sorted(valid))}", key)
+        if problem:
+            if key not in given:
+                where = f"preset {algo}/{preset} field {key}={value!r}"
+            elif given[key] == [f"--set {key}={value!r}"]:
+                where = given[key][0]
+            else:  # a dotted --set (noise.sigma=...): the items, then the whole value
+                where = f"{', '.join(given[key])} (so {key}={value!r})"
+            raise PresetError(f"{where}: expected {problem}", key, value, problem)
+    if config.get("noise") is not None and algo == "sac":
+        raise PresetError("noise is for ddpg and td3: SAC explores through its own entropy and would ignore it",
+                          "noise", config["noise"])
     if config.get("policy") == "paper" and algo != "ddpg":
         raise PresetError("the 'paper' policy (batch-normalised actor) is for ddpg only")
-    if config.get("impl", "sb3") not in IMPLEMENTATIONS:
-        raise PresetError(f"impl must be one of {', '.join(IMPLEMENTATIONS)}, got {config['impl']!r}")
     if config.get("impl") == "sbx" and config.get("policy") == "paper":
         raise PresetError("the 'paper' policy (batch-normalised actor) exists for impl=sb3 only; "
                           "use --set policy=mlp with impl=sbx")
     return config
+
+
+# -- type checks of preset values -------------------------------------------------------------
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _finite_json(value: Any) -> bool:
+    """A JSON value (as --set parses it) with no NaN or infinity anywhere inside."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, (list, tuple)):
+        return all(_finite_json(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _finite_json(v) for k, v in value.items())
+    return value is None or isinstance(value, (bool, int, str))
+
+
+@lru_cache(maxsize=None)
+def constructor_fields(algo: str, impl: str = "sb3") -> dict[str, Any]:
+    """The constructor parameters of ``algo``'s class (SB3's, or SBX's for ``impl="sbx"``)
+    that a preset or ``--set`` may give, name -> annotation, read from the real signature
+    (``inspect.signature`` and ``typing.get_type_hints``), less :data:`NOT_SETTABLE`. Without
+    SBX installed, SB3's signature stands in for SBX's (the same API); building the model
+    then says that SBX is missing.
+    """
+    import inspect
+    import typing
+
+    try:
+        cls = algorithm_class(algo, impl)
+    except PresetError:
+        if impl != "sbx":
+            raise
+        cls = algorithm_class(algo, "sb3")
+    init = cls.__init__
+    try:
+        hints = typing.get_type_hints(init)
+    except Exception:  # SB3 annotates env with a forward reference (VecEnv) that does not resolve
+        hints = {}
+    out: dict[str, Any] = {}
+    for name, param in inspect.signature(init).parameters.items():
+        if name in NOT_SETTABLE or name.startswith("_") or param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
+            continue
+        ann = hints.get(name, param.annotation)
+        if isinstance(ann, str):  # a postponed annotation: evaluate it alone, where it was written
+            try:
+                ann = eval(ann, getattr(init, "__globals__", {}))  # the library's own annotation text
+            except Exception:
+                ann = typing.Any
+        out[name] = typing.Any if ann is param.empty else ann
+    return out
+
+
+def settable_fields(algo: str, impl: str = "sb3") -> dict[str, str]:
+    """Every field a preset or ``--set`` may give for ``algo``, name -> what it takes, in words."""
+    own = {"policy": " or ".join(map(repr, POLICIES)), "impl": " or ".join(map(repr, IMPLEMENTATIONS)),
+           "net_arch": "a list of positive integers", "activation": " or ".join(map(repr, ACTIVATIONS)),
+           "noise": f"null or a JSON object with {', '.join(NOISE_KEYS)}", "reward": "a reward name of the env",
+           "env": "a JSON object of env keyword arguments"}
+    fields = constructor_fields(check_algo(algo), impl)
+    return {**own, **{k: _RANGES[k][1] if k in _RANGES else _describe(a) for k, a in fields.items()}}
+
+
+def _is_callable_ann(ann: Any) -> bool:
+    import collections.abc
+    import typing
+
+    return ann is collections.abc.Callable or typing.get_origin(ann) is collections.abc.Callable
+
+
+def _bare(text: str) -> str:
+    return text.removeprefix("an ").removeprefix("a ")
+
+
+def _describe(ann: Any) -> str:
+    """An annotation in words: "an integer", "a number or null", "a list [integer, string]"."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if ann is typing.Any or ann is object:
+        return "any JSON value (finite numbers)"
+    if ann is type(None) or ann is None:
+        return "null"
+    if origin in (typing.Union, types.UnionType):
+        parts = [_describe(a) for a in args if not _is_callable_ann(a)]
+        return " or ".join(dict.fromkeys(parts)) or "a value the command line cannot give (a function)"
+    if origin is typing.Literal:
+        return " or ".join(repr(a) for a in args)
+    words = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+    if ann in words:
+        return words[ann]
+    if origin is tuple and args:
+        return "a list [" + ", ".join(_bare(_describe(a)) for a in args) + "]"
+    if origin is list or ann is list:
+        return f"a list of {_bare(_describe(args[0]))}s" if args else "a list"
+    if origin is dict or ann is dict:
+        return "a JSON object"
+    if _is_callable_ann(ann):
+        return "a value the command line cannot give (a function)"
+    return f"a {getattr(ann, '__name__', ann)}"
+
+
+def _accepts(value: Any, ann: Any) -> bool:
+    """Whether a JSON value fits an annotation of the shapes SB3 uses (see :func:`_describe`)."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if ann is typing.Any or ann is object:
+        return _finite_json(value)
+    if ann is type(None) or ann is None:
+        return value is None
+    if origin in (typing.Union, types.UnionType):
+        return any(_accepts(value, a) for a in args)
+    if origin is typing.Literal:
+        return any(type(value) is type(a) and value == a for a in args)
+    if ann is bool:
+        return isinstance(value, bool)
+    if ann is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if ann is float:  # an integer is a fine number
+        return _is_number(value) and math.isfinite(value)
+    if ann is str:
+        return isinstance(value, str)
+    if origin is tuple and args:  # JSON has no tuples: a list of the right length
+        if not isinstance(value, (list, tuple)):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_accepts(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_accepts(v, a) for v, a in zip(value, args))
+    if origin is list or ann is list:
+        return isinstance(value, list) and (not args or all(_accepts(v, args[0]) for v in value))
+    if origin is dict or ann is dict:
+        return (isinstance(value, dict) and all(isinstance(k, str) for k in value)
+                and all(_accepts(v, args[1]) if len(args) == 2 else _finite_json(v) for v in value.values()))
+    if _is_callable_ann(ann):  # a schedule: from JSON only the number beside it in the Union
+        return False
+    return isinstance(ann, type) and isinstance(value, ann) and _finite_json(value)
+
+
+def _count(value: Any, low: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+# Ranges beyond the annotation, name -> (check, in words); each check sees a value of the right type.
+_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "buffer_size": (lambda v: _count(v, 1), "an integer >= 1"),
+    "batch_size": (lambda v: _count(v, 1), "an integer >= 1"),
+    "learning_starts": (lambda v: _count(v, 0), "an integer >= 0"),
+    "gradient_steps": (lambda v: _count(v, 1) or v == -1,
+                       "an integer >= 1, or -1 (as many as the rollout's environment steps)"),
+    "train_freq": (lambda v: _count(v, 1) or (isinstance(v, (list, tuple)) and len(v) == 2 and _count(v[0], 1)
+                                              and v[1] in ("step", "episode")),
+                   'an integer >= 1 or a list [integer >= 1, "step" or "episode"]'),
+    "n_steps": (lambda v: _count(v, 1), "an integer >= 1"),
+    "policy_delay": (lambda v: _count(v, 1), "an integer >= 1"),
+    "target_update_interval": (lambda v: _count(v, 1), "an integer >= 1"),
+    "stats_window_size": (lambda v: _count(v, 1), "an integer >= 1"),
+    "learning_rate": (lambda v: v > 0, "a number > 0"),
+    "qf_learning_rate": (lambda v: v is None or v > 0, "a number > 0 or null"),
+    "tau": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
+    "gamma": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    "target_policy_noise": (lambda v: v >= 0, "a number >= 0"),
+    "target_noise_clip": (lambda v: v >= 0, "a number >= 0"),
+    "ent_coef": (lambda v: (isinstance(v, str) and (v == "auto" or v.startswith("auto_"))) or (_is_number(v) and v > 0),
+                 '"auto", "auto_<initial value>" or a number > 0'),
+}
+
+
+def check_constructor_value(name: str, value: Any, ann: Any) -> str | None:
+    """None if ``value`` fits constructor parameter ``name`` (annotated ``ann``), else what
+    was expected, in words."""
+    if not _accepts(value, ann):
+        expected = _describe(ann)
+        if isinstance(value, float) and math.isfinite(value) and value.is_integer() and "integer" in expected:
+            expected += f" ({value!r} is written as a decimal: write {int(value)})"
+        elif isinstance(value, float) and not math.isfinite(value):
+            expected += " (finite)"
+        return expected
+    check = _RANGES.get(name)
+    if check is not None and not check[0](value):
+        return check[1]
+    return None
+
+
+def check_own_field(key: str, value: Any, algo: str = DEFAULT_ALGO) -> str | None:
+    """None if ``value`` fits biped-bench's own preset key ``key``, else what was expected."""
+    def one_of(names: tuple[str, ...]) -> str | None:
+        return None if isinstance(value, str) and value in names else " or ".join(map(repr, names))
+
+    if key == "policy":
+        return one_of(POLICIES)
+    if key == "impl":
+        return one_of(IMPLEMENTATIONS)
+    if key == "activation":
+        return one_of(ACTIVATIONS)
+    if key == "net_arch":
+        ok = isinstance(value, list) and value and all(_count(v, 1) for v in value)
+        return None if ok else "a non-empty list of positive integers (the layer widths), e.g. [256, 256]"
+    if key == "noise":
+        return _check_noise(value)
+    if key == "reward":
+        from biped_bench.env import RewardConfig
+
+        if not isinstance(value, str):
+            return "a reward name (a string)"
+        try:
+            RewardConfig.preset(value)
+        except ValueError as exc:
+            return f"a known reward ({exc})"
+        return None
+    if key == "env":
+        return _check_env(value)
+    return None
+
+
+def _check_noise(value: Any) -> str | None:
+    want = (f"null or a JSON object of {', '.join(NOISE_KEYS)}: type {' or '.join(map(repr, NOISE_TYPES))}, "
+            "sigma >= 0, theta >= 0, dt > 0 (finite numbers)")
+    if value is None:
+        return None
+    if not isinstance(value, dict) or any(k not in NOISE_KEYS for k in value):
+        return want
+    if value.get("type", "normal") not in NOISE_TYPES:
+        return want
+    for k, ok in (("sigma", lambda v: v >= 0), ("theta", lambda v: v >= 0), ("dt", lambda v: v > 0)):
+        if k in value and not (_is_number(value[k]) and math.isfinite(value[k]) and ok(value[k])):
+            return want
+    return None
+
+
+def _check_env(value: Any) -> str | None:
+    """Extra env keyword arguments: BipedBenchEnv's own (backend aside) and the reward weights;
+    physics through :func:`~biped_bench.backends.base.check_physics`."""
+    import dataclasses
+    import inspect
+
+    from biped_bench.backends.base import check_physics
+    from biped_bench.env import BipedBenchEnv, RewardConfig
+
+    if not isinstance(value, dict):
+        return "a JSON object of env keyword arguments"
+    known = [n for n, p in inspect.signature(BipedBenchEnv.__init__).parameters.items()
+             if n not in ("self", "backend") and p.kind is not p.VAR_KEYWORD]
+    known += [f.name for f in dataclasses.fields(RewardConfig)]
+    bad = [k for k in value if k not in known]
+    if bad:
+        return f"env keyword arguments among {', '.join(known)} (not {', '.join(map(repr, bad))})"
+    if not _finite_json(value):
+        return "env keyword arguments with finite numbers"
+    if "physics" in value:
+        try:
+            check_physics(value["physics"])
+        except ValueError as exc:
+            return f"valid physics settings ({exc})"
+    return None
 
 
 # XLA's CPU backend spreads even a 256x256 matmul over every core: slower for networks this
@@ -149,8 +458,8 @@ def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: 
         import flax.linen
 
         activation = {"relu": flax.linen.relu, "tanh": flax.linen.tanh}[config.get("activation", "relu")]
-        if algo in ("ddpg", "td3"):  # SBX gives the critic a learning rate of its own
-            kwargs["qf_learning_rate"] = kwargs.get("learning_rate", 1e-3)
+        if algo in ("ddpg", "td3"):  # SBX gives the critic a learning rate of its own: the actor's, unless set
+            kwargs.setdefault("qf_learning_rate", kwargs.get("learning_rate", 1e-3))
     else:
         activation = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[config.get("activation", "relu")]
     policy_kwargs: dict[str, Any] = {"net_arch": list(config.get("net_arch", [256, 256])),
