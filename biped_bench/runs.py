@@ -31,7 +31,7 @@ import socket
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -123,20 +123,13 @@ class TrainConfig:
 
 def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
     """Refuse env settings the env would refuse (physics out of range, unknown keys), without
-    starting an engine. Raises ValueError."""
+    starting an engine. Raises ValueError naming the setting."""
     from biped_bench.backends.base import PhysicsConfig
 
     physics = env_kwargs.get("physics") or {}
     if not isinstance(physics, dict):
         raise ValueError(f"env physics must be a mapping of settings, got {physics!r}")
-    valid = [f.name for f in fields(PhysicsConfig)]
-    unknown = sorted(set(physics) - set(valid))
-    if unknown:
-        raise ValueError(f"unknown physics setting {', '.join(unknown)}: valid settings are {', '.join(valid)}")
-    try:
-        PhysicsConfig(**physics)
-    except TypeError as exc:
-        raise ValueError(f"physics settings {physics!r}: {exc}") from None
+    PhysicsConfig.from_dict(physics)
 
 
 # -- versions ------------------------------------------------------------------------------

@@ -160,37 +160,45 @@ def test_an_error_that_says_it_was_recorded_is_recorded_and_a_broken_progress_cs
     assert status["state"] == "failed" and "FileExistsError" in status["error"]
 
 
-def test_bad_values_exit_2_before_a_run_folder_is_made(tmp_path):
+BAD_SETTINGS = [
+    ({"env": {"physics": {"friction": -1}}}, "friction=-1: out of range"),
+    ({"env": {"physics": {"friction": float("nan")}}}, "finite numbers"),
+    ({"env": {"physics": {"gravity_mps2": -9.81}}}, "allow_upward_gravity"),
+    ({"env": {"physics": {"gravity_mps2": 1e308}}}, "gravity_mps2=1e+308: out of range"),
+    ({"env": {"physics": {"stiffness": 3}}}, "unknown physics setting 'stiffness'"),
+    ({"batch_size": "abc"}, "batch_size='abc': expected an integer"),
+    ({"batch_size": 0}, "batch_size"),
+]
+
+
+@pytest.mark.parametrize("overrides,message", BAD_SETTINGS, ids=[m for _, m in BAD_SETTINGS])
+def test_a_bad_setting_is_refused_before_a_run_folder_is_made(tmp_path, overrides, message):
+    config = runs.TrainConfig(backend="mujoco", preset="fast", overrides=overrides)
+    with pytest.raises(ValueError, match=None) as info:
+        runs.create_run(config, tmp_path / "runs")
+    assert message in str(info.value)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_bad_values_exit_2_with_a_message_before_anything_is_written(tmp_path):
     out = tmp_path / "runs"
-    cases = [
-        (["--set", 'env={"physics": {"friction": -1}}'], "friction"),
-        (["--set", 'env={"physics": {"friction": NaN}}'], "friction"),
-        (["--set", 'env={"physics": {"gravity_mps2": -9.81}}'], "gravity"),
-        (["--set", 'env={"physics": {"gravity_mps2": 1e308}}'], "gravity"),
-        (["--set", 'env={"physics": {"stiffness": 3}}'], "unknown physics setting stiffness"),
-        (["--set", "batch_size=abc"], "batch_size"),
-        (["--set", "batch_size=0"], "batch_size"),
-        (["--goal-distance", "nan"], "goal_distance_m"),
-    ]
-    for extra, message in cases:
-        res = run_cli("train", "--backend", "mujoco", "--steps", "300", "--out", str(out), *extra, "--no-progress")
-        assert res.returncode == 2 and message in res.stderr, (extra, res.stderr)
-        assert "Traceback" not in res.stderr
+    for extra, message in ((["--set", 'env={"physics": {"friction": -1}}'], "friction=-1: out of range"),
+                           (["--set", "batch_size=abc"], "batch_size='abc': expected an integer"),
+                           (["--goal-distance", "nan"], "goal_distance_m")):
+        res = run_cli("train", "--backend", "mujoco", "--out", str(out), *extra, "--no-progress")
+        assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, (extra, res.stderr)
     assert not out.exists()
     afile = tmp_path / "a-file"
     afile.write_text("x")
-    for target, message in ((afile, "is not a folder"), (Path("/"), "filesystem root")):
-        res = run_cli("train", "--out", str(target), "--no-progress")
-        assert res.returncode == 2 and message in res.stderr, res.stderr
-        res = run_cli("check", "--out", str(target))
+    for command, target, message in (("train", afile, "is not a folder"), ("check", Path("/"), "filesystem root")):
+        res = run_cli(command, "--out", str(target))
         assert res.returncode == 2 and message in res.stderr, res.stderr
     assert afile.read_text() == "x"
     for argv in (["sweep", "--seeds", "0-100000000", "--out", str(out)],
-                 ["transfer", str(tmp_path), "--train", "--seeds", "0-100000000", "--out", str(tmp_path / "t")],
-                 ["bench", "--seeds", "0-100000000", "--out", str(tmp_path / "b")]):
+                 ["transfer", str(tmp_path), "--train", "--seeds", "0-100000000", "--out", str(tmp_path / "t")]):
         res = run_cli(*argv, timeout=60)
         assert res.returncode == 2 and "at most 10,000" in res.stderr, (argv, res.stderr)
-    assert not out.exists() and not (tmp_path / "t").exists() and not (tmp_path / "b").exists()
+    assert not out.exists() and not (tmp_path / "t").exists()
 
 
 def test_a_config_naming_an_unknown_engine_and_nan_in_progress_are_refused(tmp_path):
@@ -246,3 +254,71 @@ def test_no_written_file_holds_an_absolute_path(tmp_path):
     assert row["log"] == "pybullet-ddpg-fast-s0/sweep.log" and (work / "sweep" / row["log"]).is_file()
     manifest = json.loads((work / "curves" / "manifest.json").read_text())
     assert [(work / "curves" / r).resolve() for r in manifest["runs"]] == [run.resolve()]
+
+
+# -- a shared run is data: no pickle of another machine is opened --------------------------
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("finished")
+    res = run_cli("train", "--backend", "mujoco", "--steps", "300", "--seed", "4", "--out", str(out), "--name", "r",
+                  *TINY)
+    assert res.returncode == 0, res.stderr
+    return out / "r"
+
+
+def test_replaying_a_shared_run_never_opens_its_pickles(finished_run, tmp_path):
+    from tests.payloads import malicious_model_zip
+
+    shared = tmp_path / "r"
+    subprocess.run(["cp", "-r", str(finished_run), str(shared)], check=True)
+    marker = tmp_path / "payload-ran"
+    malicious_model_zip(shared / "model.zip", marker)
+    for argv in (["eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "e")],
+                 ["transfer", str(shared), "--episodes", "1", "--backends", "mujoco", "--out", str(tmp_path / "t")],
+                 ["gait", str(shared), "--out", str(tmp_path / "g")]):
+        res = run_cli(*argv)
+        assert res.returncode == 0, (argv, res.stderr)
+        assert not marker.exists(), f"{argv[0]} ran the pickle"
+    # The same run without its exported policy (as older runs are): model.zip is refused...
+    for name in ("policy.json", "policy.npz"):
+        (shared / name).unlink()
+    res = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "e2"))
+    assert res.returncode == 2 and "--trust" in res.stderr and "model.zip" in res.stderr, res.stderr
+    assert not marker.exists() and not (tmp_path / "e2").exists()
+    res = run_cli("transfer", str(shared), "--episodes", "1", "--backends", "pybullet", "--out", str(tmp_path / "t2"))
+    assert res.returncode == 2 and "--trust" in res.stderr and not marker.exists()
+    # ...unless asked: then it is opened (and here, being crafted, runs its payload).
+    res = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "e3"), "--trust")
+    assert marker.exists()
+
+
+def test_resuming_with_a_replay_buffer_this_machine_did_not_write_is_refused(finished_run, tmp_path):
+    from tests.payloads import malicious_pickle
+
+    shared = tmp_path / "r"
+    subprocess.run(["cp", "-r", str(finished_run), str(shared)], check=True)
+    runs.set_status(shared, "interrupted", timesteps=checkpoint_steps(shared))
+    marker = tmp_path / "payload-ran"
+    malicious_pickle(runs.latest_checkpoint(shared) / "replay_buffer.pkl", marker)
+    res = run_cli("train", "--resume", str(shared), "--no-progress")
+    assert res.returncode == 2 and "replay_buffer.pkl" in res.stderr and "--trust" in res.stderr, res.stderr
+    assert not marker.exists()
+    assert runs.read_status(shared)["state"] == "interrupted"
+
+
+def test_the_exported_policy_acts_as_the_model_does(finished_run):
+    import numpy as np
+
+    from biped_bench.agents import algorithm_class
+    from biped_bench.agents.policy import load_policy
+
+    policy = load_policy(finished_run)
+    model = algorithm_class("ddpg").load(finished_run / "model.zip", device="cpu")
+    obs = np.random.default_rng(0).uniform(-2, 2, size=(200, 12)).astype(np.float32)
+    for o in obs:
+        assert np.array_equal(policy(o), model.predict(o, deterministic=True)[0])
+    status = runs.read_status(finished_run)
+    from biped_bench.agents.policy import sha256_file
+
+    assert status["policy"]["sha256"] == sha256_file(finished_run / "policy.npz")

@@ -151,7 +151,7 @@ def parse_physics(items: Sequence[str]) -> dict[str, Any]:
     for key, value in out.items():
         if key not in valid:
             raise ValueError(f"--physics {key}: expected KEY=VALUE with KEY one of {', '.join(valid)}")
-        if isinstance(value, bool) or not (value is None or isinstance(value, (int, float))):
+        if isinstance(value, bool) != (key == "allow_upward_gravity") or isinstance(value, (str, list, dict)):
             raise ValueError(f"--physics {key}={value!r}: the value is not a number or null")
     try:
         check_env_kwargs({"physics": {k: v for k, v in out.items() if v is not None}})
