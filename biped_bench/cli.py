@@ -523,6 +523,38 @@ def bench(
     console.print(f"report: {out / 'report.md'} and {out / 'report.html'}")
 
 
+@app.command("export")
+def export(
+    paths: list[Path] = typer.Argument(..., help="Finished run folders, or folders holding them (searched recursively)."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+) -> None:
+    """Export each finished run's policy as data: policy.json (the network, observation and
+    action handling) and policy.npz (its weights), which eval, transfer and gait replay without
+    opening model.zip. Runs trained by this version export it themselves; this is for older
+    runs. Runs that have it already are skipped.
+    """
+    from biped_bench import runs
+
+    try:
+        found = runs.find_runs(paths)
+    except ValueError as exc:
+        fail(str(exc))
+    failed = 0
+    for run in found:
+        if runs.has_policy(run):
+            console.print(f"{run}: has policy.json already, skipped")
+            continue
+        try:
+            policy = runs.export_run_policy(run, trust)
+        except ValueError as exc:
+            err.print(f"[bold red]error:[/] {exc}", highlight=False)
+            failed += 1
+            continue
+        console.print(f"{run}: wrote policy.json and policy.npz (sha256 {policy['sha256'][:12]})")
+    if failed:
+        raise typer.Exit(2)
+
+
 def _register_commands_defined_elsewhere() -> None:
     """Commands whose typer functions live beside their experiment (those modules import
     nothing heavy at import time, so --help stays quick)."""

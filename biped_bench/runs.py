@@ -504,3 +504,24 @@ def save_final(run: Path, model, config: TrainConfig) -> dict[str, Any]:
     os.replace(tmp, run / MODEL)
     export_policy(model, config.algo, config.impl, run)
     return {"files": [POLICY_JSON, POLICY_NPZ], "sha256": sha256_file(run / POLICY_NPZ)}
+
+
+def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
+    """Export a finished run's policy from its ``model.zip`` (for runs made before runs
+    exported it): writes policy.json + policy.npz and records them in status.json; nothing
+    else in the run changes. The model.zip must be one this machine wrote, or ``trust``.
+    Returns the policy's record (its files and sha256)."""
+    from biped_bench import trust as trust_mod
+    from biped_bench.agents.policy import export_policy, sha256_file
+
+    run = Path(run)
+    config = read_config(run)
+    status = read_status(run)
+    if status["state"] != "finished" or not (run / MODEL).is_file():
+        raise RunError(f"{run}: not a finished run with a {MODEL} (state {run_state(run)})")
+    trust_mod.require_trusted(run / MODEL, trust)
+    model = agents.algorithm_class(config.algo, config.impl).load(run / MODEL, device="cpu")
+    export_policy(model, config.algo, config.impl, run)
+    policy = {"files": [POLICY_JSON, POLICY_NPZ], "sha256": sha256_file(run / POLICY_NPZ)}
+    write_json(run / STATUS, {**status, "policy": policy})
+    return policy

@@ -112,24 +112,33 @@ def test_a_killed_run_with_train_freq_8_resumes_gap_free(tmp_path, preset):
         pytest.importorskip("sbx")
         args = ["--algo", "td3", "--preset", "sprint-small", "--set", "learning_starts=50",
                 "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
+        total = 6000  # SBX trains fast: enough steps to kill it mid-run
     else:
         args = [*TINY[:8], "--set", "train_freq=8"]
+        total = 1200
     args += ["--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
-    proc = start_train("--backend", "mujoco", "--steps", "1200", "--out", str(tmp_path), "--name", "r", *args)
+    proc = start_train("--backend", "mujoco", "--steps", str(total), "--out", str(tmp_path), "--name", "r", *args)
     run = tmp_path / "r"
     try:
         wait_for(lambda: checkpoint_steps(run) >= 300, proc)
     finally:
         kill(proc)
-    # Checkpoints are taken where an episode ended on a rollout boundary: the last train row
-    # before the checkpoint ends exactly at it.
+    # Checkpoints fall between rollouts of 8 steps, mostly inside an episode: the resumed run
+    # records the episode it cut as a train row ending at the checkpoint.
     ckpt = checkpoint_steps(run)
     assert ckpt % 8 == 0
-    assert [r for r in runs.read_progress(run, until_steps=ckpt) if r["kind"] == "train"][-1]["timesteps"] == ckpt
+    before = [r for r in runs.read_progress(run, until_steps=ckpt) if r["kind"] == "train"]
     res = run_cli("train", "--resume", str(run), "--no-progress")
     assert res.returncode == 0, res.stderr
-    assert runs.read_status(run)["timesteps"] == 1200
-    assert_gap_free(read(run / "progress.csv"), 1200)
+    assert runs.read_status(run)["timesteps"] == total
+    rows = read(run / "progress.csv")
+    assert_gap_free(rows, total)
+    train = [r for r in rows if r["kind"] == "train"]
+    assert [r["timesteps"] for r in train[:len(before)]] == [str(r["timesteps"]) for r in before]
+    if not before or before[-1]["timesteps"] < ckpt:
+        cut = train[len(before)]
+        assert int(cut["timesteps"]) == ckpt and int(cut["fell"]) == 0
+        assert int(cut["length"]) == ckpt - (before[-1]["timesteps"] if before else 0)
 
 
 def test_an_error_that_says_it_was_recorded_is_recorded_and_a_broken_progress_csv_changes_nothing(tmp_path):

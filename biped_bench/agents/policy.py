@@ -228,6 +228,11 @@ def _sbx_layers(model, algo: str) -> tuple[list[dict[str, Any]], dict[str, np.nd
     activations = {id(flax.linen.relu): "relu", id(jax.nn.relu): "relu",
                    id(flax.linen.tanh): "tanh", id(jax.numpy.tanh): "tanh"}
     act = activations.get(id(actor.activation_fn))
+    fn = actor.activation_fn
+    if act is None and str(getattr(fn, "__module__", "")).startswith(("jax", "flax")) \
+            and getattr(fn, "__name__", "") in ("relu", "tanh"):
+        # A model loaded from its zip holds an unpickled copy of jax's function, not jax's own.
+        act = fn.__name__
     if act is None:
         raise ValueError(f"SBX activation {actor.activation_fn!r} is not in the policy format")
     params = policy.actor_state.params["params"]

@@ -1,11 +1,12 @@
 """``biped-bench train``: one DDPG (or TD3, SAC) run on one engine, in one run folder.
 
 The run folder's layout, reading and state belong to :mod:`biped_bench.runs`; this module is
-the training loop. Checkpoints are taken at episode boundaries that are also rollout
-boundaries (with ``train_freq`` > 1 an episode can end inside a rollout), so that a resumed run
-goes on exactly where its checkpoint left it and ``progress.csv`` continues without a gap or a
-duplicate row. A finished run is never touched again. One process trains a run at a time
-(:func:`biped_bench.runs.locked`).
+the training loop. Checkpoints are taken between rollouts (where SB3 has stored every
+transition and done its updates). A resumed run starts a fresh episode there; the episode the
+checkpoint cut (with ``train_freq`` > 1 a rollout can end inside one) is recorded as a train
+row ending at the checkpoint, with what it had scored and walked, as a time limit would cut it,
+so ``progress.csv`` continues without a gap or a duplicate row. A finished run is never touched
+again. One process trains a run at a time (:func:`biped_bench.runs.locked`).
 """
 
 from __future__ import annotations
@@ -44,17 +45,20 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             self.t0 = time.perf_counter()
             self.pending_eval = False
             self.pending_ckpt = False
-            self.last_step_ended_episode = True  # a fresh run starts on a fresh episode
+            # The episode under way (a checkpoint may cut it): steps, return, last distance (m).
+            self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
 
         def wall_s(self) -> float:
             return counters["wall_s_before"] + time.perf_counter() - self.t0
 
         def _on_step(self) -> bool:
-            dones = self.locals["dones"]
-            self.last_step_ended_episode = bool(np.all(dones))
-            for done, info in zip(dones, self.locals["infos"]):
+            for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
                 if not done:
+                    self.open_episode["length"] += 1
+                    self.open_episode["return"] += float(reward)
+                    self.open_episode["distance_m"] = float(info["distance_m"])
                     continue
+                self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
                 counters["episodes"] += 1
                 ep = info["episode"]
                 length = int(ep["l"])
@@ -76,13 +80,11 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
 
         def _on_rollout_start(self) -> None:
             # Here the last step's transition is stored and its gradient steps done: the
-            # consistent point for an evaluation. A checkpoint also needs the last step to have
-            # ended an episode: a resumed run starts a fresh one, and with train_freq > 1 a
-            # rollout can end mid-episode, whose steps would then be lost from the record.
+            # consistent point for an evaluation and a checkpoint.
             if self.pending_eval:
                 self.pending_eval = False
                 self.evaluate()
-            if self.pending_ckpt and self.last_step_ended_episode:
+            if self.pending_ckpt:
                 self.pending_ckpt = False
                 self.checkpoint()
 
@@ -107,7 +109,7 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
         def checkpoint(self) -> None:
             counters["next_ckpt"] = self.num_timesteps + config.checkpoint_every_steps
             state = {k: v for k, v in counters.items() if k not in ("wall_s_before", "running")}
-            state.update(timesteps=int(self.num_timesteps), wall_s=self.wall_s())
+            state.update(timesteps=int(self.num_timesteps), wall_s=self.wall_s(), open_episode=dict(self.open_episode))
             runs.write_progress(run, progress_rows)
             runs.save_checkpoint(run, self.model, state)
             runs.set_status(run, "running", timesteps=int(self.num_timesteps), checkpoint=state["timesteps"],
@@ -191,6 +193,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
             progress_rows = runs.read_progress(run, until_steps=int(state["timesteps"]))
             counters.update({k: state[k] for k in ("episodes", "episodes_at_eval", "evals", "next_eval", "next_ckpt")})
+            _record_cut_episode(progress_rows, counters, state, eval_env.unwrapped.dt)
             counters["last_eval"] = state.get("last_eval")
             counters["wall_s_before"] = float(state["wall_s"])
             counters["resumes"] = int(state.get("resumes", 0)) + 1
@@ -244,6 +247,23 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
              "first_walk_wall_s": walk["wall_s"] if walk else None, "policy": policy, **held}
     runs.set_status(run, "finished", **final)
     return final
+
+
+def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], state: dict[str, Any],
+                        dt: float) -> None:
+    """The episode a checkpoint cut, as a train row ending at the checkpoint (the resumed run
+    starts a fresh one): its steps, return and distance so far, not fallen, not a success."""
+    cut = state.get("open_episode") or {}
+    length = int(cut.get("length", 0))
+    if length <= 0:
+        return  # the checkpoint fell between two episodes
+    counters["episodes"] += 1
+    if rows and rows[-1]["kind"] == "train" and rows[-1]["timesteps"] == state["timesteps"]:
+        return  # an earlier resume from this checkpoint recorded it
+    rows.append({"kind": "train", "timesteps": int(state["timesteps"]), "episode": counters["episodes"],
+                 "wall_s": float(state["wall_s"]), "return": float(cut["return"]), "length": float(length),
+                 "distance_m": float(cut["distance_m"]), "speed_mps": float(cut["distance_m"]) / (length * dt),
+                 "fell": 0.0, "success_rate": 0.0, "eval_episodes": None})
 
 
 def _raise_keyboard_interrupt(signum, frame) -> None:
