@@ -432,7 +432,7 @@ def test_report_sections_and_self_contained_html(tmp_path):
     evaluation.mkdir(parents=True)
     finish_out_dir(evaluation, "biped-bench eval runs/x --episodes 1",
                    [write_csv(evaluation / "eval.csv", [{"episode": 0}], ["episode"])])
-    res = report(results)
+    res = report(results, embed=True)  # the default links the figures: tests/test_report_safety.py
     assert res["sections"]["check"] == 1 and res["sections"]["curves"] == 1 and res["sections"]["speed"] == 0
     assert res["sections"]["transfer"] == 1
     md = (results / "report.md").read_text()

@@ -1,10 +1,16 @@
-"""``biped-bench report``: one Markdown and one self-contained HTML page for a results folder.
+"""``biped-bench report``: one Markdown and one HTML page for a results folder.
 
 The page gathers the finished results found under the folder (each recognised by its
 ``manifest.json`` and the files it lists: check, curves, speed, transfer, gait), with their
 figures, their main tables and the command that made them, and a table of the run folders'
 configurations and versions. A section with no result is listed as "not in this folder";
 a result folder without a manifest is unfinished and is only named, never shown as a result.
+
+The report reads only regular files strictly inside the folder, reached without a symlink:
+a manifest entry that is absolute, has a ``..`` component or is (or lies under) a symlink is
+refused, named in a warning on the page and on stderr, and never read (see :class:`Folder`).
+The figures are linked by relative paths (the PNGs stay where they are; ``--out`` writes the
+pages elsewhere and links from there); ``--embed`` puts them inside report.html instead.
 
 The report is a derived view: running it again overwrites report.md and report.html.
 """
@@ -16,11 +22,14 @@ import html
 import json
 import math
 import os
+import stat
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Optional
+from urllib.parse import quote
 
 import typer
 from rich.console import Console
@@ -49,7 +58,7 @@ err_console = Console(stderr=True, soft_wrap=True)
 @dataclass
 class Doc:
     """Blocks of the page: ("h", level, text), ("p", text), ("code", text), ("ul", items),
-    ("table", columns, rows, note), ("img", path, caption)."""
+    ("table", columns, rows, note), ("img", path, caption[, png bytes to embed]), ("warn", items)."""
 
     blocks: list[tuple] = field(default_factory=list)
 
@@ -119,8 +128,9 @@ def render_markdown(doc: Doc, out_dir: Path) -> str:
             if note:
                 lines += [f"_{note}_", ""]
         elif kind == "img":
-            rel = Path(os.path.relpath(b[1], out_dir)).as_posix()
-            lines += [f"![{b[2]}]({rel})", "", f"_{b[2]}_", ""]
+            lines += [f"![{b[2]}]({_link(b[1], out_dir)})", "", f"_{b[2]}_", ""]
+        elif kind == "warn":
+            lines += [f"- **refused, not read:** {_md_escape(item)}" for item in b[1]] + [""]
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -140,11 +150,19 @@ figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption, .note { color: #666; font-size: 12.5px; font-style: italic; }
 .absent { color: #999; }
+.warn { color: #a33; }
 .wide { overflow-x: auto; }
 """
 
 
-def render_html(doc: Doc, title: str) -> str:
+def _link(path: Path, out_dir: Path) -> str:
+    """``path`` relative to the folder of the page that links it (a URL path: / and %-quoted)."""
+    return quote(Path(os.path.relpath(Path(path).resolve(), Path(out_dir).resolve())).as_posix())
+
+
+def render_html(doc: Doc, title: str, out_dir: Path | None = None) -> str:
+    """The page; an image block with its bytes is embedded (base64), one without is linked
+    relative to ``out_dir``, the folder the page is written to."""
     esc = html.escape
     parts = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
              f"<title>{esc(title)}</title>", f"<style>{CSS}</style>", "</head>", "<body>"]
@@ -168,11 +186,139 @@ def render_html(doc: Doc, title: str) -> str:
             if note:
                 parts.append(f'<p class="note">{esc(note)}</p>')
         elif kind == "img":
-            data = base64.b64encode(b[1].read_bytes()).decode("ascii")
-            parts.append(f'<figure><img src="data:image/png;base64,{data}" alt="{esc(b[2])}">'
+            if len(b) > 3:
+                src = "data:image/png;base64," + base64.b64encode(b[3]).decode("ascii")
+            else:
+                src = _link(b[1], out_dir if out_dir is not None else Path.cwd())
+            parts.append(f'<figure><img src="{esc(src)}" alt="{esc(b[2])}">'
                          f"<figcaption>{esc(b[2])}</figcaption></figure>")
+        elif kind == "warn":
+            parts.append('<ul class="warn">' + "".join(f"<li><b>refused, not read:</b> {esc(i)}</li>" for i in b[1])
+                         + "</ul>")
     parts += ["</body>", "</html>"]
     return "\n".join(parts) + "\n"
+
+
+# -- what the report may read ------------------------------------------------------------
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _warn(text: str) -> None:
+    sys.stderr.write(f"warning: {text}\n")
+    sys.stderr.flush()
+
+
+class Folder:
+    """The results folder under report: it reads only regular files strictly inside it,
+    reached without a symlink (neither the file nor a folder on the way may be one), and
+    never a path that is absolute or has a ``..`` component. Each entry it refuses is kept
+    in :attr:`refused` (and said on stderr), never read."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.root = self.path.resolve()  # FOLDER itself may be a symlink: the user named it
+        self.refused: list[str] = []
+
+    def refuse(self, text: str) -> None:
+        if text not in self.refused:
+            self.refused.append(text)
+            _warn(text)
+
+    def show(self, path: Path) -> str:
+        return _show(path, self.root)
+
+    def parts(self, path: Path) -> tuple[str, ...] | None:
+        """``path`` (absolute, or relative to the current folder) as parts below the root,
+        lexically; None if it is not strictly below it."""
+        p = Path(os.path.abspath(path))
+        for base in (self.root, Path(os.path.abspath(self.path))):
+            try:
+                return p.relative_to(base).parts
+            except ValueError:
+                continue
+        return None
+
+    def check(self, parts: Sequence[str], folder: bool = False) -> tuple[Path | None, str | None]:
+        """(path, None) for a regular file (or, with ``folder``, a folder) at ``parts`` below
+        the root with no symlink on the way; (None, why) for one refused; (None, None) for
+        nothing there."""
+        if not parts:
+            return (self.root, None) if folder else (None, "is the results folder itself, not a file")
+        cur = self.root
+        for i, part in enumerate(parts):
+            cur = cur / part
+            try:
+                st = os.lstat(cur)
+            except (FileNotFoundError, NotADirectoryError):
+                return None, None
+            except OSError as exc:
+                return None, f"cannot be examined ({exc.strerror})"
+            last = i == len(parts) - 1
+            if stat.S_ISLNK(st.st_mode):
+                return None, ("is a symlink" if last else
+                              f"is inside a symlinked folder ({'/'.join(parts[:i + 1])})")
+            if last:
+                if folder and not stat.S_ISDIR(st.st_mode):
+                    return None, "is not a folder"
+                if not folder and not stat.S_ISREG(st.st_mode):
+                    return None, "is not a regular file"
+            elif not stat.S_ISDIR(st.st_mode):
+                return None, None
+        return cur, None
+
+    def file(self, path: Path) -> Path | None:
+        """``path`` if the report may read it; None if it is not there or refused (said so)."""
+        parts = self.parts(path)
+        if parts is None:
+            self.refuse(f"{path}: outside {self.path}; not read")
+            return None
+        found, why = self.check(parts)
+        if why:
+            self.refuse(f"{'/'.join(parts)} {why}; not read")
+        return found
+
+    def entry(self, base: Path, entry: Any, manifest: Path) -> tuple[Path | None, bool]:
+        """Entry ``entry`` of ``manifest``, a path relative to ``base`` (the result's folder):
+        (its path, False) if the report may read it, (None, False) if nothing is there, and
+        (None, True) if it is refused (said so, naming the manifest and the entry)."""
+        why = _entry_problem(entry)
+        found = None
+        if why is None:
+            base_parts = self.parts(base)
+            if base_parts is None:
+                why = f"is outside {self.path}"
+            else:
+                found, why = self.check((*base_parts, *PurePosixPath(entry).parts))
+        if why:
+            self.refuse(f"{self.show(manifest)} lists {entry!r}, which {why}; not read")
+            return None, True
+        return found, False
+
+    def read_bytes(self, path: Path) -> bytes:
+        """The bytes of a file that :meth:`check` accepted, opened without following a symlink."""
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise OSError(f"{path}: not a regular file")
+            return fh.read()
+
+    def walk(self):
+        """(folder, its file names) for every folder below the root, symlinked folders not entered."""
+        for dirpath, dirnames, filenames in os.walk(self.root, followlinks=False):
+            dirnames.sort()
+            yield Path(dirpath), sorted(filenames)
+
+
+def _entry_problem(entry: Any) -> str | None:
+    """Why a manifest entry is no path inside its result folder, or None."""
+    if not isinstance(entry, str) or entry.strip() in ("", ".") or "\x00" in entry:
+        return "is not a file name"
+    if os.path.isabs(entry) or PureWindowsPath(entry).is_absolute() or PureWindowsPath(entry).drive:
+        return "is an absolute path"
+    if ".." in PurePosixPath(entry).parts or ".." in PureWindowsPath(entry).parts:
+        return "has a '..' component"
+    return None
 
 
 # -- finding results ----------------------------------------------------------------------
@@ -182,9 +328,17 @@ class SubResult:
     kind: str  # a key of SECTIONS, or "other"
     path: Path
     manifest: dict[str, Any]
+    listed: list[str] = field(default_factory=list)  # the manifest's files that the report may read
+    folder: Folder | None = None
 
     def files(self) -> list[str]:
-        return [str(f) for f in self.manifest.get("files", [])]
+        return list(self.listed)
+
+    def file(self, name: str) -> Path | None:
+        """The result's file ``name`` if there and readable (a regular file, no symlink)."""
+        if self.folder is None:
+            return self.path / name if (self.path / name).is_file() else None
+        return self.folder.file(self.path / name)
 
 
 def _kind(files: Sequence[str]) -> str:
@@ -195,29 +349,47 @@ def _kind(files: Sequence[str]) -> str:
     return "other"
 
 
-def find_results(folder: Path) -> tuple[list[SubResult], list[Path], list[Path]]:
-    """(finished sub-results, unfinished result folders, run folders) under ``folder``."""
-    from biped_bench.experiments.train import is_run
+def _is_run(folder: Folder, run: Path, say: bool = False) -> bool:
+    """A run folder (config.json and status.json) that the report may read; with ``say``, a
+    refused config.json or status.json is said so."""
+    if say:
+        return all([folder.file(run / name) is not None for name in ("config.json", "status.json")])
+    parts = folder.parts(run)
+    return parts is not None and all(folder.check((*parts, name))[0] is not None
+                                     for name in ("config.json", "status.json"))
 
+
+def find_results(folder: Folder) -> tuple[list[SubResult], list[Path], list[Path]]:
+    """(finished sub-results, unfinished result folders, run folders) under ``folder``;
+    manifests, files and runs that the report may not read are refused, each said so."""
     results: list[SubResult] = []
-    for mf in sorted(folder.rglob(MANIFEST)):
-        if not mf.is_file():
-            continue
-        try:
-            manifest = json.loads(mf.read_text())
-            if not isinstance(manifest, dict):
-                raise ValueError("not a JSON object")
-        except (OSError, ValueError) as exc:
-            manifest = {"command": f"(unreadable manifest.json: {exc})", "files": []}
-        results.append(SubResult(_kind(manifest.get("files", [])), mf.parent, manifest))
-    finished = {r.path for r in results}
     marks = {m for _, ms in SECTIONS.values() for m in ms}
-    unfinished = sorted({p.parent for p in folder.rglob("*.csv")
-                         if p.name in marks and p.parent not in finished})
-    runs = sorted({c.parent for c in folder.rglob("config.json") if is_run(c.parent)})
-    if is_run(folder):
-        runs = sorted({folder, *runs})
-    return results, unfinished, runs
+    with_marks: set[Path] = set()
+    runs: list[Path] = []
+    for here, names in folder.walk():
+        if MANIFEST in names:
+            mf = here / MANIFEST
+            if folder.file(mf) is not None:
+                try:
+                    manifest = json.loads(folder.read_bytes(mf))
+                    if not isinstance(manifest, dict):
+                        raise ValueError("not a JSON object")
+                except (OSError, ValueError) as exc:
+                    manifest = {"command": f"(unreadable manifest.json: {exc})", "files": []}
+                listed = manifest.get("files", [])
+                if not isinstance(listed, list):
+                    folder.refuse(f"{folder.show(mf)}: its files entry is not a list; not read")
+                    listed = []
+                # Entries refused are left out; a missing one is kept (named, never read), as before.
+                ok = [e for e in listed if not folder.entry(here, e, mf)[1]]
+                results.append(SubResult(_kind(ok), here, manifest, [str(e) for e in ok], folder))
+        if names and marks & set(names):
+            with_marks.add(here)
+        if "config.json" in names and "status.json" in names and _is_run(folder, here, say=True):
+            runs.append(here)
+    finished = {r.path for r in results}
+    unfinished = sorted(p for p in with_marks if p not in finished)
+    return results, unfinished, sorted(runs)
 
 
 # -- sections -----------------------------------------------------------------------------
@@ -268,8 +440,8 @@ def _group_by(rows: list[dict], key: str) -> dict[str, list[dict]]:
 
 
 def _check_section(doc: Doc, res: SubResult, folder: Path) -> None:
-    model_path, div_path = res.path / "model.csv", res.path / "divergence.csv"
-    if model_path.is_file():
+    model_path, div_path = res.file("model.csv"), res.file("divergence.csv")
+    if model_path is not None:
         try:
             rows = _read(model_path)
             per = _group_by(rows, "engine")
@@ -289,7 +461,7 @@ def _check_section(doc: Doc, res: SubResult, folder: Path) -> None:
                           "values that differ from the URDF")
         except (ValueError, KeyError) as exc:
             doc.p(f"(could not summarise model.csv: {exc})")
-    if div_path.is_file():
+    if div_path is not None:
         try:
             rows = _read(div_path)
             pairs = _group_by(rows, "pair")
@@ -309,8 +481,8 @@ def _check_section(doc: Doc, res: SubResult, folder: Path) -> None:
 
 
 def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
-    path = res.path / "final.csv"
-    if not path.is_file():
+    path = res.file("final.csv")
+    if path is None:
         return
     try:
         rows = _read(path)
@@ -330,8 +502,8 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
     except (ValueError, KeyError) as exc:
         doc.p(f"(could not read final.csv: {exc})")
         return
-    seeds = res.path / "final_seeds.csv"
-    if seeds.is_file():
+    seeds = res.file("final_seeds.csv")
+    if seeds is not None:
         doc.p("Per seed:")
         _csv_table(doc, seeds, folder, ["group", "seed", "final_return", "final_distance_m", "final_success_rate",
                                         "first_walk_steps", "first_walk_wall_s", "final_steps", "run_state"])
@@ -339,7 +511,9 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
 
 def _transfer_section(doc: Doc, res: SubResult, folder: Path) -> bool:
     """transfer_matrix.csv with each value and its interval in one cell; False if its columns differ."""
-    path = res.path / "transfer_matrix.csv"
+    path = res.file("transfer_matrix.csv")
+    if path is None:
+        return False
     try:
         rows = _read(path)
     except ValueError:
@@ -375,8 +549,9 @@ def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
     if res.manifest.get("finished_utc"):
         doc.p(f"Finished {res.manifest['finished_utc']}.")
     for f in res.files():
-        if f.endswith(".png") and (res.path / f).is_file():
-            doc.img(res.path / f, f"{_show(res.path / f, folder)}")
+        png = res.file(f) if f.endswith(".png") else None
+        if png is not None:
+            doc.img(png, _show(png, folder))
     if res.kind == "check":
         _check_section(doc, res, folder)
     elif res.kind == "curves":
@@ -385,23 +560,31 @@ def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
         pass
     else:
         name = MAIN_TABLE.get(res.kind)
-        if res.kind == "transfer" and not (res.path / "transfer_matrix.csv").is_file():
+        if res.kind == "transfer" and res.file("transfer_matrix.csv") is None:
             name = "transfer.csv"
-        if name and (res.path / name).is_file():
-            _csv_table(doc, res.path / name, folder)
+        path = res.file(name) if name else None
+        if path is not None:
+            _csv_table(doc, path, folder)
 
 
 RUN_COLUMNS = ("run", "engine", "algo", "preset", "seed", "steps (done / budget)", "status", "first walk (steps)",
                "overrides", "task (env)")
 
 
-def run_rows(runs: Sequence[Path], folder: Path) -> list[list[Any]]:
-    """One row per run: :data:`RUN_COLUMNS`, then the versions (from config.json and status.json)."""
+def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None) -> list[list[Any]]:
+    """One row per run: :data:`RUN_COLUMNS`, then the versions (from config.json and status.json),
+    read through ``reader`` (default: a :class:`Folder` of ``folder``) so that only regular
+    files inside the folder are read."""
+    reader = reader or Folder(folder)
     rows = []
     for run in runs:
         try:
-            cfg = json.loads((run / "config.json").read_text())
-            status = json.loads((run / "status.json").read_text())
+            paths = [reader.file(run / name) for name in ("config.json", "status.json")]
+            if None in paths:
+                raise ValueError("config.json or status.json is missing or refused")
+            cfg, status = (json.loads(reader.read_bytes(path)) for path in paths)
+            if not (isinstance(cfg, dict) and isinstance(status, dict)):
+                raise ValueError("not a JSON object")
         except (OSError, ValueError) as exc:
             rows.append([_show(run, folder), f"(unreadable: {exc})"] + [""] * (len(RUN_COLUMNS) + len(VERSION_KEYS) - 2))
             continue
@@ -418,20 +601,46 @@ def run_rows(runs: Sequence[Path], folder: Path) -> list[list[Any]]:
     return rows
 
 
-def _runs_from_manifests(results: Sequence[SubResult]) -> list[Path]:
-    from biped_bench.experiments.train import is_run
-
-    return [Path(p) for r in results for p in r.manifest.get("runs", []) if is_run(Path(p))]
+def _runs_from_manifests(results: Sequence[SubResult], folder: Folder) -> list[Path]:
+    """The run folders that results list (curves does, with absolute paths), where inside
+    ``folder``: a run listed outside it is not read, and is named in one warning per manifest."""
+    found = []
+    for res in results:
+        listed = res.manifest.get("runs", [])
+        outside = []
+        for entry in listed if isinstance(listed, list) else []:
+            if not isinstance(entry, str) or not entry:
+                continue
+            # An absolute path counts only as the folder it names inside FOLDER; a relative one is
+            # read from the result's folder, without "..".
+            path = Path(entry) if os.path.isabs(entry) else res.path / entry
+            parts = folder.parts(path) if _entry_problem(entry) in (None, "is an absolute path") else None
+            run, why = folder.check(parts, folder=True) if parts is not None else (None, "outside")
+            if run is not None and _is_run(folder, run):
+                found.append(run)
+            elif why:
+                outside.append(entry)
+        if outside:
+            folder.refuse(f"{folder.show(res.path / MANIFEST)} lists {len(outside)} run folder"
+                          f"{'s' if len(outside) > 1 else ''} outside {folder.path} (or through a symlink), "
+                          f"not read: {', '.join(outside)} (report a folder that holds them to show them)")
+    return found
 
 
 # -- the page -----------------------------------------------------------------------------
 
-def report(folder: Path, out: Path | None = None) -> dict[str, Any]:
+def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[str, Any]:
     """Write report.md and report.html for the results under ``folder`` into ``out``
-    (default: ``folder``); returns {"md", "html", "sections": kind -> number found}.
+    (default: ``folder``); returns {"md", "html", "sections": kind -> number found,
+    "refused": the entries not read, in words}.
 
-    Both files are written atomically and overwrite an earlier report (it is a derived view,
-    not a result). Raises ValueError for a missing folder or one with nothing recognisable.
+    Only regular files strictly inside ``folder`` are read, reached without a symlink; an
+    entry of a manifest that is absolute, has a ``..`` component, or is (or lies under) a
+    symlink is refused: named in a warning on the page and on stderr, never read. Both pages
+    link the figures by paths relative to ``out``; with ``embed``, report.html carries them
+    inside (base64), one self-contained file. Both files are written atomically and
+    overwrite an earlier report (it is a derived view, not a result). Raises ValueError for a
+    missing folder or one with nothing recognisable.
     """
     from biped_bench.io import atomic_write_text
 
@@ -439,11 +648,12 @@ def report(folder: Path, out: Path | None = None) -> dict[str, Any]:
     if not folder.is_dir():
         raise ValueError(f"{folder}: no such folder")
     out = Path(out) if out is not None else folder
-    results, unfinished, runs = find_results(folder)
-    seen = {r.resolve() for r in runs}
-    for r in _runs_from_manifests(results):  # runs a curves result read from elsewhere
-        if r.resolve() not in seen:
-            seen.add(r.resolve())
+    reader = Folder(folder)
+    results, unfinished, runs = find_results(reader)
+    seen = set(runs)
+    for r in _runs_from_manifests(results, reader):  # runs a curves result lists, inside the folder
+        if r not in seen:
+            seen.add(r)
             runs.append(r)
     if not results and not runs:
         hint = f" (unfinished, without manifest.json: {', '.join(map(str, unfinished))})" if unfinished else ""
@@ -461,6 +671,7 @@ def report(folder: Path, out: Path | None = None) -> dict[str, Any]:
         contents.append(f"{name} ({kind}): " + (f"{n} result{'s' if n > 1 else ''}" if n else "not in this folder"))
     contents.append(f"Runs: {len(runs)} run folder{'s' if len(runs) != 1 else ''}" if runs else "Runs: not in this folder")
     doc.ul(contents)
+    warn_at = len(doc.blocks)  # the refused entries go here, once all are known
     if unfinished:
         doc.p("Unfinished results (no manifest.json), not shown: " + ", ".join(_show(p, folder) for p in unfinished))
 
@@ -480,7 +691,7 @@ def report(folder: Path, out: Path | None = None) -> dict[str, Any]:
     doc.h(2, "Runs: configurations and versions")
     if runs:
         # Versions are one line when every run agrees on them (the usual case), columns otherwise.
-        rows, n = run_rows(runs, folder), len(RUN_COLUMNS)
+        rows, n = run_rows(runs, folder, reader), len(RUN_COLUMNS)
         columns = [*RUN_COLUMNS, *[label for _, label in VERSION_KEYS]]
         if len({tuple(r[n:]) for r in rows}) == 1 and any(rows[0][n:]):
             doc.p(f"All {len(runs)} runs: " + ", ".join(f"{label} {v or '?'}" for (_, label), v in
@@ -490,25 +701,50 @@ def report(folder: Path, out: Path | None = None) -> dict[str, Any]:
     else:
         doc.p("_not in this folder: no run folder (biped-bench train)_")
 
+    if embed:
+        doc.blocks = [b for b in (_embedded(b, reader) if b[0] == "img" else b for b in doc.blocks) if b is not None]
+    if reader.refused:
+        n = len(reader.refused)
+        doc.blocks[warn_at:warn_at] = [
+            ("p", f"{n} entr{'ies' if n > 1 else 'y'} refused: the report reads only regular files inside "
+                  f"{folder}, reached without a symlink, and no absolute or '..' path:"),
+            ("warn", list(reader.refused))]
     md = atomic_write_text(out / "report.md", render_markdown(doc, out))
-    page = atomic_write_text(out / "report.html", render_html(doc, title))
-    return {"md": md, "html": page, "sections": {k: len(v) for k, v in by_kind.items()} | {"runs": len(runs)}}
+    page = atomic_write_text(out / "report.html", render_html(doc, title, out))
+    return {"md": md, "html": page, "sections": {k: len(v) for k, v in by_kind.items()} | {"runs": len(runs)},
+            "refused": list(reader.refused)}
+
+
+def _embedded(block: tuple, reader: Folder) -> tuple | None:
+    """An image block with its PNG bytes, read without following a symlink; None if refused."""
+    path = block[1]
+    try:
+        data = reader.read_bytes(path)
+    except OSError as exc:
+        reader.refuse(f"{reader.show(path)} cannot be embedded ({exc}); not read")
+        return None
+    if not data.startswith(PNG_SIGNATURE):
+        reader.refuse(f"{reader.show(path)} is not a PNG image; not embedded")
+        return None
+    return (*block[:3], data)
 
 
 def report_command(
     folder: Path = typer.Argument(..., metavar="FOLDER", help="A results folder: searched recursively for finished results and run folders."),
-    out: Optional[Path] = typer.Option(None, help="Folder for report.md and report.html (default: FOLDER)."),
+    out: Optional[Path] = typer.Option(None, help="Folder for report.md and report.html (default: FOLDER). Use it to report a committed results folder without changing it: the figures are linked relative to it."),
+    embed: bool = typer.Option(False, "--embed/--link", help="--link (default): report.html links the figures by relative paths, so keep it where it was written. --embed: the figures inside report.html (base64), one self-contained file to send on its own."),
 ) -> None:
-    """One Markdown page and one self-contained HTML page for a results folder.
+    """One Markdown page and one HTML page for a results folder.
 
     Gathers every finished result under FOLDER (check, curves, speed, transfer, gait: each
     recognised by its manifest.json) with its figures, main tables and the command that made
     it, and a table of the runs' configurations and versions. Absent sections are listed as
-    not in this folder. The report is a derived view: an earlier report.md and report.html
-    are overwritten.
+    not in this folder. Only regular files inside FOLDER are read: a manifest entry that is
+    absolute, has a '..' or is a symlink is refused, with a warning. The report is a derived
+    view: an earlier report.md and report.html are overwritten.
     """
     try:
-        result = report(folder, out)
+        result = report(folder, out, embed=embed)
     except ValueError as exc:
         err_console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2)
