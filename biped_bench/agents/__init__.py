@@ -127,7 +127,7 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> 
         given.setdefault(head, []).append(f"--set {key}={value!r}")
     for key, value in config.items():
         if key in OWN_KEYS:
-            problem = check_own_field(key, value, algo)
+            problem = check_own_field(key, value)
         elif key in fields:
             problem = check_constructor_value(key, value, fields[key])
         else:  # a preset of presets.json with a field this constructor lacks
@@ -338,7 +338,7 @@ def check_constructor_value(name: str, value: Any, ann: Any) -> str | None:
     return None
 
 
-def check_own_field(key: str, value: Any, algo: str = DEFAULT_ALGO) -> str | None:
+def check_own_field(key: str, value: Any) -> str | None:
     """None if ``value`` fits biped-bench's own preset key ``key``, else what was expected."""
     def one_of(names: tuple[str, ...]) -> str | None:
         return None if isinstance(value, str) and value in names else " or ".join(map(repr, names))
