@@ -187,7 +187,7 @@ def drift_warning(runs_versions: Sequence[dict[str, Any]]) -> str | None:
 def is_run(path: Path) -> bool:
     """Whether ``path`` is a run folder (config.json and status.json as regular files)."""
     path = Path(path)
-    return (path / CONFIG).is_file() and (path / STATUS).is_file() and not (path / CONFIG).is_symlink()
+    return all((path / name).is_file() and not (path / name).is_symlink() for name in (CONFIG, STATUS))
 
 
 def find_runs(paths: Sequence[Path]) -> list[Path]:
@@ -219,6 +219,8 @@ def find_runs(paths: Sequence[Path]) -> list[Path]:
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
+    if Path(path).is_symlink():  # a shared folder's link could point anywhere on this machine
+        raise RunError(f"{path}: {what} is a symbolic link; a run's files are read only as regular files")
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -517,8 +519,10 @@ def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
     run = Path(run)
     config = read_config(run)
     status = read_status(run)
-    if status["state"] != "finished" or not (run / MODEL).is_file():
-        raise RunError(f"{run}: not a finished run with a {MODEL} (state {run_state(run)})")
+    if status["state"] != "finished":
+        raise RunError(f"{run}: not finished ({run_state(run)}): no final policy to export")
+    if not (run / MODEL).is_file():
+        raise RunError(f"{run}: has no {MODEL} to export the policy from")
     trust_mod.require_trusted(run / MODEL, trust)
     model = agents.algorithm_class(config.algo, config.impl).load(run / MODEL, device="cpu")
     export_policy(model, config.algo, config.impl, run)

@@ -32,7 +32,9 @@ from typing import Any, Optional
 from urllib.parse import quote
 
 import typer
+
 from biped_bench.console import make_console
+from biped_bench.paths import relative_to
 
 MANIFEST = "manifest.json"
 # Section kind -> (title, files of which any one marks a result of that kind), in page order.
@@ -575,16 +577,16 @@ def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None)
     """One row per run: :data:`RUN_COLUMNS`, then the versions (from config.json and status.json),
     read through ``reader`` (default: a :class:`Folder` of ``folder``) so that only regular
     files inside the folder are read."""
+    from biped_bench import runs as runs_mod
+
     reader = reader or Folder(folder)
     rows = []
     for run in runs:
         try:
-            paths = [reader.file(run / name) for name in ("config.json", "status.json")]
+            paths = [reader.file(run / name) for name in (runs_mod.CONFIG, runs_mod.STATUS)]
             if None in paths:
                 raise ValueError("config.json or status.json is missing or refused")
-            cfg, status = (json.loads(reader.read_bytes(path)) for path in paths)
-            if not (isinstance(cfg, dict) and isinstance(status, dict)):
-                raise ValueError("not a JSON object")
+            cfg, status = runs_mod.read_config_json(run), runs_mod.read_status(run)
         except (OSError, ValueError) as exc:
             rows.append([_show(run, folder), f"(unreadable: {exc})"] + [""] * (len(RUN_COLUMNS) + len(VERSION_KEYS) - 2))
             continue
@@ -664,7 +666,8 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
     doc = Doc()
     title = f"biped-bench report: {folder}"
     doc.h(1, title)
-    doc.p(f"Generated {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())} from {folder.resolve()}.")
+    doc.p(f"Generated {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())} from "
+          f"{relative_to(folder, out) if out != folder else 'this folder'}.")
     contents = []
     for kind, (name, _) in SECTIONS.items():
         n = len(by_kind[kind])
