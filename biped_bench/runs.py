@@ -404,19 +404,33 @@ def _holder_text(holder: dict[str, Any]) -> str:
 def locked(run: Path, command: str = "", name: str = LOCK, doing: str = "trained") -> Iterator[None]:
     """Hold ``run``'s lock for the block: the one process that may write it. Raises
     :class:`RunLockedError` naming the holder if another process has it. The lock is the
-    kernel's (flock), so a killed holder lets go at once and nothing stale is left to clean.
-    (``name``, ``doing``: the same for another folder, e.g. a sweep's.)"""
+    kernel's (flock), so a killed holder lets go at once; the lock file is removed when the
+    block ends, so a finished folder keeps nothing of it. (``name``, ``doing``: the same for
+    another folder, e.g. a sweep's.)"""
     path = Path(run) / name
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as exc:
-        os.close(fd)
-        if exc.errno not in (errno.EAGAIN, errno.EACCES):
-            raise
-        holder = lock_holder(run, name) or {}
-        raise RunLockedError(f"{run} is being {doing} by another process ({_holder_text(holder)}); "
-                             "wait for it to end, or stop it (the run then resumes from its last checkpoint)") from None
+    tries = 0
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            tries += 1
+            if tries < 20:  # lock_holder() looks for a moment (a shared lock): not a holder
+                time.sleep(0.05)
+                continue
+            holder = lock_holder(run, name) or {}
+            raise RunLockedError(f"{run} is being {doing} by another process ({_holder_text(holder)}); "
+                                 "wait for it to end, or stop it (a run then resumes from its last checkpoint)") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed it as we opened it: take the new one
     try:
         info = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since_utc": _utc(),
                            "command": command}).encode()
@@ -424,7 +438,7 @@ def locked(run: Path, command: str = "", name: str = LOCK, doing: str = "trained
         os.pwrite(fd, info, 0)
         yield
     finally:
-        os.ftruncate(fd, 0)  # a finished run's lock file says nothing of who ran it
+        path.unlink(missing_ok=True)  # before letting go: a waiting opener sees it gone and retries
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
 

@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from biped_bench.experiments.evaluate import default_eval_dir
+
 from biped_bench.experiments.speed import SPEED_COLUMNS
 from biped_bench.experiments.transfer import MATRIX_COLUMNS, TRANSFER_COLUMNS
 from tests.conftest import run_cli
@@ -108,7 +110,7 @@ def test_gait_command_on_a_real_run(runs):
                 "duty_factor", "speed_mps", "paper_like"):
         assert col in rows[0]
     # The gait's mean speed is the trajectory's: distance over time of the analysed window.
-    traj = read(made["mujoco"] / "eval" / "mujoco-seed0-n1" / "trajectory.csv")
+    traj = read(default_eval_dir(made["mujoco"], "mujoco", 0, 1) / "trajectory.csv")
     assert traj and (out / "gait" / "gait.png").stat().st_size > 10_000
     assert json.loads((out / "gait" / "manifest.json").read_text())["files"] == ["gait.csv", "gait.png"]
 
@@ -150,7 +152,9 @@ def test_transfer_with_changed_physics_evaluates_apart_and_says_so(runs, tmp_pat
     assert json.loads((tmp_path / "slippery" / "manifest.json").read_text())["physics"] == {"friction": 0.5}
     for run in made.values():
         for engine in ENGINES:  # its own evaluations, beside (not instead of) the usual ones
-            manifest = json.loads((run / "eval" / f"{engine}-seed0-n1-friction=0.5" / "manifest.json").read_text())
+            folder = default_eval_dir(run, engine, 0, 1, {"friction": 0.5})
+            assert folder.name == f"{engine}-seed0-n1-friction=0.5" and not (run / "eval").exists()
+            manifest = json.loads((folder / "manifest.json").read_text())
             assert manifest["physics"] == {"friction": 0.5} and manifest["backend"] == engine
     res = run_cli("transfer", str(out / "runs"), "--physics", "grip=2", "--out", str(tmp_path / "bad"))
     assert res.returncode == 2 and "KEY one of" in res.stderr and not (tmp_path / "bad").exists()

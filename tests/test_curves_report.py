@@ -20,7 +20,7 @@ from biped_bench.experiments import curves as cv
 from biped_bench.experiments.check import DIVERGENCE_COLUMNS, MODEL_COLUMNS
 from biped_bench.experiments.curves import CURVES_COLUMNS, FINAL_COLUMNS, FINAL_SEEDS_COLUMNS, curves_command
 from biped_bench.experiments.report import report, report_command
-from biped_bench.experiments.train import PROGRESS_COLUMNS, TrainConfig
+from biped_bench.runs import PROGRESS_COLUMNS, TrainConfig
 from biped_bench.io import finish_out_dir, write_csv, write_json
 from tests.conftest import run_cli
 

@@ -85,7 +85,7 @@ def test_expand_grid_names_are_deterministic():
 
 def test_existing_folder_of_another_run_is_not_touched(tmp_path):
     """A folder with this grid point's name but another configuration: failed, nothing started."""
-    from biped_bench.experiments.train import TrainConfig, create_run
+    from biped_bench.runs import TrainConfig, create_run
 
     spec = RunSpec("mujoco", "ddpg", "fast", 0)
     run = create_run(TrainConfig(backend="mujoco", preset="fast", seed=0, total_steps=999), tmp_path, spec.name)
@@ -103,7 +103,7 @@ def test_finished_run_that_stopped_on_success_within_both_budgets_is_skipped(tmp
     """A run that stopped at its first walk before either step budget counts as the grid
     point's finished run whatever its budget said; one that used more steps than the sweep
     allows, or did not stop on success, does not."""
-    from biped_bench.experiments.train import TrainConfig, create_run
+    from biped_bench.runs import TrainConfig, create_run
     from biped_bench.io import write_json
 
     spec = RunSpec("mujoco", "ddpg", "fast", 0)
@@ -265,7 +265,7 @@ if any(os.environ["CRASH_RUN"] in arg for arg in sys.argv):
 @pytest.mark.slow
 def test_failed_runs_are_recorded_and_the_others_finish(tmp_path):
     from biped_bench import agents
-    from biped_bench.experiments.train import TrainConfig, create_run
+    from biped_bench.runs import TrainConfig, create_run
 
     out = tmp_path / "sweep"
     # pybullet-s1: the engine raises inside training (exit code 1, error in status.json): retried once.

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from biped_bench.backends import BACKEND_NAMES
-from biped_bench.experiments.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS
+from biped_bench.experiments.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS, default_eval_dir
 from biped_bench.experiments.train import PROGRESS_COLUMNS
 from tests.conftest import ROOT, assert_gap_free, run_cli
 
@@ -76,7 +76,7 @@ def test_eval_writes_both_csvs_and_distance_matches_trajectory(trained):
     run = trained["mujoco"]
     res = run_cli("eval", str(run), "--episodes", "2", "--seed", "3")
     assert res.returncode == 0, res.stderr
-    out = run / "eval" / "mujoco-seed3-n2"
+    out = default_eval_dir(run, "mujoco", 3, 2)
     ev = read(out / "eval.csv")
     traj = read(out / "trajectory.csv")
     assert list(ev[0]) == list(EVAL_COLUMNS) and list(traj[0]) == list(TRAJECTORY_COLUMNS)
@@ -93,7 +93,8 @@ def test_eval_writes_both_csvs_and_distance_matches_trajectory(trained):
     # Evaluating on another engine works the same way, and a finished evaluation is kept.
     res = run_cli("eval", str(run), "--backend", "dart", "--episodes", "1")
     assert res.returncode == 0, res.stderr
-    assert read(run / "eval" / "dart-seed0-n1" / "eval.csv")[0]["backend"] == "dart"
+    assert read(default_eval_dir(run, "dart", 0, 1) / "eval.csv")[0]["backend"] == "dart"
+    assert not (run / "eval").exists()  # the run folder is never written by eval
     before = tree_digest(out)
     again = run_cli("eval", str(run), "--episodes", "2", "--seed", "3")
     assert again.returncode == 2 and "already holds a finished result" in again.stderr
@@ -104,11 +105,11 @@ def test_eval_with_changed_physics_gets_its_own_folder_and_bad_physics_is_refuse
     run = trained["mujoco"]
     res = run_cli("eval", str(run), "--episodes", "1", "--physics", "mujoco_contact_timeconst_s=0.004")
     assert res.returncode == 0, res.stderr
-    stiff = run / "eval" / "mujoco-seed0-n1-mujoco_contact_timeconst_s=0.004"
+    stiff = default_eval_dir(run, "mujoco", 0, 1, {"mujoco_contact_timeconst_s": 0.004})
     assert json.loads((stiff / "manifest.json").read_text())["physics"] == {"mujoco_contact_timeconst_s": 0.004}
     res = run_cli("eval", str(run), "--episodes", "1")  # the run's own physics (MuJoCo's default contacts)
     assert res.returncode == 0, res.stderr
-    soft = run / "eval" / "mujoco-seed0-n1"
+    soft = default_eval_dir(run, "mujoco", 0, 1)
     z = {name: [float(t["z_m"]) for t in read(folder / "trajectory.csv")] for name, folder in
          (("stiff", stiff), ("soft", soft))}
     assert z["stiff"][0] > z["soft"][0]  # the same policy and reset, standing higher on stiffer contacts
