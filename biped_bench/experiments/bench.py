@@ -66,7 +66,7 @@ def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str,
         ("transfer", ["transfer", str(runs), "--backends", plan.backends, "--episodes",
                       str(plan.transfer_episodes), "--out", str(out / "transfer")]),
         ("gait", ["gait", *[str(p) for p in sorted(runs.glob("*-s0")) or [runs]], "--out", str(out / "gait")]),
-        ("report", ["report", str(out)]),
+        ("report", ["report", str(out), "--out", str(out)]),
     ]
 
 

@@ -34,7 +34,7 @@ from urllib.parse import quote
 import typer
 
 from biped_bench.console import make_console
-from biped_bench.paths import relative_to
+from biped_bench.paths import check_out_dir, default_out, relative_to
 
 MANIFEST = "manifest.json"
 # Section kind -> (title, files of which any one marks a result of that kind), in page order.
@@ -714,7 +714,16 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
             ("warn", list(reader.refused))]
     md = atomic_write_text(out / "report.md", render_markdown(doc, out))
     page = atomic_write_text(out / "report.html", render_html(doc, title, out))
-    return {"md": md, "html": page, "sections": {k: len(v) for k, v in by_kind.items()} | {"runs": len(runs)},
+    from biped_bench import runs as runs_mod
+
+    recorded = []
+    for run in runs:
+        try:
+            recorded.append(runs_mod.read_versions(run))
+        except ValueError:
+            pass  # an unreadable run is in the table as such
+    return {"drift": runs_mod.drift_warning(recorded),
+            "md": md, "html": page, "sections": {k: len(v) for k, v in by_kind.items()} | {"runs": len(runs)},
             "refused": list(reader.refused)}
 
 
@@ -734,7 +743,7 @@ def _embedded(block: tuple, reader: Folder) -> tuple | None:
 
 def report_command(
     folder: Path = typer.Argument(..., metavar="FOLDER", help="A results folder: searched recursively for finished results and run folders."),
-    out: Optional[Path] = typer.Option(None, help="Folder for report.md and report.html (default: FOLDER). Use it to report a committed results folder without changing it: the figures are linked relative to it."),
+    out: Path = typer.Option(default_out("report"), help="Folder for report.md and report.html; the figures are linked relative to it. Pass FOLDER itself to keep the report beside the results (as bench does)."),
     embed: bool = typer.Option(False, "--embed/--link", help="--link (default): report.html links the figures by relative paths, so keep it where it was written. --embed: the figures inside report.html (base64), one self-contained file to send on its own."),
 ) -> None:
     """One Markdown page and one HTML page for a results folder.
@@ -747,10 +756,13 @@ def report_command(
     view: an earlier report.md and report.html are overwritten.
     """
     try:
+        check_out_dir(out)
         result = report(folder, out, embed=embed)
     except ValueError as exc:
         err_console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2)
+    if result.get("drift"):
+        err_console.print(f"[yellow]note:[/] {result['drift']}", highlight=False)
     found = ", ".join(f"{k} {n}" for k, n in result["sections"].items() if n)
     out_console.print(f"found: {found}")
     out_console.print(f"wrote {result['md']} and {result['html']}")
