@@ -613,10 +613,13 @@ def _runs_from_manifests(results: Sequence[SubResult], folder: Folder) -> list[P
         for entry in listed if isinstance(listed, list) else []:
             if not isinstance(entry, str) or not entry:
                 continue
-            # An absolute path counts only as the folder it names inside FOLDER; a relative one is
-            # read from the result's folder, without "..".
+            # An absolute path counts only as the folder it names inside FOLDER; a relative one
+            # (curves writes them relative to its manifest, "../runs/X") from the result's folder.
+            # Its ".." is resolved lexically: the result's folder was reached without a symlink,
+            # and check() below refuses one anywhere on the way to the run.
             path = Path(entry) if os.path.isabs(entry) else res.path / entry
-            parts = folder.parts(path) if _entry_problem(entry) in (None, "is an absolute path") else None
+            parts = folder.parts(path) if _entry_problem(entry) in (
+                None, "is an absolute path", "has a '..' component") else None
             run, why = folder.check(parts, folder=True) if parts is not None else (None, "outside")
             if run is not None and _is_run(folder, run):
                 found.append(run)
