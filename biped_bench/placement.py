@@ -6,8 +6,10 @@ round differently. A seeded SBX run therefore reproduced only on the same CPU pl
 run pinned with ``taskset`` and the same run unpinned parted at their first update). Holding
 every SBX process to one CPU makes its learning curve the same on any core and any machine
 with the same instruction set; the run is single-threaded anyway. A run holds a lock file on
-its CPU (in the temp folder) while it trains, so that runs started at the same moment, which
-all see an idle machine, still go to different CPUs.
+its CPU while it trains, so that runs started at the same moment, which all see an idle
+machine, still go to different CPUs. The lock files are machine-wide (in the temp folder) so
+that every run on the machine sees every other; ``$BIPED_BENCH_LOCK_DIR`` puts them elsewhere
+(the tests use a folder of their own, so that a run training beside them cannot interfere).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ except ImportError:  # not POSIX: no CPU locks (nor affinity)
 
 # Set by a sweep for each of its workers: the CPU a run is held to.
 CPU_ENV = "BIPED_BENCH_CPU"
+# Where the CPU lock files are (default: the temp folder, shared by every run on the machine).
+LOCK_DIR_ENV = "BIPED_BENCH_LOCK_DIR"
 
 
 def allowed_cpus() -> list[int]:
@@ -35,28 +39,44 @@ def allowed_cpus() -> list[int]:
         return list(range(os.cpu_count() or 1))
 
 
-def _busy_jiffies() -> dict[int, int]:
-    """Busy time of each CPU so far (user + nice + system + irq + softirq + steal), in jiffies."""
+def busy_from_stat(stat: str) -> dict[int, int]:
+    """Busy time of each CPU so far (user + nice + system + irq + softirq + steal), in jiffies,
+    from the text of ``/proc/stat`` (the "cpuN" lines; the all-CPU "cpu" line is not a CPU)."""
     busy: dict[int, int] = {}
-    try:
-        with open("/proc/stat", encoding="ascii") as f:
-            for line in f:
-                name, *fields = line.split()
-                if name.startswith("cpu") and name[3:].isdigit():
-                    v = [int(x) for x in fields[:8]]
-                    busy[int(name[3:])] = v[0] + v[1] + v[2] + v[5] + v[6] + v[7]
-    except OSError:
-        pass
+    for line in stat.splitlines():
+        name, *fields = line.split() or [""]
+        if name.startswith("cpu") and name[3:].isdigit():
+            v = [int(x) for x in fields[:8]] + [0] * (8 - len(fields[:8]))  # old kernels: fewer fields
+            busy[int(name[3:])] = v[0] + v[1] + v[2] + v[5] + v[6] + v[7]
     return busy
 
 
+def _busy_jiffies() -> dict[int, int]:
+    """:func:`busy_from_stat` of this machine now (empty where there is no ``/proc/stat``)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            return busy_from_stat(f.read())
+    except OSError:
+        return {}
+
+
+def rank_by_idleness(cpus: list[int], before: dict[int, int], after: dict[int, int]) -> list[int]:
+    """``cpus``, the one least busy between two :func:`busy_from_stat` samples first.
+
+    Ties go to the higher CPU (CPU 0 tends to carry the system's own interrupts); a CPU missing
+    from either sample (nothing known of it) comes after those measured."""
+    def key(c: int) -> tuple[bool, int, int]:
+        known = c in before and c in after
+        return (not known, after[c] - before[c] if known else 0, -c)
+
+    return sorted(cpus, key=key)
+
+
 def by_idleness(cpus: list[int], window_s: float = 0.1) -> list[int]:
-    """``cpus``, the least busy over the next ``window_s`` seconds first (ties: the higher CPU)."""
+    """``cpus``, the least busy over the next ``window_s`` seconds first (:func:`rank_by_idleness`)."""
     before = _busy_jiffies()
     time.sleep(window_s)
-    after = _busy_jiffies()
-    # Higher CPUs win ties: CPU 0 tends to carry the system's own interrupts.
-    return sorted(reversed(cpus), key=lambda c: after.get(c, 0) - before.get(c, 0))
+    return rank_by_idleness(cpus, before, _busy_jiffies())
 
 
 def idlest_cpu(cpus: list[int], window_s: float = 0.1) -> int:
@@ -64,14 +84,22 @@ def idlest_cpu(cpus: list[int], window_s: float = 0.1) -> int:
     return by_idleness(cpus, window_s)[0]
 
 
-def _claim(cpu: int) -> int | None:
-    """Take CPU ``cpu``'s lock file (in the temp folder) for this process: its descriptor, or None
-    if another biped-bench process holds it. The lock goes when the descriptor is closed or the
-    process ends, however it ends."""
+def lock_dir(environ: dict[str, str] | None = None) -> str:
+    """The folder of the CPU lock files: ``$BIPED_BENCH_LOCK_DIR``, else the temp folder."""
+    environ = os.environ if environ is None else environ
+    return environ.get(LOCK_DIR_ENV) or tempfile.gettempdir()
+
+
+def _claim(cpu: int, directory: str | None = None) -> int | None:
+    """Take CPU ``cpu``'s lock file (in ``directory``, default :func:`lock_dir`) for this process:
+    its descriptor, or None if another biped-bench process holds it. The lock goes when the
+    descriptor is closed or the process ends, however it ends."""
     if fcntl is None:
         return None
-    path = os.path.join(tempfile.gettempdir(), f"biped-bench-cpu{cpu}.lock")
+    directory = lock_dir() if directory is None else directory
+    path = os.path.join(directory, f"biped-bench-cpu{cpu}.lock")
     try:
+        os.makedirs(directory, exist_ok=True)
         fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
     except OSError:
         return None
@@ -89,17 +117,19 @@ def choose_cpu(environ: dict[str, str] | None = None) -> tuple[int, int | None]:
     The only allowed CPU if there is one; ``$BIPED_BENCH_CPU`` if it is allowed (a sweep's
     choice); else the idlest allowed CPU that no other biped-bench run holds (two runs starting
     at once both see an idle machine; the locks keep them apart), or the idlest if all are held.
+    ``environ`` (default ``os.environ``) gives both variables: the CPU and the lock folder.
     """
     environ = os.environ if environ is None else environ
+    directory = lock_dir(environ)
     cpus = allowed_cpus()
     if len(cpus) == 1:
         return cpus[0], None
     wanted = environ.get(CPU_ENV, "")
     if wanted.isdigit() and int(wanted) in cpus:
-        return int(wanted), _claim(int(wanted))
+        return int(wanted), _claim(int(wanted), directory)
     ranked = by_idleness(cpus)
     for cpu in ranked:
-        fd = _claim(cpu)
+        fd = _claim(cpu, directory)
         if fd is not None:
             return cpu, fd
     return ranked[0], None
