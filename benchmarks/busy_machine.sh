@@ -26,12 +26,14 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-cpus=$("$PYTHON" -c 'import os; print(*sorted(os.sched_getaffinity(0)))')
+cpus=$("$PYTHON" -c 'import os; print(*sorted(os.sched_getaffinity(0)))') || exit 2
+# The interpreter itself, not a wrapper (a pyenv shim forks it, and a kill of $! would miss it).
+real_python=$("$PYTHON" -c 'import sys; print(sys.executable)')
 for cpu in $cpus; do
     if command -v taskset >/dev/null; then
-        taskset -c "$cpu" "$PYTHON" -c 'while True: pass' &
+        taskset -c "$cpu" "$real_python" -c 'while True: pass' &
     else
-        "$PYTHON" -c 'while True: pass' &
+        "$real_python" -c 'while True: pass' &
     fi
     pids+=($!)
 done
