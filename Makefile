@@ -6,7 +6,7 @@
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
-OUT ?= results/demo
+OUT ?= out/demo
 LOCK ?= requirements.lock
 EXTRAS := test,ray,sbx
 # CPU builds of torch, for where the lock's torch (a +cpu build) is not on PyPI or a local wheel.

@@ -363,14 +363,14 @@ def test_curves_and_report_on_real_tiny_runs(tmp_path):
     seeds = read(out / "final_seeds.csv")
     assert sorted(int(s["seed"]) for s in seeds) == [0, 1]
     for s in seeds:
-        evals = [r for r in read(Path(s["run"]) / "progress.csv") if r["kind"] == "eval"]
+        evals = [r for r in read(out / s["run"] / "progress.csv") if r["kind"] == "eval"]  # relative to final_seeds.csv
         assert float(s["final_return"]) == pytest.approx(float(evals[-1]["return"]))
         assert int(s["final_steps"]) == int(float(evals[-1]["timesteps"])) and s["run_state"] == "finished"
     final = read(out / "final.csv")
     assert len(final) == 1 and final[0]["group"] == "mujoco ddpg/fast" and final[0]["n_seeds"] == "2"
     assert (out / "curves.png").stat().st_size > 20_000
 
-    code, stdout, stderr = invoke("report", str(tmp_path / "results"))
+    code, stdout, stderr = invoke("report", str(tmp_path / "results"), "--out", str(tmp_path / "results"))
     assert code == 0, stdout + stderr
     md = (tmp_path / "results" / "report.md").read_text()
     versions = json.loads(next(runs.iterdir()).joinpath("config.json").read_text())["versions"]

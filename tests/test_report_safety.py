@@ -153,7 +153,7 @@ def test_embed_refuses_a_png_name_that_is_no_png(tmp_path, capsys):
 def test_report_command_links_by_default_and_embeds_when_asked(tmp_path):
     results, _, secrets = hostile_folder(tmp_path)
     size = (results / "check" / "replay.png").stat().st_size
-    code, stdout, stderr = invoke("report", str(results))
+    code, stdout, stderr = invoke("report", str(results), "--out", str(results))
     assert code == 0, stdout + stderr
     page = (results / "report.html").read_text()
     assert img_sources(page) == ["check/replay.png"] and "base64" not in page

@@ -331,3 +331,44 @@ def test_the_exported_policy_acts_as_the_model_does(finished_run):
     from biped_bench.agents.policy import sha256_file
 
     assert status["policy"]["sha256"] == sha256_file(finished_run / "policy.npz")
+
+
+def test_a_second_sweep_into_the_same_folder_is_refused_and_each_run_trains_once(tmp_path):
+    out = tmp_path / "sweep"
+    argv = [sys.executable, "-m", "biped_bench.cli", "sweep", "--backends", "mujoco", "--seeds", "0-1",
+            "--steps", "600", "--workers", "1", "--presets", "fast", "--set", "learning_starts=50",
+            "--set", "net_arch=[16,16]", "--set", "batch_size=32", "--eval-every", "300", "--eval-episodes", "1",
+            "--checkpoint-every", "300", "--out", str(out)]
+    first = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: (out / "mujoco-ddpg-fast-s0" / "status.json").exists(), first)
+        second = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert second.returncode == 2, second.stderr
+        assert "being written by a sweep" in second.stderr and f"pid {first.pid}" in second.stderr
+        _, stderr = first.communicate(timeout=600)
+        assert first.returncode == 0, stderr
+    finally:
+        kill(first)
+    rows = {r["name"]: r for r in read(out / "sweep.csv")}
+    for seed in (0, 1):
+        name = f"mujoco-ddpg-fast-s{seed}"
+        assert rows[name]["status"] == "finished" and rows[name]["attempts"] == "1"
+        log = (out / name / "sweep.log").read_text()
+        assert log.count("== biped-bench sweep: attempt") == 1  # trained once, by the first sweep
+    assert not (out / ".sweep.lock").exists()
+
+
+def test_output_to_a_pipe_is_not_cut_at_80_columns_and_version_drift_is_said(finished_run, tmp_path):
+    res = run_cli("transfer", "--help")
+    assert res.returncode == 0 and max(map(len, res.stdout.splitlines())) > 100
+    assert "Evaluate with a physics setting changed in every engine, e.g. --physics friction=0.6" in res.stdout
+    shared = tmp_path / "r"
+    subprocess.run(["cp", "-r", str(finished_run), str(shared)], check=True)
+    config = json.loads((shared / "config.json").read_text())
+    config["versions"]["mujoco"] = "0.0.1"
+    (shared / "config.json").write_text(json.dumps(config))
+    res = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "e"))
+    assert res.returncode == 0, res.stderr
+    assert "mujoco 0.0.1 (now " in res.stderr
+    wide = [line for line in res.stdout.splitlines() if "trained on mujoco, evaluated on mujoco" in line]
+    assert wide and str(tmp_path / "e") in res.stdout  # the table's title and the path, whole

@@ -136,7 +136,7 @@ def test_local_sweep_finishes_every_run_and_a_second_sweep_does_nothing(local_sw
     for name, r in rows.items():
         run = out / name
         assert r["status"] == "finished" and r["attempts"] == "1" and r["error"] == "", r
-        assert int(r["timesteps"]) == 200 and r["final_return"] != "" and r["log"] == str(run / "sweep.log")
+        assert int(r["timesteps"]) == 200 and r["final_return"] != "" and r["log"] == f"{run.name}/sweep.log"
         assert status(run)["state"] == "finished" and status(run)["timesteps"] == 200
         assert (run / "model.zip").stat().st_size > 1000
         config = json.loads((run / "config.json").read_text())["train"]
@@ -232,7 +232,7 @@ def test_killed_training_process_is_resumed_and_finishes(tmp_path):
     assert st["state"] == "finished" and st["timesteps"] == steps
     assert_gap_free(read(run / "progress.csv"), steps)
     log = (run / "sweep.log").read_text()
-    assert "== exit code -9" in log and "attempt 2 of 3" in log and f"train --resume {run}" in log
+    assert "== exit code -9" in log and "attempt 2 of 3" in log and f"train --resume {name}" in log
     # It went on from its checkpoint (not from scratch): its later checkpoints count one resume.
     ckpt = json.loads((run / "checkpoints" / "latest.json").read_text())["checkpoint"]
     assert json.loads((run / "checkpoints" / ckpt / "state.json").read_text())["resumes"] == 1
@@ -294,7 +294,8 @@ def test_failed_runs_are_recorded_and_the_others_finish(tmp_path):
     assert status(out / "pybullet-ddpg-fast-s1")["state"] == "failed"
     corrupt = rows["mujoco-ddpg-fast-s1"]
     assert corrupt["status"] == "failed" and corrupt["attempts"] == "1", corrupt
-    assert "checkpoint is corrupt" in corrupt["error"] and "exit code 2" in corrupt["error"]
+    # Its checkpoint's model.zip is not what this machine wrote: refused before it is opened.
+    assert "is a pickle" in corrupt["error"] and "--trust" in corrupt["error"] and "exit code 2" in corrupt["error"]
 
 
 @pytest.mark.parametrize("args, message", [

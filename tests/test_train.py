@@ -217,7 +217,12 @@ def test_corrupt_checkpoint_is_refused_and_nothing_changes(tmp_path):
     latest = json.loads((run / "checkpoints" / "latest.json").read_text())["checkpoint"]
     (run / "checkpoints" / latest / "model.zip").write_bytes(b"not a zip file")
     before = tree_digest(run)
+    # Not what this machine wrote: refused before it is opened...
     res = run_cli("train", "--resume", str(run), "--no-progress")
+    assert res.returncode == 2 and "is a pickle" in res.stderr and "--trust" in res.stderr and latest in res.stderr
+    assert tree_digest(run) == before
+    # ...and, trusted, found corrupt.
+    res = run_cli("train", "--resume", str(run), "--no-progress", "--trust")
     assert res.returncode == 2 and "checkpoint is corrupt" in res.stderr and latest in res.stderr
     assert tree_digest(run) == before
 

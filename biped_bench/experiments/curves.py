@@ -378,6 +378,9 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
                                    "low": float(a["low"][k]), "high": float(a["high"][k]),
                                    "n_seeds": a["n"], "metric": metric})
 
+    for rows in seeds.values():  # paths in a file are relative to its folder: the result travels
+        for row in rows:
+            row["run"] = relative_to(row["run"], out)
     prepare_out_dir(out, overwrite)
     files = [write_csv(out / "curves.csv", curve_rows, CURVES_COLUMNS),
              write_csv(out / "final.csv", final, FINAL_COLUMNS),

@@ -187,15 +187,20 @@ def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.nd
     return sb3_actor(algorithm_class(config.algo, config.impl).load(run / runs.MODEL, device="cpu"))
 
 
-def policy_id(run: Path) -> str:
-    """A short name of what a run's policy is (its file's sha256), to key cached evaluations:
-    two runs of the same name in different folders are different policies."""
+def policy_sha256(run: Path) -> str:
+    """The sha256 of what a run's policy is: its policy.npz (or, for a run without one, its
+    model.zip)."""
     from biped_bench import runs
     from biped_bench.agents.policy import sha256_file
 
     run = Path(run)
-    path = run / runs.POLICY_NPZ if runs.has_policy(run) else run / runs.MODEL
-    return sha256_file(path)[:12]
+    return sha256_file(run / runs.POLICY_NPZ if runs.has_policy(run) else run / runs.MODEL)
+
+
+def policy_id(run: Path) -> str:
+    """A short name of what a run's policy is, to key cached evaluations: two runs of the same
+    name in different folders are different policies."""
+    return policy_sha256(run)[:12]
 
 
 def _require_finished(run: Path) -> None:
@@ -238,7 +243,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
              write_csv(out / "trajectory.csv", [r for e in eps for r in e.trajectory], TRAJECTORY_COLUMNS)]
     finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
                                                  "--seed", str(seed)]),
-                   files, {"run": relative_to(run, out), "policy": policy_id(run), "backend": engine,
+                   files, {"run": relative_to(run, out), "policy_sha256": policy_sha256(run), "backend": engine,
                            "trained_on": config.backend, **({"physics": physics} if physics else {})})
     return out, eps
 
