@@ -235,13 +235,14 @@ def test_a_config_naming_an_unknown_engine_and_nan_in_progress_are_refused(tmp_p
 
 
 def test_no_written_file_holds_an_absolute_path(tmp_path):
-    """Train (through a sweep, with a resume), evaluate, transfer, curves and gait, all with
-    absolute paths on the command line: no file anywhere names the folder they ran in."""
+    """Train (through a sweep), evaluate, transfer, curves, gait and report, run from a working
+    folder with absolute paths on the command line: no file anywhere names where they ran."""
     work = tmp_path / "work"
+    work.mkdir()
     argv = ["sweep", "--backends", "pybullet", "--seeds", "0", "--steps", "200", "--out", str(work / "sweep"),
             "--presets", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
             "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100"]
-    res = run_cli(*argv)
+    res = run_cli(*argv, cwd=work)
     assert res.returncode == 0, res.stderr
     run = work / "sweep" / "pybullet-ddpg-fast-s0"
     for args in (["eval", str(run), "--episodes", "1", "--out", str(work / "eval")],
@@ -250,7 +251,7 @@ def test_no_written_file_holds_an_absolute_path(tmp_path):
                  ["curves", str(work / "sweep"), "--out", str(work / "curves")],
                  ["gait", str(run), "--out", str(work / "gait")],
                  ["report", str(work)]):
-        res = run_cli(*args)
+        res = run_cli(*args, cwd=work)
         assert res.returncode == 0, (args, res.stderr)
     needles = [str(tmp_path).encode(), str(ROOT).encode(), os.path.realpath(tmp_path).encode()]
     default_out = Path(os.environ["BIPED_BENCH_OUT"])

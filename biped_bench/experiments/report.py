@@ -34,7 +34,7 @@ from urllib.parse import quote
 import typer
 
 from biped_bench.console import make_console
-from biped_bench.paths import check_out_dir, default_out, relative_to
+from biped_bench.paths import check_out_dir, default_out, portable_arg, relative_to
 
 MANIFEST = "manifest.json"
 # Section kind -> (title, files of which any one marks a result of that kind), in page order.
@@ -667,7 +667,7 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
 
     by_kind: dict[str, list[SubResult]] = {k: [r for r in results if r.kind == k] for k in (*SECTIONS, "other")}
     doc = Doc()
-    title = f"biped-bench report: {folder}"
+    title = f"biped-bench report: {portable_arg(str(folder))}"
     doc.h(1, title)
     doc.p(f"Generated {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())} from "
           f"{relative_to(folder, out) if out != folder else 'this folder'}.")
