@@ -83,8 +83,10 @@ class TrainConfig:
     stop_on_success: bool = False  # end the run at the first evaluation with every episode a success
     torch_threads: int = 1  # small networks train fastest on one thread per run
 
-    def resolved(self) -> dict[str, Any]:
-        return agents.resolve(self.algo, self.preset, self.overrides)
+    def resolved(self, check: bool = False) -> dict[str, Any]:
+        """The preset with the overrides applied; ``check``: every value type-checked against
+        the algorithm's constructor (done when a run is made; it imports SB3 or SBX)."""
+        return agents.resolve(self.algo, self.preset, self.overrides, check=check)
 
     def env_kwargs(self) -> dict[str, Any]:
         preset = self.resolved()
@@ -100,14 +102,15 @@ class TrainConfig:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(when))
         return f"{self.backend}-{self.algo}-{self.preset}-s{self.seed}-{stamp}"
 
-    def validate(self) -> "TrainConfig":
+    def validate(self, full: bool = True) -> "TrainConfig":
         """Check every field before anything is written: the engine, the algorithm and preset,
-        each override's type, the env's physics, the counts. Raises ValueError naming the field."""
+        each override's type (``full``; a run read back was checked when made), the env's
+        physics, the counts. Raises ValueError naming the field."""
         from biped_bench.backends import check_backend_name
 
         self.backend = check_backend_name(self.backend)
         self.algo = agents.check_algo(self.algo)
-        self.resolved()
+        self.resolved(check=full)
         for name in ("seed", "total_steps", "eval_every_steps", "eval_every_episodes", "eval_episodes",
                      "checkpoint_every_steps", "torch_threads"):
             value = getattr(self, name)
@@ -247,7 +250,7 @@ def read_config(run: Path) -> TrainConfig:
     data = read_config_json(run)
     try:
         config = TrainConfig(**data["train"])
-        config.validate()
+        config.validate(full=False)
     except (KeyError, TypeError) as exc:
         raise RunError(f"{run / CONFIG}: not a biped-bench run configuration ({type(exc).__name__}: {exc})") from exc
     except ValueError as exc:
@@ -348,7 +351,7 @@ def create_run(config: TrainConfig, out: Path, name: str | None = None, command:
 
     config.validate()
     check_out_dir(out)
-    resolved = config.resolved()
+    resolved = config.resolved(check=True)
     if name is not None and (not name or "/" in name or name in (".", "..") or name.startswith(".")):
         raise RunError(f"--name {name!r}: a run name is one folder name, not starting with a dot")
     now = time.time()

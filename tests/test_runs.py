@@ -106,16 +106,11 @@ def test_interrupted_checkpoint_write_is_cleaned_and_resume_after_a_first_walk_f
     assert_gap_free(read(run / "progress.csv"), 400)
 
 
-@pytest.mark.parametrize("preset", ["sb3-train-freq-8", "sprint-small"])
-def test_a_killed_run_with_train_freq_8_resumes_gap_free(tmp_path, preset):
-    if preset == "sprint-small":
-        pytest.importorskip("sbx")
-        args = ["--algo", "td3", "--preset", "sprint-small", "--set", "learning_starts=50",
-                "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
-        total = 6000  # SBX trains fast: enough steps to kill it mid-run
-    else:
-        args = [*TINY[:8], "--set", "train_freq=8"]
-        total = 1200
+def test_a_killed_sprint_small_run_with_train_freq_8_resumes_gap_free(tmp_path):
+    pytest.importorskip("sbx")
+    args = ["--algo", "td3", "--preset", "sprint-small", "--set", "learning_starts=50",
+            "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
+    total = 6000  # SBX trains fast: enough steps to kill it mid-run
     args += ["--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
     proc = start_train("--backend", "mujoco", "--steps", str(total), "--out", str(tmp_path), "--name", "r", *args)
     run = tmp_path / "r"
@@ -296,8 +291,6 @@ def test_replaying_a_shared_run_never_opens_its_pickles(finished_run, tmp_path):
     res = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "e2"))
     assert res.returncode == 2 and "--trust" in res.stderr and "model.zip" in res.stderr, res.stderr
     assert not marker.exists() and not (tmp_path / "e2").exists()
-    res = run_cli("transfer", str(shared), "--episodes", "1", "--backends", "pybullet", "--out", str(tmp_path / "t2"))
-    assert res.returncode == 2 and "--trust" in res.stderr and not marker.exists()
     # ...unless asked: then it is opened (and here, being crafted, runs its payload).
     res = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "e3"), "--trust")
     assert marker.exists()

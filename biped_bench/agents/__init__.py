@@ -82,8 +82,9 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The preset ``algo/preset`` with ``overrides`` applied, validated.
+def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, check: bool = True) -> dict[str, Any]:
+    """The preset ``algo/preset`` with ``overrides`` applied, validated (``check=False``: merged
+    only, for a run's configuration, checked when the run was made: no SB3 import then).
 
     Every key must be one of biped-bench's own (:data:`OWN_KEYS`) or a parameter of the
     algorithm's constructor (SB3's, or SBX's for ``impl=sbx``: see :func:`constructor_fields`),
@@ -105,6 +106,16 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None) -> 
         expected = " or ".join(map(repr, IMPLEMENTATIONS))
         where = "--set impl" if "impl" in overrides else f"preset {algo}/{preset} field impl"
         raise PresetError(f"{where}={impl!r}: expected {expected}", "impl", impl, expected)
+    if not check:
+        for key, value in overrides.items():
+            head, _, sub = str(key).partition(".")
+            if sub and isinstance(config.get(head), dict):
+                config[head][sub] = value
+            elif sub:
+                config[head] = {sub: value}
+            else:
+                config[key] = value
+        return config
     fields = constructor_fields(algo, impl)
     valid = (OWN_KEYS - {"_doc"}) | set(fields)
     given: dict[str, list[str]] = {}  # field -> the --set items that changed it

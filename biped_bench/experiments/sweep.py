@@ -136,7 +136,7 @@ def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable
     algos = [agents.check_algo(a) for a in algos]
     presets, seeds = list(presets), [int(s) for s in seeds]
     for algo, preset in itertools.product(algos, presets):
-        agents.resolve(algo, preset)  # raises for a preset this algorithm does not have
+        agents.resolve(algo, preset, check=False)  # raises for a preset this algorithm does not have
     specs = [RunSpec(b, a, p, s) for b, a, p, s in itertools.product(backends, algos, presets, seeds)]
     return list(dict.fromkeys(specs))
 
