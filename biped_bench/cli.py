@@ -72,7 +72,6 @@ def check(
 
     engines = _backends(backends)
     try:
-        check_out_dir(out)
         prepare_out_dir(out, overwrite)
     except (ValueError, ResultExistsError) as exc:
         fail(str(exc))
@@ -315,7 +314,6 @@ def transfer(
     if train and len(paths) != 1:
         fail(f"--train trains into one folder: give exactly one PATH (got {len(paths)})")
     try:
-        check_out_dir(out)
         if train:
             from biped_bench.experiments.sweep import parse_seeds
 
@@ -383,7 +381,6 @@ def gait(
         found = find_runs(runs)
         configs = {run: read_config(run) for run in found}
         ref = ga.read_reference(reference) if reference else None
-        check_out_dir(out)
         _say_version_drift(found)
         prepare_out_dir(out, overwrite)
     except (ValueError, ResultExistsError) as exc:
@@ -442,7 +439,6 @@ def speed(
 
     engines = _backends(backends)
     try:
-        check_out_dir(out)
         dts = [float(v) for v in dt.split(",")]
         run_rates = {}
         for run in (find_runs(runs) if runs else []):

@@ -126,8 +126,11 @@ def save_figure(fig, path: Path, dpi: int = 120) -> Path:
 
 
 def prepare_out_dir(out: Path, overwrite: bool = False) -> Path:
-    """Make ``out`` ready for a new result; refuse if it holds a finished one (unless told to)."""
-    out = Path(out)
+    """Make ``out`` ready for a new result; refuse if it holds a finished one (unless told to),
+    or cannot be a results folder (:func:`biped_bench.paths.check_out_dir`: ValueError)."""
+    from biped_bench.paths import check_out_dir
+
+    out = check_out_dir(Path(out))
     if (out / MANIFEST).exists() and not overwrite:
         raise ResultExistsError(
             f"{out} already holds a finished result ({MANIFEST}); choose another --out, "

@@ -514,13 +514,19 @@ def save_final(run: Path, model, config: TrainConfig) -> dict[str, Any]:
     exported ``policy.json`` + ``policy.npz`` (data, to replay it). Returns the policy's record
     for status.json (its files and sha256)."""
     from biped_bench import trust
-    from biped_bench.agents.policy import export_policy, sha256_file
 
     run = Path(run)
     tmp = run / f".{MODEL}.{os.getpid()}.tmp.zip"  # SB3 appends .zip to a name without it
     model.save(tmp)
     trust.record_written(tmp)
     os.replace(tmp, run / MODEL)
+    return _export(model, config, run)
+
+
+def _export(model, config: TrainConfig, run: Path) -> dict[str, Any]:
+    """Write the run's policy.json + policy.npz; their record for status.json."""
+    from biped_bench.agents.policy import export_policy, sha256_file
+
     export_policy(model, config.algo, config.impl, run)
     return {"files": [POLICY_JSON, POLICY_NPZ], "sha256": sha256_file(run / POLICY_NPZ)}
 
@@ -531,7 +537,6 @@ def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
     else in the run changes. The model.zip must be one this machine wrote, or ``trust``.
     Returns the policy's record (its files and sha256)."""
     from biped_bench import trust as trust_mod
-    from biped_bench.agents.policy import export_policy, sha256_file
 
     run = Path(run)
     config = read_config(run)
@@ -542,7 +547,6 @@ def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
         raise RunError(f"{run}: has no {MODEL} to export the policy from")
     trust_mod.require_trusted(run / MODEL, trust)
     model = agents.algorithm_class(config.algo, config.impl).load(run / MODEL, device="cpu")
-    export_policy(model, config.algo, config.impl, run)
-    policy = {"files": [POLICY_JSON, POLICY_NPZ], "sha256": sha256_file(run / POLICY_NPZ)}
+    policy = _export(model, config, run)
     write_json(run / STATUS, {**status, "policy": policy})
     return policy

@@ -20,7 +20,6 @@ that stopped on success is held at its last evaluation up to the group's largest
 from __future__ import annotations
 
 import json
-import shlex
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -354,13 +353,13 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
     ValueError for bad input and ResultExistsError for a finished ``out`` (unless overwrite).
     """
     from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
-    from biped_bench.paths import check_out_dir, relative_to
+    from biped_bench.paths import relative_to
 
     if metric not in METRICS:
         raise ValueError(f"unknown metric {metric!r}: choose one of {', '.join(METRICS)}")
     if n_boot < 1:
         raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    out = check_out_dir(Path(out))
+    out = Path(out)
     runs = load_runs(find_runs(paths))
     groups = group_runs(runs, allow_mixed)
     aggregated = {label: aggregate_group(rs, metric, n_boot, seed) for label, rs in groups.items()}

@@ -222,7 +222,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     ``out`` already holds a finished evaluation (unless ``overwrite``).
     """
     from biped_bench import runs
-    from biped_bench.paths import check_out_dir, command_line, relative_to
+    from biped_bench.paths import command_line, relative_to
 
     run = Path(run)
     config = runs.read_config(run)
@@ -231,7 +231,6 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     env_kwargs = with_physics(config.env_kwargs(), physics)
     runs.check_env_kwargs(env_kwargs)  # before anything is written: bad physics fails here
     out = Path(out) if out else default_eval_dir(run, engine, seed, episodes, physics)
-    check_out_dir(out)
     act = policy_actor(run, config, trust)
     env = make_env(engine, env_kwargs)
     try:

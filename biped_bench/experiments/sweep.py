@@ -38,7 +38,6 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 import itertools
-import json
 import os
 import shutil
 import signal
@@ -160,9 +159,6 @@ def _read_text(path: Path) -> str:
         return Path(path).read_text(encoding="utf-8", errors="replace")
     except OSError:
         return ""
-
-
-_is_run = runs.is_run
 
 
 def _config_mismatch(run: Path, spec: RunSpec, steps: int, overrides: dict[str, Any]) -> str | None:
@@ -332,7 +328,7 @@ def _row(spec: RunSpec, run: Path, status: str, attempts: int, wall_s: float, er
 
 def _is_debris(run: Path) -> bool:
     """A folder left by a ``train`` killed between making it and writing config.json and status.json."""
-    return run.is_dir() and not _is_run(run) and all(
+    return run.is_dir() and not runs.is_run(run) and all(
         p.name == LOG_NAME or (p.name.startswith(".") and p.name.endswith(".tmp")) for p in run.iterdir())
 
 
@@ -355,7 +351,7 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
     run = out / spec.name
     t0 = time.perf_counter()
     if run.exists() and not _is_debris(run):
-        if not _is_run(run):
+        if not runs.is_run(run):
             return _row(spec, run, "failed", 0, 0.0,
                         f"{run} exists but is not a run folder (no config.json and status.json); move it away")
         mismatch = _config_mismatch(run, spec, steps, agents.parse_overrides(list(overrides)))
@@ -376,7 +372,7 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
             # start the run anew, keeping what its log said.
             earlier_log = _read_text(run / LOG_NAME)
             shutil.rmtree(run)
-        cmd = _train_command(spec, run, steps, overrides, train_args, resume=_is_run(run))
+        cmd = _train_command(spec, run, steps, overrides, train_args, resume=runs.is_run(run))
         started = time.time()
         when = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started))
         header = (f"{earlier_log}== biped-bench sweep: attempt {attempts} of {retries + 1}, {when}, "
