@@ -59,12 +59,14 @@ def check(
     steps: int = typer.Option(150, min=1, help="Control steps (50 Hz) of the cross-engine replay."),
     seed: int = typer.Option(0, help="Seed of the open-loop torque sequence."),
     overwrite: bool = typer.Option(False, help="Replace a finished check in --out."),
+    video: bool = typer.Option(True, "--video/--no-video", help="Also film the replay side by side: replay.mp4 and replay.gif."),
 ) -> None:
     """Show what each engine loaded beside the URDF, and replay one torque sequence in all engines.
 
     Part 1 compares masses, COMs, inertias, joint limits, DOF and contact geometry, flagging any
     difference. Part 2 runs the same open-loop torques from the same slightly bent start in every
-    engine and writes how far waist height and joint angles drift apart between each pair.
+    engine and writes how far waist height and joint angles drift apart between each pair,
+    and films it (one panel per engine, the step where the waists part by 5 cm framed).
     Exits with status 1 if any loaded value differs from the URDF.
     """
     from biped_bench.experiments import check as chk
@@ -100,6 +102,9 @@ def check(
     div = chk.divergence_rows(runs)
     files.append(write_csv(out / "divergence.csv", div, chk.DIVERGENCE_COLUMNS))
     files.append(chk.plot_replay(runs, out / "replay.png"))
+    if video:
+        with err.status("filming the replay (replay.mp4, replay.gif)"):
+            files += chk.replay_film(runs, out)
     summary = Table(title=f"Cross-engine replay: {steps} steps ({steps * 0.02:g} s), same torques, same start")
     for col in ("pair", "max |dz| first 0.5 s (m)", "max |dz| (m)", "max |dq| first 0.5 s (rad)", "max |dq| (rad)"):
         summary.add_column(col)
@@ -517,6 +522,66 @@ def bench(
     console.print(f"bench {plan.name} finished in {result['total_s'] / 60:.1f} min: "
                   + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()))
     console.print(f"report: {out / 'report.md'} and {out / 'report.html'}")
+
+
+@app.command()
+def video(
+    paths: list[Path] = typer.Argument(..., help="Finished run folders (one row each), or a folder holding them (at most 6 runs)."),
+    backends: str = typer.Option("all", help="Engines to run each policy in (the columns), comma-separated, or 'all'."),
+    seed: int = typer.Option(0, help="Reset seed of the first episode; episode i uses seed + i, as 'biped-bench eval --seed' numbers them."),
+    episodes: int = typer.Option(1, min=1, max=20, help="Episodes to film, one MP4 (and GIF) each."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps (50 Hz) of each episode (default: all of it, up to 1600)."),
+    gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser, under 5 MB: for a page or a README)."),
+    out: Path = typer.Option(default_out("video"), help="Folder for video-seedS.mp4, video-seedS.gif, events.csv and manifest.json."),
+    overwrite: bool = typer.Option(False, help="Replace a finished video in --out."),
+    progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+) -> None:
+    """Film each run's policy in every engine, side by side and in step, from the same start.
+
+    One panel per engine (columns) and one row per run: pass one run trained on each engine
+    and the film is the transfer matrix (rows = trained on, columns = evaluated on). The frame
+    where a row's engines' waists first part by more than 5 cm is framed, each fall and goal is
+    marked in its panel and on the timeline, and events.csv lists them (step, time, distance,
+    return). Frames come from biped-bench's own renderer, drawn from each engine's state: the
+    same state gives the same pixels in every engine, so what differs is the physics.
+    MP4 (H.264, 50 frames/s, real time) through PyAV; the GIF at 12.5 frames/s.
+    """
+    from biped_bench.experiments import video as vid
+    from biped_bench.io import ResultExistsError
+
+    engines = _backends(backends)
+    _say_version_drift(paths)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    label = {"simulate": "simulating episodes", "film": "drawing and encoding frames"}
+    task: dict[str, int] = {}
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        TextColumn("left"), TimeRemainingColumn(), console=err,
+                        disable=not (progress_bar and err.is_terminal))
+
+    def on_step(phase: str, done: int, total: int) -> None:
+        if phase not in task or done == 1:  # one bar for the episodes, one per film
+            task[phase] = progress.add_task(label[phase], total=total)
+        progress.update(task[phase], completed=done)
+
+    try:
+        with progress:
+            result = vid.make_video(paths, engines, seed, episodes, out, overwrite, command_line(), max_steps,
+                                    trust, gif, on_step=on_step)
+    except (ValueError, ResultExistsError) as exc:  # no runs, unfinished, too many, untrusted, --out taken
+        fail(str(exc))
+    table = Table(title=f"Events (waists more than {vid.PART_THRESHOLD_M * 100:g} cm apart: the engines part)")
+    for col in ("seed", "policy", "engine", "event", "t (s)", "distance (m)"):
+        table.add_column(col, justify="left" if col in ("policy", "engine", "event") else "right")
+    for ev in result["events"]:
+        dist = ev["distance_m"]
+        table.add_row(str(ev["seed"]), ev["policy"], ev["engine"], ev["event"], f"{ev['t_s']:.2f}",
+                      "" if dist is None else f"{dist:.2f}")
+    console.print(table)
+    for film in result["films"]:
+        gif_note = f", {film['gif']} ({film['gif_bytes'] / 1e6:.1f} MB)" if "gif" in film else ""
+        console.print(f"wrote {result['out'] / film['mp4']} ({film['frames']} frames){gif_note}")
 
 
 @app.command("export")

@@ -151,19 +151,35 @@ class BipedBenchEnv(gym.Env):
     | reset_noise_scale | 0.01 | half-width of the uniform reset noise (rad, rad/s) |
     | physics | PhysicsConfig() | physics settings shared by all engines (1 ms step, 20 substeps) |
     | urdf_path | the bundled walker | another walker URDF of the same structure |
+    | render_mode | None | "rgb_array": ``render()`` returns the frame, (render_height, render_width, 3) uint8 |
+    | render_width, render_height | 480, 270 | frame size (pixels) |
+
+    ## Rendering
+    ``render_mode="rgb_array"`` draws the walker with biped-bench's own renderer
+    (:mod:`biped_bench.render.frame`): from the URDF's geometry and the state the engine
+    reports, the same for every engine, headless (no display, no GL). ``metadata["render_fps"]``
+    is the control rate (50), so gymnasium's ``RecordVideo`` films in real time. Without a
+    ``render_mode`` the env keeps nothing for rendering.
 
     ## Version history
     - v0: first release.
     """
 
-    metadata = {"render_modes": [], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, backend: str = "mujoco", *, torque_scale_nm: float = 1.0,
                  reward: str = "original", goal_distance_m: float = 10.0,
                  fall_drop_m: float = 0.10, reset_noise_scale: float = 0.01,
                  physics: PhysicsConfig | dict | None = None,
-                 urdf_path: str | Path = DEFAULT_URDF, **reward_weights: float) -> None:
+                 urdf_path: str | Path = DEFAULT_URDF, render_mode: str | None = None,
+                 render_width: int = 480, render_height: int = 270, **reward_weights: float) -> None:
         self.backend_name = check_backend_name(backend)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}: valid are None and "
+                             f"{', '.join(map(repr, self.metadata['render_modes']))}")
+        for name, value in (("render_width", render_width), ("render_height", render_height)):
+            if not (isinstance(value, int) and 64 <= value <= 4096):
+                raise ValueError(f"{name} must be an integer in [64, 4096] pixels, got {value!r}")
         if not (torque_scale_nm > 0 and math.isfinite(torque_scale_nm)):
             raise ValueError(f"torque_scale_nm must be a positive number, got {torque_scale_nm}")
         self.spec_ = load_spec(urdf_path)  # gym.Env.spec is the registration spec
@@ -178,6 +194,14 @@ class BipedBenchEnv(gym.Env):
         self.fall_drop_m = float(fall_drop_m)
         self.reset_noise_scale = float(reset_noise_scale)
         self.dt = self.physics.control_dt_s  # control period (s)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt, 6)}
+        self.render_mode = render_mode
+        self._render_size = (render_width, render_height)
+        # Rendering keeps the waist's trail (world x, z per step, from the reset) and the end of
+        # the episode; None without a render_mode, so that step() pays one test for it.
+        self._trail: list[tuple[float, float]] | None = None
+        self._drawing = None
+        self._ended = ""
 
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (12,), np.float32)
@@ -214,6 +238,8 @@ class BipedBenchEnv(gym.Env):
         q, qd, contacts = self.backend.read()
         self._x, self._z = self._x0 + float(q[0]), self._z0 + float(q[1])
         self._x_start = self._x
+        if self.render_mode is not None:
+            self._trail, self._ended = [(self._x, self._z)], ""
         ql, vl, (c_r, c_l) = q.tolist(), qd.tolist(), contacts.tolist()
         obs = self._observation(ql, vl, c_r, c_l, vl[0], vl[1])
         info = {"x_position": self._x, "z_position": self._z, "x_velocity": float(qd[0]),
@@ -255,6 +281,10 @@ class BipedBenchEnv(gym.Env):
         r_fall = -w.fall_penalty if fell else 0.0
         r_goal = w.goal_bonus if reached and not fell else 0.0
         reward = r_time + r_progress + r_velocity + r_ctrl + r_fall + r_goal
+        if self._trail is not None:
+            self._trail.append((x, z))
+            if (fell or reached) and not self._ended:
+                self._ended = f"{'fell' if fell else 'goal'} at {(len(self._trail) - 1) * dt:.2f} s"
 
         c_r, c_l = contacts.tolist()
         obs = self._observation(ql, vl, c_r, c_l, vx, vz)
@@ -265,16 +295,45 @@ class BipedBenchEnv(gym.Env):
                 "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
         return obs, reward, fell or reached, False, info
 
+    # -- rendering -----------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        """The current frame, (render_height, render_width, 3) uint8, with ``render_mode="rgb_array"``.
+
+        Drawn from the engine's state by the engine-free renderer, without the engine's name:
+        the same state gives the same pixels in every engine. Without a render_mode: a warning
+        and None (gymnasium's rule).
+        """
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode: make the env with render_mode='rgb_array'")
+            return None
+        if self._trail is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        from biped_bench.render.frame import FrameText, View, WalkerDrawing, draw_frame
+
+        if self._drawing is None:
+            self._drawing = WalkerDrawing(self.spec_)
+        q, _, contacts = self.backend.read()
+        width, height = self._render_size
+        text = FrameText(status=self._ended)
+        return draw_frame(self._drawing, q, contacts, (len(self._trail) - 1) * self.dt, np.asarray(self._trail),
+                          step_s=self.dt, x_start_m=self._x_start, goal_distance_m=self.goal_distance_m,
+                          view=View(width, height), text=text)
+
     # -- exact save and replay ---------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
         """A snapshot of the episode (engine state included) for :meth:`set_state`."""
-        return {"backend": self.backend.snapshot(), "x": self._x, "z": self._z,
-                "x_start": self._x_start}
+        state = {"backend": self.backend.snapshot(), "x": self._x, "z": self._z, "x_start": self._x_start}
+        if self._trail is not None:
+            state["render"] = {"trail": list(self._trail), "ended": self._ended}
+        return state
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Return to a :meth:`get_state` snapshot; the same actions then replay exactly."""
+        """Return to a :meth:`get_state` snapshot; the same actions then replay exactly (and,
+        when rendering, the same frames are drawn)."""
         self.backend.restore(state["backend"])
         self._x, self._z, self._x_start = state["x"], state["z"], state["x_start"]
+        if self.render_mode is not None and "render" in state:
+            self._trail, self._ended = list(state["render"]["trail"]), state["render"]["ended"]
 
     @property
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -37,7 +37,14 @@ def test_check_writes_model_and_replay(tmp_path):
     assert abs(float(row["dz_m"]) - abs(z[("pybullet", "0.8")] - z[("mujoco", "0.8")])) < 1e-9
     assert (out / "replay.png").stat().st_size > 20_000
     manifest = json.loads((out / "manifest.json").read_text())
-    assert sorted(manifest["files"]) == ["divergence.csv", "model.csv", "replay.csv", "replay.png"]
+    assert sorted(manifest["files"]) == ["divergence.csv", "model.csv", "replay.csv", "replay.gif", "replay.mp4",
+                                         "replay.png"]
+    # The replay as a film: the start, every step and a second's hold at the end, at 50 frames/s.
+    import av
+
+    with av.open(str(out / "replay.mp4")) as container:
+        stream = container.streams.video[0]
+        assert stream.average_rate == 50 and sum(1 for _ in container.decode(video=0)) == 1 + 40 + 50
     assert "Cross-engine replay" in res.stdout
 
     # A finished check is never overwritten.

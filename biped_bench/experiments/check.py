@@ -196,3 +196,27 @@ def plot_replay(runs: dict[str, np.ndarray], out_png: Path, dt_s: float = 0.02) 
     fig.suptitle("biped-bench check: cross-engine replay from a slightly bent start", fontsize=13)
     fig.tight_layout()
     return save_figure(fig, out_png)
+
+
+def replay_film(runs: dict[str, np.ndarray], out: Path, gif: bool = True, dt_s: float = 0.02) -> list[Path]:
+    """The replay as a side-by-side film, one panel per engine: ``replay.mp4`` (and ``replay.gif``)
+    in ``out``, the step where the waists part by more than 5 cm framed. Returns the files."""
+    from biped_bench.render.film import Film, FilmRow, Track, write_gif_within, write_mp4
+
+    spec = load_spec()
+    start = bent_start(spec)
+    x0, z0 = spec.waist_origin_m
+    tracks = []
+    for engine, traj in runs.items():
+        # Rows are (x, z, four leg angles, two contacts) after each step; the film starts at the
+        # bent start, 5 mm above the ground (no contact), and wants the canonical coordinates.
+        q = np.column_stack([traj[:, 0] - x0, traj[:, 1] - z0, traj[:, 2:6]])
+        tracks.append(Track(engine, np.vstack([start, q]), np.vstack([np.zeros(2), traj[:, 6:8]])))
+    film = Film([FilmRow("open-loop replay: the same torques from the same bent start", tracks)], spec,
+                step_s=dt_s, title="biped-bench check: one torque sequence in every engine")
+    files = [out / "replay.mp4"]
+    write_mp4(film.frames(), files[0], fps=1 / dt_s)
+    if gif:
+        files.append(out / "replay.gif")
+        write_gif_within(film, files[1])
+    return files

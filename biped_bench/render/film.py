@@ -1,0 +1,307 @@
+"""Side-by-side films: one panel per engine, one row per policy, in step, events marked.
+
+A :class:`Track` is what one engine did in one episode (the generalised coordinates and foot
+contacts at every control step, from the reset). A :class:`Film` lays tracks out as a grid
+(rows = policies, e.g. trained on each engine; columns = the engines they run in), draws
+every panel with the engine-free renderer (:func:`biped_bench.render.frame.draw_frame`), and
+marks, per row, the step at which the engines' waists first part by more than
+``part_threshold_m`` (5 cm) and each panel's fall. :func:`write_mp4` and :func:`write_gif`
+encode it: MP4 (H.264) through PyAV, which ships the FFmpeg libraries it needs, and an
+animated GIF through Pillow.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from biped_bench.analysis.style import engine_color
+from biped_bench.model.spec import WalkerSpec
+from biped_bench.render.frame import (FELL, GOAL, TEXT, FrameText, View, WalkerDrawing, draw_frame, font,
+                                      hex_rgb, paste_line, paste_text)
+
+PART_THRESHOLD_M = 0.05  # waists further apart than this: the engines have parted
+PART = (213, 94, 0)  # vermillion: the parting mark
+MUTED = (110, 110, 110)
+BACKGROUND = (255, 255, 255)
+HOLD_S = 1.0  # the last frame is held this long, so that the end can be read
+FLASH_S = 0.6  # the row's panels are framed this long from the parting step
+GAP = 6  # pixels between panels
+
+
+@dataclass
+class Track:
+    """One engine's episode: ``q`` (n + 1, 6) canonical coordinates and ``contacts`` (n + 1, 2)
+    at the reset and after every control step; ``end`` is "fell" or "goal" where the episode
+    ended so, "" where it ran into its time limit or was cut short."""
+
+    label: str
+    q: np.ndarray
+    contacts: np.ndarray
+    end: str = ""
+
+    @property
+    def steps(self) -> int:
+        return len(self.q) - 1
+
+    def waist(self, spec: WalkerSpec) -> np.ndarray:
+        """World (x, z) of the waist (m) at every step, (n + 1, 2)."""
+        return np.asarray(self.q, float)[:, :2] + np.asarray(spec.waist_origin_m)
+
+
+def parting_step(tracks: Sequence[Track], spec: WalkerSpec, threshold_m: float = PART_THRESHOLD_M) -> int | None:
+    """The first step at which two tracks' waists are more than ``threshold_m`` apart (m, the
+    distance in the x-z plane), a track that ended holding its last position; None if never
+    (or fewer than two tracks)."""
+    if len(tracks) < 2:
+        return None
+    n = max(t.steps for t in tracks) + 1
+    paths = []
+    for t in tracks:
+        w = t.waist(spec)
+        paths.append(np.concatenate([w, np.repeat(w[-1:], n - len(w), axis=0)]))
+    far = np.zeros(n, bool)
+    for a, b in itertools.combinations(paths, 2):
+        far |= np.hypot(*(a - b).T) > threshold_m
+    hits = np.flatnonzero(far)
+    return int(hits[0]) if hits.size else None
+
+
+@dataclass
+class FilmRow:
+    """One policy's tracks, one per engine, from the same start; ``title`` names the policy."""
+
+    title: str
+    tracks: list[Track]
+    parted: int | None = None  # set by the film
+
+
+@dataclass
+class Film:
+    """A synchronised grid of panels; ``frame(k)`` is the picture at control step ``k``."""
+
+    rows: list[FilmRow]
+    spec: WalkerSpec
+    step_s: float = 0.02
+    goal_distance_m: float = 10.0
+    panel: View = View(400, 225)
+    title: str = ""
+    part_threshold_m: float = PART_THRESHOLD_M
+    _drawing: WalkerDrawing = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.rows or not all(r.tracks for r in self.rows):
+            raise ValueError("a film needs at least one row of at least one track")
+        # Strips and text scale with the panel (sizes in pixels at the 225-pixel-high panel).
+        self._u = self.panel.height / 225
+        self.TITLE_H, self.ROW_H, self.TIMELINE_H = self._px(30), self._px(24), self._px(52)
+        self._drawing = WalkerDrawing(self.spec)
+        for row in self.rows:
+            row.parted = parting_step(row.tracks, self.spec, self.part_threshold_m)
+        self.steps = max(t.steps for r in self.rows for t in r.tracks)
+        cols = max(len(r.tracks) for r in self.rows)
+        w = cols * self.panel.width + (cols + 1) * GAP
+        h = self.TITLE_H + len(self.rows) * (self.ROW_H + self.panel.height) + GAP + self.TIMELINE_H
+        self.size = (w + w % 2, h + h % 2)  # even sides, as H.264's 4:2:0 colour needs
+        self._trails = [[t.waist(self.spec) for t in r.tracks] for r in self.rows]
+        self._last_panels: dict[tuple[int, int], np.ndarray] = {}  # an ended track's panel, drawn once
+        self._background = self._draw_background()
+
+    def _px(self, at_225: float) -> int:
+        return int(round(at_225 * self._u))
+
+    def _fs(self, at_225: float) -> int:
+        """A font size: ``at_225`` pixels at the default panel height, never under 9."""
+        return max(9, self._px(at_225))
+
+    @property
+    def hold_frames(self) -> int:
+        return int(round(HOLD_S / self.step_s))
+
+    @property
+    def n_frames(self) -> int:
+        """Frames of the film: the reset, every step of the longest track, and the hold."""
+        return self.steps + 1 + self.hold_frames
+
+    def events(self) -> list[dict]:
+        """Every marked event: a row's parting step, each track's end (step and time in s)."""
+        out = []
+        for i, row in enumerate(self.rows):
+            if row.parted is not None:
+                out.append({"row": i, "policy": row.title, "engine": "", "event": "parted",
+                            "step": row.parted, "t_s": row.parted * self.step_s})
+            for t in row.tracks:
+                out.append({"row": i, "policy": row.title, "engine": t.label, "event": t.end or "time_limit",
+                            "step": t.steps, "t_s": t.steps * self.step_s})
+        return out
+
+    # -- layout ------------------------------------------------------------------------
+    def _panel_origin(self, i: int, j: int) -> tuple[int, int]:
+        return (GAP + j * (self.panel.width + GAP),
+                self.TITLE_H + i * (self.ROW_H + self.panel.height) + self.ROW_H)
+
+    def _timeline_x(self, step: float) -> float:
+        left, right = self._px(110), self.size[0] - self._px(20)
+        return left + (right - left) * step / max(1, self.steps)
+
+    def _draw_background(self) -> Image.Image:
+        img = Image.new("RGB", self.size, BACKGROUND)
+        d = ImageDraw.Draw(img)
+        d.text((GAP + 2, self._px(7)), self.title, fill=TEXT, font=font(self._fs(15), bold=True))
+        for i, row in enumerate(self.rows):
+            y = self.TITLE_H + i * (self.ROW_H + self.panel.height)
+            d.text((GAP + 2, y + self._px(4)), row.title, fill=TEXT, font=font(self._fs(13), bold=True))
+        # Timeline: the film's time axis with every event on it.
+        y = self.size[1] - self.TIMELINE_H + self._px(14)
+        x0, x1 = self._timeline_x(0), self._timeline_x(self.steps)
+        d.text((GAP + 2, y - self._px(8)), "timeline", fill=MUTED, font=font(self._fs(12)))
+        d.line((x0, y, x1, y), fill=(200, 200, 200), width=4)
+        seconds = self.steps * self.step_s
+        every = next(e for e in (1, 2, 5, 10, 30, 60) if seconds <= 8 * e)  # at most 9 ticks
+        for s in range(0, int(seconds) + 1, every):
+            xs = self._timeline_x(s / self.step_s)
+            d.line((xs, y + 3, xs, y + self._px(8)), fill=MUTED)
+            d.text((xs, y + self._px(9)), f"{s} s", fill=MUTED, font=font(self._fs(10)), anchor="mt")
+        for row in self.rows:
+            for t in row.tracks:
+                if t.end:
+                    xe = self._timeline_x(t.steps)
+                    color = FELL if t.end == "fell" else GOAL
+                    d.ellipse((xe - 5, y - 5, xe + 5, y + 5), fill=hex_rgb(engine_color(t.label)), outline=color, width=2)
+            if row.parted is not None:
+                xp = self._timeline_x(row.parted)
+                d.polygon([(xp, y - 3), (xp - 5, y - 12), (xp + 5, y - 12)], fill=PART)
+        legend = (f"\u25b2 the engines part (waists > {self.part_threshold_m * 100:g} cm apart)     "
+                  "\u25cf an episode ends (engine colour; red ring: a fall, green: the goal)")
+        d.text((x0, self.size[1] - 3), legend, fill=MUTED, font=font(self._fs(10)), anchor="ld")
+        return img
+
+    # -- frames ------------------------------------------------------------------------
+    def frame(self, k: int) -> np.ndarray:
+        """The film's picture at step ``k`` (0 = the reset; past a track's end its last frame,
+        with how it ended): (height, width, 3) uint8."""
+        k = min(max(0, int(k)), self.steps)
+        img = self._background.copy()
+        d = ImageDraw.Draw(img)
+        clock = f"t = {k * self.step_s:5.2f} s"
+        size = self._fs(15)
+        paste_line(img, (self.size[0] - GAP - 2 - font(size, True).getlength(clock), self._px(7)), clock, size, TEXT,
+                   bold=True)
+        flash = int(round(FLASH_S / self.step_s))
+        for i, row in enumerate(self.rows):
+            y = self.TITLE_H + i * (self.ROW_H + self.panel.height) + self._px(5)
+            parted = row.parted is not None and k >= row.parted
+            if len(row.tracks) > 1:
+                note = (f"engines parted at {row.parted * self.step_s:.2f} s" if parted
+                        else f"engines within {self.part_threshold_m * 100:g} cm")
+                paste_text(img, (self.size[0] - GAP - 2, y), note, self._fs(12), PART if parted else MUTED,
+                           bold=parted, anchor="ra")
+            for j, track in enumerate(row.tracks):
+                panel = self._panel(i, j, min(k, track.steps))
+                x, yp = self._panel_origin(i, j)
+                img.paste(Image.fromarray(panel), (x, yp))
+                if parted and k < row.parted + flash:
+                    d.rectangle((x - 3, yp - 3, x + self.panel.width + 2, yp + self.panel.height + 2),
+                                outline=PART, width=3)
+        y = self.size[1] - self.TIMELINE_H + self._px(14)
+        xc = self._timeline_x(k)
+        d.line((xc, y - 9, xc, y + 6), fill=TEXT, width=2)
+        return np.asarray(img)
+
+    def _panel(self, i: int, j: int, s: int) -> np.ndarray:
+        """Row ``i``'s track ``j`` at its step ``s``; past its end, its last panel with how it ended."""
+        track, trail = self.rows[i].tracks[j], self._trails[i][j]
+        last = s == track.steps
+        if last and (i, j) in self._last_panels:
+            return self._last_panels[(i, j)]
+        status = ""
+        if last and track.end:
+            status = f"{'fell' if track.end == 'fell' else 'goal'} at {track.steps * self.step_s:.2f} s"
+        text = FrameText(track.label, hex_rgb(engine_color(track.label)), status,
+                         FELL if track.end == "fell" else GOAL)
+        panel = draw_frame(self._drawing, track.q[s], track.contacts[s], s * self.step_s, trail[:s + 1],
+                           step_s=self.step_s, x_start_m=float(trail[0][0]), goal_distance_m=self.goal_distance_m,
+                           view=self.panel, text=text)
+        if last:
+            self._last_panels[(i, j)] = panel
+        return panel
+
+    def resized(self, panel: View) -> "Film":
+        """The same film with panels of another size (text and strips scale with them)."""
+        rows = [FilmRow(r.title, r.tracks) for r in self.rows]
+        return Film(rows, self.spec, self.step_s, self.goal_distance_m, panel, self.title, self.part_threshold_m)
+
+    def frames(self) -> "itertools.chain[np.ndarray]":
+        """Every frame in order (the last one repeated for the hold)."""
+        last = [self.frame(self.steps)]
+        return itertools.chain((self.frame(k) for k in range(self.steps)), last * (self.hold_frames + 1))
+
+
+def write_mp4(frames, path: Path, fps: float, on_frame: Callable[[int], None] | None = None, crf: int = 23) -> int:
+    """Encode RGB frames as H.264 MP4 (yuv420p, plays everywhere) at ``fps``; returns the count.
+    ``on_frame(n)`` is called after the n-th frame."""
+    import av
+
+    path = Path(path)
+    n = 0
+    with av.open(str(path), mode="w") as container:
+        stream = None
+        for frame in frames:
+            if stream is None:
+                stream = container.add_stream("libx264", rate=int(round(fps)))
+                stream.height, stream.width = frame.shape[:2]
+                stream.pix_fmt = "yuv420p"
+                # One thread: the encoding (and the file) is the same on any machine; and small.
+                stream.options = {"crf": str(crf), "preset": "veryfast", "threads": "1"}
+            for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
+                container.mux(packet)
+            n += 1
+            if on_frame is not None:
+                on_frame(n)
+        if stream is not None:
+            for packet in stream.encode():
+                container.mux(packet)
+    return n
+
+
+GIF_MAX_BYTES = 5_000_000  # a GIF to embed in a page or a README: a few MB at most
+# (every how many control steps a frame, panel width in pixels), coarser and coarser: the first
+# that fits GIF_MAX_BYTES is kept. At 50 Hz, every 4th step is 12.5 frames a second.
+GIF_TRIES = ((4, 320), (6, 320), (6, 256), (8, 256), (8, 200), (12, 200))
+
+
+def write_gif_within(film: Film, path: Path, max_bytes: int = GIF_MAX_BYTES) -> dict:
+    """The film as a GIF under ``max_bytes``: its frames redrawn with smaller panels (text that
+    stays readable, unlike a shrunk frame), every few steps, coarser until it fits. Returns how
+    it was made."""
+    for every, width in GIF_TRIES:
+        small = film.resized(View(width, int(round(width * 9 / 16))))
+        steps = list(range(0, film.steps + 1, every))
+        if steps[-1] != film.steps:
+            steps.append(film.steps)
+        size = write_gif([small.frame(k) for k in steps], path, every * film.step_s)
+        if size <= max_bytes:
+            break
+    return {"gif_bytes": size, "gif_frames": len(steps), "gif_frame_s": every * film.step_s,
+            "gif_size": list(small.size)}
+
+
+def write_gif(frames: Sequence[np.ndarray], path: Path, frame_s: float, hold_s: float = HOLD_S,
+              colors: int = 64) -> int:
+    """An animated GIF of ``frames`` (each shown ``frame_s`` s, the last ``hold_s`` more), looping,
+    on one palette of ``colors`` made from the first and the last frame; returns its size (bytes)."""
+    if not frames:
+        raise ValueError("no frames")
+    probe = Image.fromarray(np.concatenate([frames[0], frames[-1]], axis=0))
+    palette = probe.quantize(colors=colors, method=Image.Quantize.MEDIANCUT)
+    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+    ms = int(round(frame_s * 1000))
+    durations = [ms] * (len(images) - 1) + [ms + int(round(hold_s * 1000))]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=False,
+                   disposal=1)
+    return Path(path).stat().st_size

@@ -1,0 +1,307 @@
+"""The engine-free renderer: one frame of the planar walker, drawn from its state alone.
+
+Every engine's state is drawn by this one function, from the URDF's own geometry (link
+lengths are the joint origins, the feet are the collision spheres) and the canonical
+generalised coordinates ``q = (slide_x, slide_z, hipR, hipL, kneeR, kneeL)``. The same state
+gives the same pixels whichever engine produced it, so any difference between two engines'
+videos is the physics. Headless: Pillow draws into memory, no display, no GL, no GPU.
+
+The picture is a side view (x forward to the right, z up) that follows the waist: ground,
+distance ticks every 0.1 m and labels every metre from the start, the goal line, the
+waist's trail, the right (near, dark) and left (far, light) leg, the feet lit while the
+engine reports them in contact, and time, distance and speed as text.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from biped_bench.model.spec import WalkerSpec
+
+# Colours (RGB). Legs are neutral, so that the engine colours (panel labels) stay the engines'.
+SKY = (250, 250, 248)
+GROUND = (222, 216, 204)
+GROUND_LINE = (120, 112, 100)
+TICK = (120, 112, 100)
+NEAR_LEG = (52, 66, 82)  # right leg, nearer the camera
+FAR_LEG = (150, 162, 175)  # left leg, behind
+WAIST = (70, 70, 70)
+BOOM = (175, 175, 175)
+FOOT_OFF = (255, 255, 255)
+FOOT_ON = (240, 180, 0)  # a foot the engine reports in contact
+TRAIL = (0, 114, 178)
+GOAL = (0, 158, 115)
+TEXT = (30, 30, 30)
+FELL = (213, 94, 0)
+
+LIMB_WIDTH_M = 0.022  # drawn thickness of thighs and shanks (the URDF gives them no shape)
+# The URDF gives the waist no shape either: it is drawn as a box around its COM.
+WAIST_BOX_M = (0.11, 0.05)  # length along x, height (m)
+TRAIL_S = 2.0  # the waist's trail shows this many seconds (s)
+SUPERSAMPLE = 2  # drawn at twice the size and reduced: smooth edges without an anti-aliasing rasteriser
+
+
+def hex_rgb(color: str) -> tuple[int, int, int]:
+    """"#RRGGBB" as an (r, g, b) tuple."""
+    c = color.lstrip("#")
+    return int(c[0:2], 16), int(c[2:4], 16), int(c[4:6], 16)
+
+
+@lru_cache(maxsize=8)
+def font(size_px: int, bold: bool = False) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    """DejaVu Sans (shipped with matplotlib) at ``size_px``; Pillow's own font if it is missing."""
+    spec = importlib.util.find_spec("matplotlib")
+    if spec is not None and spec.submodule_search_locations:
+        name = "DejaVuSans-Bold.ttf" if bold else "DejaVuSans.ttf"
+        path = Path(list(spec.submodule_search_locations)[0]) / "mpl-data" / "fonts" / "ttf" / name
+        if path.is_file():
+            return ImageFont.truetype(str(path), size_px, layout_engine=ImageFont.Layout.BASIC)
+    return ImageFont.load_default(size_px)
+
+
+@lru_cache(maxsize=1024)
+def _text_image(text: str, size_px: int, bold: bool, color: tuple[int, int, int]) -> tuple[Image.Image, int, int]:
+    """``text`` drawn once on a transparent image, and its offset from the text origin (px)."""
+    f = font(size_px, bold)
+    left, top, right, bottom = f.getbbox(text)
+    im = Image.new("RGBA", (max(1, right - left), max(1, bottom - top)), (*color, 0))
+    ImageDraw.Draw(im).text((-left, -top), text, font=f, fill=(*color, 255))
+    return im, left, top
+
+
+def paste_text(img: Image.Image, xy: tuple[float, float], text: str, size_px: int,
+               color: tuple[int, int, int], bold: bool = False, anchor: str = "la") -> tuple[int, int, int, int]:
+    """Draw ``text`` at ``xy`` like ``ImageDraw.text`` with anchor "la", "ra" or "mt" (left, right
+    or middle of its top line), from a cache: static labels cost a paste, not a rasterisation.
+    Returns the box it covers."""
+    im, left, top = _text_image(text, size_px, bold, color)
+    width = font(size_px, bold).getlength(text)
+    x = xy[0] - {"l": 0.0, "r": width, "m": width / 2}[anchor[0]]
+    box = (int(round(x + left)), int(round(xy[1] + top)))
+    img.paste(im, box, im)
+    return (*box, box[0] + im.width, box[1] + im.height)
+
+
+@lru_cache(maxsize=512)
+def _advance(char: str, size_px: int, bold: bool) -> float:
+    return font(size_px, bold).getlength(char)
+
+
+def paste_line(img: Image.Image, xy: tuple[float, float], text: str, size_px: int,
+               color: tuple[int, int, int], bold: bool = False) -> None:
+    """Draw a line that changes every frame (numbers) glyph by glyph from the cache, left-aligned
+    at ``xy``: several times cheaper than rasterising it anew (no kerning: none is needed here)."""
+    x, y = xy
+    for char in text:
+        if char != " ":
+            paste_text(img, (x, y), char, size_px, color, bold)
+        x += _advance(char, size_px, bold)
+
+
+@dataclass(frozen=True)
+class _Limb:
+    """A drawn part: a segment between two points of one link, or a sphere, in the link frame."""
+
+    link: str
+    start: tuple[float, float]  # (x, z) in the link frame (m)
+    end: tuple[float, float] | None  # None: a sphere at start
+    radius_m: float
+    near: bool  # right leg (drawn in front) or not
+
+
+@dataclass
+class WalkerDrawing:
+    """The walker's planar kinematics and drawn parts, read once from a :class:`WalkerSpec`."""
+
+    spec: WalkerSpec
+    limbs: list[_Limb] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        spec = self.spec
+        right = set(spec._subtree(spec.joints[spec.leg_joints[0]].child))
+        legs = set(spec._subtree(spec.waist_link)) - {spec.waist_link}
+        for joint in spec.joints.values():
+            if joint.parent not in legs:
+                continue  # the waist is drawn as a box, the boom as a stub
+            end = (joint.origin_m[0], joint.origin_m[2])
+            self.limbs.append(_Limb(joint.parent, (0.0, 0.0), end, LIMB_WIDTH_M / 2, joint.parent in right))
+        for link in spec.foot_links:
+            for centre, radius in spec.links[link].spheres:
+                self.limbs.append(_Limb(link, (centre[0], centre[2]), None, radius, link in right))
+
+    def link_poses(self, q: Sequence[float]) -> dict[str, tuple[float, float, float]]:
+        """World pose (x, z, pitch) of every link (m, m, rad) for coordinates ``q``.
+
+        Pitch is the rotation about +y: a vector (vx, vz) in the link frame is
+        (vx cos p + vz sin p, -vx sin p + vz cos p) in the world.
+        """
+        spec = self.spec
+        value = dict(zip(spec.dof_joints, (float(v) for v in q)))
+        poses: dict[str, tuple[float, float, float]] = {}
+        children: dict[str, list] = {}
+        for joint in spec.joints.values():
+            children.setdefault(joint.parent, []).append(joint)
+        roots = set(children) - {j.child for j in spec.joints.values()}
+        stack = [(root, (0.0, 0.0, 0.0)) for root in roots]
+        while stack:
+            link, (x, z, p) = stack.pop()
+            poses[link] = (x, z, p)
+            c, s = math.cos(p), math.sin(p)
+            for joint in children.get(link, ()):
+                ox, oz = joint.origin_m[0], joint.origin_m[2]
+                jx, jz, jp = x + ox * c + oz * s, z - ox * s + oz * c, p
+                v = value.get(joint.name, 0.0)
+                if joint.type == "prismatic":
+                    ax, az = joint.axis[0], joint.axis[2]
+                    jx, jz = jx + v * (ax * c + az * s), jz + v * (-ax * s + az * c)
+                elif joint.type == "revolute":
+                    jp = p + v * joint.axis[1]
+                stack.append((joint.child, (jx, jz, jp)))
+        return poses
+
+
+@dataclass(frozen=True)
+class View:
+    """Frame size and camera: ``width`` x ``height`` pixels, ``metres_high`` of the world in view."""
+
+    width: int = 480
+    height: int = 270
+    metres_high: float = 0.68
+    ground_px: int = 50  # ground line this far above the bottom edge (pixels)
+    lead_m: float = 0.12  # the camera looks this far ahead of the waist (m)
+
+
+@dataclass(frozen=True)
+class FrameText:
+    """What a frame says besides the walker: a label (top right) and a status badge."""
+
+    label: str = ""
+    label_color: tuple[int, int, int] = TEXT
+    status: str = ""  # e.g. "fell at 3.24 s"; drawn as a badge under the label
+    status_color: tuple[int, int, int] = FELL
+
+
+def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[float], t_s: float,
+               trail: np.ndarray | None = None, *, step_s: float = 0.02, x_start_m: float = 0.0,
+               goal_distance_m: float = 10.0, view: View = View(), text: FrameText = FrameText()) -> np.ndarray:
+    """One frame, (height, width, 3) uint8, of the walker at coordinates ``q``.
+
+    ``contacts`` are the (right, left) foot contacts (lit when > 0); ``t_s`` the episode time
+    (s); ``trail`` the waist's past world (x, z) positions (m), shape (n, 2), one per control
+    step of ``step_s`` seconds, the last one the current position: it gives the speed shown
+    (mean over the last second).
+    The camera follows the waist. The result depends on these arguments only.
+    """
+    k = SUPERSAMPLE
+    w, h = view.width * k, view.height * k
+    ppm = h / view.metres_high  # pixels per metre
+    poses = drawing.link_poses(q)
+    wx, wz, _ = poses[drawing.spec.waist_link]
+    cam_x = wx + view.lead_m
+    ground_y = h - view.ground_px * k
+
+    def px(x: float, z: float) -> tuple[float, float]:
+        return (w / 2 + (x - cam_x) * ppm, ground_y - z * ppm)
+
+    # Shapes are drawn at k times the size and reduced; text is drawn after, at the final size
+    # (FreeType smooths it already, and large text is the costliest part of a frame).
+    img = Image.new("RGB", (w, h), SKY)
+    d = ImageDraw.Draw(img)
+    d.rectangle((0, ground_y, w, h), fill=GROUND)
+    d.line((0, ground_y, w, ground_y), fill=GROUND_LINE, width=2 * k)
+    # Distance ticks from the start: every 0.1 m, labelled every metre; the goal line.
+    half_m = w / 2 / ppm
+    first = math.floor((cam_x - half_m - x_start_m) * 10)
+    last = math.ceil((cam_x + half_m - x_start_m) * 10)
+    labels: list[tuple[float, str]] = []
+    for i in range(first, last + 1):
+        xi = px(x_start_m + i / 10, 0.0)[0]
+        major = i % 10 == 0
+        d.line((xi, ground_y, xi, ground_y + (10 if major else 5) * k), fill=TICK, width=(2 if major else 1) * k)
+        if major and i != round(goal_distance_m * 10):
+            labels.append((xi / k, f"{i // 10} m"))
+    gx = px(x_start_m + goal_distance_m, 0.0)[0]
+    goal_in_view = -w < gx < 2 * w
+    if goal_in_view:
+        d.line((gx, ground_y, gx, ground_y - 0.5 * ppm), fill=GOAL, width=3 * k)
+        d.polygon([(gx, ground_y - 0.5 * ppm), (gx + 0.09 * ppm, ground_y - 0.47 * ppm),
+                   (gx, ground_y - 0.44 * ppm)], fill=GOAL)
+    # The waist's trail over the last few seconds (a whole episode of stepping back and forth
+    # would be a scribble).
+    if trail is not None and len(trail) > 1:
+        recent = np.asarray(trail, float)[-int(round(TRAIL_S / step_s)) - 1:]
+        d.line([px(x, z) for x, z in recent], fill=TRAIL, width=max(1, k))
+    # The boom: the waist slides along it and never rotates (drawn as a stub going back).
+    d.line((*px(wx - 0.6, wz + 0.03), *px(wx, wz + 0.03)), fill=BOOM, width=2 * k)
+
+    def draw_limbs(near: bool) -> None:
+        for limb in drawing.limbs:
+            if limb.near != near:
+                continue
+            lx, lz, p = poses[limb.link]
+            c, s = math.cos(p), math.sin(p)
+            a = px(lx + limb.start[0] * c + limb.start[1] * s, lz - limb.start[0] * s + limb.start[1] * c)
+            r = limb.radius_m * ppm
+            color = NEAR_LEG if near else FAR_LEG
+            if limb.end is None:  # a foot
+                side = 0 if limb.link == drawing.spec.foot_links[0] else 1
+                lit = float(contacts[side]) > 0
+                if lit:  # and a mark on the ground under it, visible at any size
+                    d.line((a[0] - 2.5 * r, ground_y, a[0] + 2.5 * r, ground_y), fill=FOOT_ON, width=3 * k)
+                d.ellipse((a[0] - r, a[1] - r, a[0] + r, a[1] + r), fill=FOOT_ON if lit else FOOT_OFF,
+                          outline=color, width=max(1, int(0.3 * r)))
+                continue
+            b = px(lx + limb.end[0] * c + limb.end[1] * s, lz - limb.end[0] * s + limb.end[1] * c)
+            d.line((*a, *b), fill=color, width=int(round(2 * r)))
+            for e in (a, b):  # round ends: the segments meet as a capsule chain
+                d.ellipse((e[0] - r, e[1] - r, e[0] + r, e[1] + r), fill=color)
+
+    draw_limbs(False)
+    (cx, cz, _), (bw, bh) = drawing.spec.links[drawing.spec.waist_link].com_m, WAIST_BOX_M
+    x0, y0 = px(wx + cx - bw / 2, wz + cz + bh / 2)
+    x1, y1 = px(wx + cx + bw / 2, wz + cz - bh / 2)
+    d.rounded_rectangle((x0, y0, x1, y1), radius=4 * k, fill=WAIST)
+    draw_limbs(True)
+
+    img = img.reduce(k)
+    d = ImageDraw.Draw(img)
+    w, h, gy = view.width, view.height, ground_y / k
+    size = max(9, round(h / 20))  # 13-14 px at the default size
+    small = font(size - 2)
+    for xi, label in labels:
+        half = small.getlength(label) / 2
+        if half <= xi <= w - half:  # a label the edge would cut is left out
+            paste_text(img, (xi, gy + 12), label, size - 2, TICK, anchor="mt")
+    if goal_in_view:
+        label = f"goal {goal_distance_m:g} m"
+        half = small.getlength(label) / 2
+        if half <= gx / k <= w - half:
+            paste_text(img, (gx / k, gy + 12), label, size - 2, GOAL, anchor="mt")
+    distance = wx - x_start_m
+    speed = _speed(trail, step_s)
+    paste_line(img, (7, 6), f"t {t_s:5.2f} s    x {distance:5.2f} m    v {speed:5.2f} m/s", size, TEXT)
+    if text.label:
+        paste_text(img, (w - 7, 6), text.label, size + 1, text.label_color, bold=True, anchor="ra")
+    if text.status:
+        f = font(size, bold=True)
+        at = (w - 12, 12 + 2 * size)
+        box = d.textbbox(at, text.status, font=f, anchor="ra")
+        d.rounded_rectangle((box[0] - 5, box[1] - 3, box[2] + 5, box[3] + 3), radius=4, fill=text.status_color)
+        paste_text(img, at, text.status, size, (255, 255, 255), bold=True, anchor="ra")
+    return np.asarray(img)
+
+
+def _speed(trail: np.ndarray | None, step_s: float, window_s: float = 1.0) -> float:
+    """Mean forward speed (m/s) over the last ``window_s`` of the trail (one point a step)."""
+    if trail is None or len(trail) < 2:
+        return 0.0
+    back = min(len(trail) - 1, max(1, int(round(window_s / step_s))))
+    return float(trail[-1][0] - trail[-1 - back][0]) / (back * step_s)
