@@ -44,8 +44,9 @@ SECTIONS: dict[str, tuple[str, tuple[str, ...]]] = {
     "speed": ("Simulation speed", ("speed.csv",)),
     "transfer": ("Transfer between engines", ("transfer_matrix.csv", "transfer.csv")),
     "gait": ("Gait", ("gait.csv",)),
+    "video": ("Films: each policy in every engine, side by side", ("events.csv",)),
 }
-MAIN_TABLE = {"speed": "speed.csv", "transfer": "transfer_matrix.csv", "gait": "gait.csv"}
+MAIN_TABLE = {"speed": "speed.csv", "transfer": "transfer_matrix.csv", "gait": "gait.csv", "video": "events.csv"}
 MAX_ROWS = 60  # rows of a CSV shown on the page; the CSV has them all
 VERSION_KEYS = (("python", "Python"), ("stable-baselines3", "SB3"), ("torch", "torch"),
                 ("gymnasium", "gymnasium"), ("pybullet", "pybullet"), ("mujoco", "mujoco"),
@@ -60,7 +61,8 @@ err_console = make_console(stderr=True)
 @dataclass
 class Doc:
     """Blocks of the page: ("h", level, text), ("p", text), ("code", text), ("ul", items),
-    ("table", columns, rows, note), ("img", path, caption[, png bytes to embed]), ("warn", items)."""
+    ("table", columns, rows, note), ("img", path, caption[, PNG or GIF bytes to embed]),
+    ("video", path, caption) (an MP4, always linked), ("warn", items)."""
 
     blocks: list[tuple] = field(default_factory=list)
 
@@ -78,6 +80,9 @@ class Doc:
 
     def table(self, columns: Sequence[str], rows: Sequence[Sequence[Any]], note: str = "") -> None:
         self.blocks.append(("table", list(columns), [[_cell(v) for v in r] for r in rows], note))
+
+    def video(self, path: Path, caption: str) -> None:
+        self.blocks.append(("video", path, caption))
 
     def img(self, path: Path, caption: str) -> None:
         self.blocks.append(("img", Path(path), caption))
@@ -131,6 +136,8 @@ def render_markdown(doc: Doc, out_dir: Path) -> str:
                 lines += [f"_{note}_", ""]
         elif kind == "img":
             lines += [f"![{b[2]}]({_link(b[1], out_dir)})", "", f"_{b[2]}_", ""]
+        elif kind == "video":
+            lines += [f"Film (MP4): [{b[2]}]({_link(b[1], out_dir)})", ""]
         elif kind == "warn":
             lines += [f"- **refused, not read:** {_md_escape(item)}" for item in b[1]] + [""]
     return "\n".join(lines).rstrip() + "\n"
@@ -149,7 +156,7 @@ td:first-child, th:first-child { text-align: left; }
 tr:nth-child(even) td { background: #fafafa; }
 pre { background: #f5f5f5; padding: .6em .8em; overflow-x: auto; font-size: 12.5px; border-radius: 4px; }
 figure { margin: 1em 0; }
-figure img { max-width: 100%; border: 1px solid #eee; }
+figure img, figure video { max-width: 100%; border: 1px solid #eee; }
 figcaption, .note { color: #666; font-size: 12.5px; font-style: italic; }
 .absent { color: #999; }
 .warn { color: #a33; }
@@ -189,11 +196,16 @@ def render_html(doc: Doc, title: str, out_dir: Path | None = None) -> str:
                 parts.append(f'<p class="note">{esc(note)}</p>')
         elif kind == "img":
             if len(b) > 3:
-                src = "data:image/png;base64," + base64.b64encode(b[3]).decode("ascii")
+                mime = "image/gif" if b[3].startswith(GIF_SIGNATURES) else "image/png"
+                src = f"data:{mime};base64," + base64.b64encode(b[3]).decode("ascii")
             else:
                 src = _link(b[1], out_dir if out_dir is not None else Path.cwd())
             parts.append(f'<figure><img src="{esc(src)}" alt="{esc(b[2])}">'
                          f"<figcaption>{esc(b[2])}</figcaption></figure>")
+        elif kind == "video":
+            src = _link(b[1], out_dir if out_dir is not None else Path.cwd())
+            parts.append(f'<figure><video controls preload="metadata" src="{esc(src)}"></video>'
+                         f"<figcaption>{esc(b[2])} (MP4)</figcaption></figure>")
         elif kind == "warn":
             parts.append('<ul class="warn">' + "".join(f"<li><b>refused, not read:</b> {esc(i)}</li>" for i in b[1])
                          + "</ul>")
@@ -204,6 +216,7 @@ def render_html(doc: Doc, title: str, out_dir: Path | None = None) -> str:
 # -- what the report may read ------------------------------------------------------------
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+GIF_SIGNATURES = (b"GIF87a", b"GIF89a")
 
 
 def _warn(text: str) -> None:
@@ -551,9 +564,12 @@ def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
     if res.manifest.get("finished_utc"):
         doc.p(f"Finished {res.manifest['finished_utc']}.")
     for f in res.files():
-        png = res.file(f) if f.endswith(".png") else None
-        if png is not None:
-            doc.img(png, _show(png, folder))
+        picture = res.file(f) if f.endswith((".png", ".gif")) else None
+        if picture is not None:
+            doc.img(picture, _show(picture, folder))
+        film = res.file(f) if f.endswith(".mp4") else None
+        if film is not None:
+            doc.video(film, _show(film, folder))
     if res.kind == "check":
         _check_section(doc, res, folder)
     elif res.kind == "curves":
@@ -663,7 +679,7 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
     if not results and not runs:
         hint = f" (unfinished, without manifest.json: {', '.join(map(str, unfinished))})" if unfinished else ""
         raise ValueError(f"{folder}: nothing to report: no finished biped-bench result (a folder with "
-                         f"manifest.json from check, curves, speed, transfer or gait) and no run folder{hint}")
+                         f"manifest.json from check, curves, speed, transfer, gait or video) and no run folder{hint}")
 
     by_kind: dict[str, list[SubResult]] = {k: [r for r in results if r.kind == k] for k in (*SECTIONS, "other")}
     doc = Doc()
@@ -709,6 +725,9 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
 
     if embed:
         doc.blocks = [b for b in (_embedded(b, reader) if b[0] == "img" else b for b in doc.blocks) if b is not None]
+        # An MP4 stays a file beside the page (the page embeds the film's GIF): say where it is.
+        doc.blocks = [("p", f"Film (MP4, not embedded): {_show(b[1], folder)}") if b[0] == "video" else b
+                      for b in doc.blocks]
     if reader.refused:
         n = len(reader.refused)
         doc.blocks[warn_at:warn_at] = [
@@ -731,15 +750,16 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
 
 
 def _embedded(block: tuple, reader: Folder) -> tuple | None:
-    """An image block with its PNG bytes, read without following a symlink; None if refused."""
+    """An image block with its PNG or GIF bytes, read without following a symlink; None if refused."""
     path = block[1]
     try:
         data = reader.read_bytes(path)
     except OSError as exc:
         reader.refuse(f"{reader.show(path)} cannot be embedded ({exc}); not read")
         return None
-    if not data.startswith(PNG_SIGNATURE):
-        reader.refuse(f"{reader.show(path)} is not a PNG image; not embedded")
+    gif = Path(path).suffix.lower() == ".gif"
+    if not data.startswith(GIF_SIGNATURES if gif else (PNG_SIGNATURE,)):  # the bytes must be what the name says
+        reader.refuse(f"{reader.show(path)} is not a {'GIF' if gif else 'PNG'} image; not embedded")
         return None
     return (*block[:3], data)
 
