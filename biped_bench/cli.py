@@ -531,7 +531,9 @@ def video(
     seed: int = typer.Option(0, help="Reset seed of the first episode; episode i uses seed + i, as 'biped-bench eval --seed' numbers them."),
     episodes: int = typer.Option(1, min=1, max=20, help="Episodes to film, one MP4 (and GIF) each."),
     max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps (50 Hz) of each episode (default: all of it, up to 1600)."),
-    gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser, under 5 MB: for a page or a README)."),
+    gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser: for a page or a README)."),
+    gif_max_mb: float = typer.Option(5.0, min=0.1, help="Largest GIF (MB): fewer frames and smaller panels until it fits."),
+    panel_width: int = typer.Option(400, min=160, max=1920, help="Width of one engine's panel in the MP4 (pixels; 16:9)."),
     out: Path = typer.Option(default_out("video"), help="Folder for video-seedS.mp4, video-seedS.gif, events.csv and manifest.json."),
     overwrite: bool = typer.Option(False, help="Replace a finished video in --out."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
@@ -549,6 +551,7 @@ def video(
     """
     from biped_bench.experiments import video as vid
     from biped_bench.io import ResultExistsError
+    from biped_bench.render.frame import View
 
     engines = _backends(backends)
     _say_version_drift(paths)
@@ -568,7 +571,8 @@ def video(
     try:
         with progress:
             result = vid.make_video(paths, engines, seed, episodes, out, overwrite, command_line(), max_steps,
-                                    trust, gif, on_step=on_step)
+                                    trust, gif, View(panel_width, int(round(panel_width * 9 / 16))),
+                                    int(gif_max_mb * 1e6), on_step=on_step)
     except (ValueError, ResultExistsError) as exc:  # no runs, unfinished, too many, untrusted, --out taken
         fail(str(exc))
     table = Table(title=f"Events (waists more than {vid.PART_THRESHOLD_M * 100:g} cm apart: the engines part)")

@@ -22,7 +22,7 @@ import numpy as np
 
 from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.render.film import PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
+from biped_bench.render.film import GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
 from biped_bench.render.frame import View
 
 EVENT_COLUMNS = ("seed", "row", "policy", "engine", "event", "step", "t_s", "distance_m", "return")
@@ -69,7 +69,8 @@ def record_episode(act: Callable[[np.ndarray], np.ndarray], engine: str, env_kwa
 def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1,
                out: Path | None = None, overwrite: bool = False, command: str = "",
                max_steps: int | None = None, trust: bool = False, gif: bool = True,
-               panel: View = View(400, 225), on_step: Callable[[str, int, int], None] | None = None) -> dict:
+               panel: View = View(400, 225), gif_max_bytes: int = GIF_MAX_BYTES,
+               on_step: Callable[[str, int, int], None] | None = None) -> dict:
     """Films of the runs in ``paths`` (rows) in ``backends`` (columns), one MP4 (and GIF) per
     episode, ``events.csv`` and the manifest in ``out``. ``on_step(phase, done, total)``
     reports progress ("simulate": episodes recorded; "film": frames drawn)."""
@@ -78,7 +79,8 @@ def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: 
     from biped_bench.model.spec import load_spec
     from biped_bench.paths import default_out, relative_to
 
-    run_paths = runs.find_runs(paths)
+    # Runs named one by one keep their order (the rows); a folder's runs come sorted.
+    run_paths = [Path(p) for p in paths] if all(runs.is_run(Path(p)) for p in paths) else runs.find_runs(paths)
     if len(run_paths) > MAX_ROWS:
         raise ValueError(f"{len(run_paths)} runs found in {', '.join(map(str, paths))}: a film shows at most "
                          f"{MAX_ROWS} (one row each); name the run folders you want to see")
@@ -120,7 +122,7 @@ def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: 
         files.append(mp4)
         if gif:
             gif_path = out / f"video-seed{ep_seed}.gif"
-            info.update(gif=gif_path.name, **write_gif_within(film, gif_path))
+            info.update(gif=gif_path.name, **write_gif_within(film, gif_path, gif_max_bytes))
             files.append(gif_path)
         films.append(info)
         for ev in film.events():

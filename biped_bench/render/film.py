@@ -242,7 +242,7 @@ class Film:
         return itertools.chain((self.frame(k) for k in range(self.steps)), last * (self.hold_frames + 1))
 
 
-def write_mp4(frames, path: Path, fps: float, on_frame: Callable[[int], None] | None = None, crf: int = 23) -> int:
+def write_mp4(frames, path: Path, fps: float, on_frame: Callable[[int], None] | None = None, crf: int = 28) -> int:
     """Encode RGB frames as H.264 MP4 (yuv420p, plays everywhere) at ``fps``; returns the count.
     ``on_frame(n)`` is called after the n-th frame."""
     import av
@@ -256,7 +256,8 @@ def write_mp4(frames, path: Path, fps: float, on_frame: Callable[[int], None] | 
                 stream = container.add_stream("libx264", rate=int(round(fps)))
                 stream.height, stream.width = frame.shape[:2]
                 stream.pix_fmt = "yuv420p"
-                # One thread: the encoding (and the file) is the same on any machine; and small.
+                # One thread: the encoding (and the file) is the same on any machine. CRF 28: flat
+                # colours and thin lines stay sharp at half the bytes of x264's default 23.
                 stream.options = {"crf": str(crf), "preset": "veryfast", "threads": "1"}
             for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
                 container.mux(packet)
@@ -293,15 +294,33 @@ def write_gif_within(film: Film, path: Path, max_bytes: int = GIF_MAX_BYTES) -> 
 
 def write_gif(frames: Sequence[np.ndarray], path: Path, frame_s: float, hold_s: float = HOLD_S,
               colors: int = 64) -> int:
-    """An animated GIF of ``frames`` (each shown ``frame_s`` s, the last ``hold_s`` more), looping,
-    on one palette of ``colors`` made from the first and the last frame; returns its size (bytes)."""
+    """An animated GIF of ``frames`` (each shown ``frame_s`` s, the last ``hold_s`` more), looping;
+    returns its size (bytes).
+
+    One palette of ``colors - 1`` colours (from the first and the last frame) and one transparent
+    index: each frame after the first keeps only the pixels that changed, the others are
+    transparent over the frame before (disposal 1). Sky and ground stay put while the walkers
+    move, so that is about half the bytes of whole frames.
+    """
     if not frames:
         raise ValueError("no frames")
+    clear = colors - 1
     probe = Image.fromarray(np.concatenate([frames[0], frames[-1]], axis=0))
-    palette = probe.quantize(colors=colors, method=Image.Quantize.MEDIANCUT)
-    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+    palette = probe.quantize(colors=clear, method=Image.Quantize.MEDIANCUT)
+    rgb = (palette.getpalette() or [])[:3 * clear]
+    rgb += [0] * (3 * clear - len(rgb)) + [255, 0, 255]  # the transparent index, never shown
+    images, previous = [], None
+    for frame in frames:
+        index = np.asarray(Image.fromarray(frame).quantize(palette=palette, dither=Image.Dither.NONE)).copy()
+        shown = index.copy()
+        if previous is not None:
+            shown[index == previous] = clear
+        previous = index
+        image = Image.fromarray(shown)
+        image.putpalette(rgb)
+        images.append(image)
     ms = int(round(frame_s * 1000))
     durations = [ms] * (len(images) - 1) + [ms + int(round(hold_s * 1000))]
     images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=False,
-                   disposal=1)
+                   disposal=1, transparency=clear)
     return Path(path).stat().st_size
