@@ -38,7 +38,10 @@ def _root() -> None:
 
 def fail(message: str, code: int = 2) -> None:
     """Print a clear error and exit: no traceback for input mistakes."""
-    err.print(f"[bold red]error:[/] {message}")
+    from rich.markup import escape
+
+    # Escaped: rich would take "[tensorboard]" in "pip install 'biped-bench[tensorboard]'" for markup.
+    err.print(f"[bold red]error:[/] {escape(message)}")
     raise typer.Exit(code)
 
 

@@ -690,7 +690,10 @@ def sweep_command(
     err = make_console(stderr=True)
 
     def fail(message: str) -> None:
-        err.print(f"[bold red]error:[/] {message}", highlight=False)
+        from rich.markup import escape
+
+        # Escaped: rich would take "[ray]" in "pip install 'biped-bench[ray]'" for markup.
+        err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
         raise typer.Exit(EXIT_BAD_INPUT)
 
     # Every input is checked before anything is made or started.
