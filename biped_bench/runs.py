@@ -546,7 +546,7 @@ def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
     if not (run / MODEL).is_file():
         raise RunError(f"{run}: has no {MODEL} to export the policy from")
     trust_mod.require_trusted(run / MODEL, trust)
-    model = agents.algorithm_class(config.algo, config.impl).load(run / MODEL, device="cpu")
+    model = agents.load_model(config.algo, config.impl, run / MODEL)
     policy = _export(model, config, run)
     write_json(run / STATUS, {**status, "policy": policy})
     return policy

@@ -451,8 +451,27 @@ def algorithm_class(algo: str, impl: str = "sb3"):
     return {"ddpg": DDPG, "td3": TD3, "sac": SAC}[check_algo(algo)]
 
 
+def quiet_logger():
+    """An SB3 logger that writes nothing anywhere.
+
+    Without a logger of its own, SB3's ``learn`` (SBX's too) configures one in a new
+    ``SB3-<date>`` folder of the temp directory, left there empty by every run: a model made
+    or loaded here always gets this one."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
+
+
+def load_model(algo: str, impl: str, path: Path, **kwargs: Any):
+    """The SB3 (or SBX) model saved in ``path`` (a pickle: check it is trusted first), on the
+    CPU, with :func:`quiet_logger`; ``kwargs`` go to ``load`` (e.g. ``env``)."""
+    model = algorithm_class(algo, impl).load(path, device="cpu", **kwargs)
+    model.set_logger(quiet_logger())
+    return model
+
+
 def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: int):
-    """An SB3 model for ``env`` from a resolved preset ``config``."""
+    """An SB3 model for ``env`` from a resolved preset ``config``, with :func:`quiet_logger`."""
     import numpy as np
     import torch
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
@@ -488,4 +507,6 @@ def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: 
                 np.zeros(n_actions), sigma, theta=float(noise.get("theta", 0.15)), dt=float(noise.get("dt", 0.01)))
         else:
             kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), sigma)
-    return cls(policy, env, seed=seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs, **kwargs)
+    model = cls(policy, env, seed=seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs, **kwargs)
+    model.set_logger(quiet_logger())
+    return model

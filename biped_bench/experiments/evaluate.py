@@ -176,7 +176,7 @@ def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.nd
     ``trust`` (:class:`~biped_bench.trust.UntrustedFileError` otherwise).
     """
     from biped_bench import runs, trust as trust_mod
-    from biped_bench.agents import algorithm_class
+    from biped_bench.agents import load_model
     from biped_bench.agents.policy import load_policy
 
     run = Path(run)
@@ -184,7 +184,7 @@ def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.nd
         return load_policy(run)
     config = config or runs.read_config(run)
     trust_mod.require_trusted(run / runs.MODEL, trust)
-    return sb3_actor(algorithm_class(config.algo, config.impl).load(run / runs.MODEL, device="cpu"))
+    return sb3_actor(load_model(config.algo, config.impl, run / runs.MODEL))
 
 
 def policy_sha256(run: Path) -> str:

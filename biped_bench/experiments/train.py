@@ -183,11 +183,12 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         env = make_env(config.backend, config.env_kwargs())
         eval_env = make_env(config.backend, config.env_kwargs())
         resolved = config.resolved()
-        cls = agents.algorithm_class(config.algo, config.impl)
+        # Imported here, not inside the load below: SBX missing is no corrupt checkpoint.
+        agents.algorithm_class(config.algo, config.impl)
         if ckpt is not None:
             try:
                 state = runs.read_checkpoint_state(ckpt)
-                model = cls.load(ckpt / runs.MODEL, env=env, device="cpu")
+                model = agents.load_model(config.algo, config.impl, ckpt / runs.MODEL, env=env)
                 model.load_replay_buffer(ckpt / "replay_buffer.pkl")
             except Exception as exc:  # zip, pickle and torch errors all mean the same thing here
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
