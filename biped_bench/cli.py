@@ -27,6 +27,9 @@ app = typer.Typer(
     no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 console = make_console()
 err = make_console(stderr=True)
+TENSORBOARD_HELP = ("Also log TensorBoard scalars (SB3's, each training episode's, each evaluation's, steps/s) into "
+                    "DIR/RUN-NAME, for 'tensorboard --logdir DIR'. Needs pip install 'biped-bench\\[tensorboard]'. "
+                    "Not stored in the run: give it again with --resume to go on logging into the same folder.")
 TRUST_HELP = ("Open pickles (model.zip) this machine did not write. A pickle runs code when opened: "
               "only for runs from someone you trust. Runs with an exported policy (policy.json) never need it.")
 
@@ -178,6 +181,7 @@ def train(
     resume: Optional[Path] = typer.Option(None, help="Resume this interrupted run folder from its last checkpoint (other options are ignored)."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
     trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
+    tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help=TENSORBOARD_HELP),
 ) -> None:
     """Train DDPG (or TD3, SAC) on the walker in one engine; writes a run folder.
 
@@ -188,11 +192,20 @@ def train(
     'biped-bench train --resume RUN' goes on from there; one process trains a run at a time. An SBX preset (-sbx, td3/sprint,
     td3/sprint-small) runs on one CPU, the idlest free one, so that a seed gives the same
     curve anywhere; pin it yourself with taskset -c N.
+
+    --tensorboard DIR also logs the run for TensorBoard, into DIR/RUN-NAME ('tensorboard
+    --logdir DIR'): SB3's own scalars (rollout/ep_rew_mean, train/* losses, time/fps), each
+    training episode's rollout/ep_return, ep_distance_m, ep_speed_mps, ep_success, ep_fell and
+    time/steps_per_s, each evaluation's eval/return, distance_m, speed_mps, success_rate,
+    fall_rate, all against environment steps. The folder is not recorded in the run: give
+    --tensorboard DIR again with --resume to go on logging into it (the resume hint repeats it).
     """
     from biped_bench import agents, runs
-    from biped_bench.experiments import train as tr
 
     try:
+        if tensorboard is not None:
+            agents.require_tensorboard()  # before anything is made
+            check_out_dir(tensorboard, "--tensorboard")
         if resume is not None:
             run = resume
             config = runs.read_config(run)
@@ -207,17 +220,21 @@ def train(
             run = runs.create_run(config, out, name, command=command_line())
     except ValueError as exc:  # a bad engine, preset, field, value, physics setting or --out; not a run
         fail(str(exc))
+    from biped_bench.experiments import train as tr  # after the checks: a refusal stays quick
+
     console.print(f"run folder: [bold]{run}[/]")
     progress, update = _progress(config.total_steps, f"{config.backend} {config.algo}/{config.preset} s{config.seed}",
                                  progress_bar and err.is_terminal)
     try:
         with progress:
-            final = tr.train(run, resume=resume is not None, on_update=update, trust=trust, command=command_line())
+            final = tr.train(run, resume=resume is not None, on_update=update, trust=trust, command=command_line(),
+                             tensorboard=tensorboard)
     except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
         fail(str(exc))
     except KeyboardInterrupt:
+        again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
         err.print(f"[yellow]interrupted[/]: {run} is consistent up to its last checkpoint; "
-                  f"resume with: biped-bench train --resume {run}")
+                  f"resume with: biped-bench train --resume {run}{again}")
         raise typer.Exit(130)
     except Exception as exc:
         fail(f"training failed: {type(exc).__name__}: {exc} (recorded in {run}/status.json)", code=1)

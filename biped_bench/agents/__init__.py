@@ -451,12 +451,26 @@ def algorithm_class(algo: str, impl: str = "sb3"):
     return {"ddpg": DDPG, "td3": TD3, "sac": SAC}[check_algo(algo)]
 
 
+TENSORBOARD_INSTALL = "pip install 'biped-bench[tensorboard]'"
+
+
+def require_tensorboard() -> None:
+    """Raise :class:`PresetError` (a ValueError), saying how to install it, if the tensorboard
+    package cannot be imported: ``--tensorboard`` without it is an input error, found before
+    anything is made (here, where nothing heavy is imported, so the refusal is quick)."""
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError as exc:
+        raise PresetError(f"--tensorboard needs the tensorboard package, which cannot be imported ({exc}): "
+                          f"{TENSORBOARD_INSTALL}") from None
+
+
 def quiet_logger():
     """An SB3 logger that writes nothing anywhere.
 
     Without a logger of its own, SB3's ``learn`` (SBX's too) configures one in a new
     ``SB3-<date>`` folder of the temp directory, left there empty by every run: a model made
-    or loaded here always gets this one."""
+    or loaded here always gets this one (or, with ``--tensorboard``, one that writes events)."""
     from stable_baselines3.common.logger import Logger
 
     return Logger(folder=None, output_formats=[])

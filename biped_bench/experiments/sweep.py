@@ -28,6 +28,11 @@ one's pid and command (the folder's ``.sweep.lock``), and each run is trained by
 time (its own lock, see :mod:`biped_bench.runs`). Each ``train`` runs in the results folder, so
 what it records (its command, its log) names paths relative to it.
 
+With ``--tensorboard DIR`` every run, new or resumed, is given ``train --tensorboard DIR`` (as a
+path relative to the results folder, where it runs): its events go to
+``DIR/ENGINE-ALGO-PRESET-sSEED``, named as its run folder, and a resumed run logs on into the
+same sub-folder (with Ray, every node must see DIR at the same path too).
+
 ``OUT/sweep.csv`` gets one row per grid point (its status, attempts, wall time, steps and final
 evaluation) when the sweep ends; each run's stdout and stderr are appended to
 ``OUT/NAME/sweep.log``.
@@ -53,7 +58,7 @@ from typing import Any, Optional
 import typer
 
 from biped_bench import placement, runs
-from biped_bench.paths import check_out_dir, command_line, default_out
+from biped_bench.paths import check_out_dir, command_line, default_out, relative_to
 
 SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempts", "wall_s", "timesteps",
                  "train_wall_s", "final_return", "final_distance_m", "final_success_rate", "error", "log")
@@ -236,9 +241,15 @@ def _child_env() -> dict[str, str]:
 
 
 def _train_command(spec: RunSpec, run: Path, steps: int, overrides: Sequence[str], train_args: Sequence[str],
-                   resume: bool) -> list[str]:
-    """The ``train`` command of a grid point, to run in the results folder (``run.parent``)."""
+                   resume: bool, tensorboard: Path | None = None) -> list[str]:
+    """The ``train`` command of a grid point, to run in the results folder (``run.parent``).
+
+    ``tensorboard``: the sweep's ``--tensorboard`` folder, given to new and resumed runs alike
+    (a run does not record it), relative to the results folder: the command is written into the
+    run's sweep.log and config.json, which hold no absolute path."""
     base = [sys.executable, "-m", "biped_bench.cli", "train"]
+    if tensorboard is not None:
+        base += ["--tensorboard", relative_to(tensorboard, run.parent)]
     if resume:
         return [*base, "--resume", run.name, "--no-progress"]
     sets = [x for item in overrides for x in ("--set", item)]
@@ -333,7 +344,8 @@ def _is_debris(run: Path) -> bool:
 
 
 def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (), train_args: Sequence[str] = (),
-            retries: int = 2, *, stop: threading.Event | None = None) -> dict[str, Any]:
+            retries: int = 2, tensorboard: Path | None = None, *,
+            stop: threading.Event | None = None) -> dict[str, Any]:
     """Bring grid point ``spec`` to finished, in ``out/spec.name``; returns its sweep.csv row.
 
     - no folder: ``biped-bench train --name`` (``steps`` environment steps, each ``overrides``
@@ -343,7 +355,8 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
 
     A non-zero exit is retried up to ``retries`` times, each retry a ``--resume``, except exit
     code 2 (bad input or an unusable folder), which would fail again. ``stop`` set means the
-    sweep is being interrupted: no retry. ``wall_s`` in the row is this call's time (s).
+    sweep is being interrupted: no retry. ``tensorboard``: every attempt logs TensorBoard events
+    into ``tensorboard/spec.name``. ``wall_s`` in the row is this call's time (s).
     """
     from biped_bench import agents
 
@@ -372,7 +385,7 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
             # start the run anew, keeping what its log said.
             earlier_log = _read_text(run / LOG_NAME)
             shutil.rmtree(run)
-        cmd = _train_command(spec, run, steps, overrides, train_args, resume=runs.is_run(run))
+        cmd = _train_command(spec, run, steps, overrides, train_args, resume=runs.is_run(run), tensorboard=tensorboard)
         started = time.time()
         when = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started))
         header = (f"{earlier_log}== biped-bench sweep: attempt {attempts} of {retries + 1}, {when}, "
@@ -578,13 +591,15 @@ def _run_ray(specs: Sequence[RunSpec], out: Path, call_args: dict[str, Any], wor
 
 def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[str] = (),
           train_args: Sequence[str] = (), workers: int | None = None, executor: str = "local",
-          address: str | None = None, retries: int = 2, live: bool = True) -> list[dict[str, Any]]:
+          address: str | None = None, retries: int = 2, live: bool = True,
+          tensorboard: Path | None = None) -> list[dict[str, Any]]:
     """Bring every grid point in ``specs`` to finished; writes ``out/sweep.csv``; returns its rows.
 
     ``steps``: environment steps per run; ``overrides``: ``key=value`` preset fields for every
     run; ``train_args``: further ``biped-bench train`` options for new runs; ``workers``: runs at
     a time (default: the cores here; with a Ray ``address``, the cluster's CPUs decide);
-    ``live``: show the live summary on stderr when it is a terminal. On Ctrl-C the runs are
+    ``live``: show the live summary on stderr when it is a terminal; ``tensorboard``: a folder
+    for every run's TensorBoard events, one sub-folder per run. On Ctrl-C the runs are
     stopped at their next step (their folders stay resumable), sweep.csv is written with what
     is known, and KeyboardInterrupt is re-raised.
     """
@@ -593,7 +608,9 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
     out = Path(out).resolve()  # workers (threads here, Ray tasks elsewhere) may not share our cwd
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or default_workers()
-    call_args = {"steps": steps, "overrides": list(overrides), "train_args": list(train_args), "retries": retries}
+    call_args = {"steps": steps, "overrides": list(overrides), "train_args": list(train_args), "retries": retries,
+                 # absolute: made relative to each run's results folder when its command is made
+                 "tensorboard": Path(tensorboard).absolute() if tensorboard is not None else None}
     summary = _Summary(specs, out, steps, live)
     with runs.locked(out, command_line(), name=SWEEP_LOCK, doing="written by a sweep"):
         return _sweep_locked(specs, out, workers, executor, address, call_args, summary)
@@ -671,6 +688,7 @@ def sweep_command(
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
     checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
     stop_on_success: bool = typer.Option(False, help="End each run at its first evaluation in which every episode succeeds."),
+    tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help="Log every run for TensorBoard into DIR/ENGINE-ALGO-PRESET-sSEED, one sub-folder per run, named as its run folder ('tensorboard --logdir DIR' compares them); resumed runs log on into theirs. Needs pip install 'biped-bench\\[tensorboard]'."),
 ) -> None:
     """Train every combination of engines x algorithms x presets x seeds; writes OUT/sweep.csv.
 
@@ -680,7 +698,9 @@ def sweep_command(
     their last checkpoint. A failing run is retried (--retries, each a resume), then recorded
     as failed with its error while the others go on; the command exits with status 1 if any
     run failed. '--executor ray' runs one Ray task per run, on a local Ray instance or, with
-    --address, on a cluster whose nodes all mount OUT at the same path.
+    --address, on a cluster whose nodes all mount OUT at the same path. --tensorboard DIR
+    passes 'train --tensorboard DIR' to every run, new or resumed (see 'biped-bench train
+    --help' for the tags).
     """
     from biped_bench.console import make_console
 
@@ -697,6 +717,12 @@ def sweep_command(
         raise typer.Exit(EXIT_BAD_INPUT)
 
     # Every input is checked before anything is made or started.
+    if tensorboard is not None:
+        try:
+            agents.require_tensorboard()  # first: the checks below import SB3, which takes seconds
+            check_out_dir(tensorboard, "--tensorboard")
+        except ValueError as exc:
+            fail(str(exc))
     try:
         engines = parse_backends(backends)
         algo_list = list(agents.ALGORITHMS) if algos.strip().lower() == "all" else parse_names(algos)
@@ -727,7 +753,7 @@ def sweep_command(
               f"{'cluster CPUs' if address else _plural(workers or default_workers(), 'worker')})", highlight=False)
     t0 = time.perf_counter()
     try:
-        rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries)
+        rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries, tensorboard=tensorboard)
     except runs.RunLockedError as exc:  # another sweep writes this folder
         fail(f"{exc}; nothing was started")
     except KeyboardInterrupt:

@@ -7,6 +7,13 @@ checkpoint cut (with ``train_freq`` > 1 a rollout can end inside one) is recorde
 row ending at the checkpoint, with what it had scored and walked, as a time limit would cut it,
 so ``progress.csv`` continues without a gap or a duplicate row. A finished run is never touched
 again. One process trains a run at a time (:func:`biped_bench.runs.locked`).
+
+TensorBoard (``--tensorboard DIR``, off by default) is written through SB3's own logger into
+``DIR/RUN-NAME`` (see :func:`make_logger` for the tags). It is a view of the run, not part of
+it: the folder is recorded nowhere in the run (config.json is the run's identity, and no file
+of a run holds an absolute path), so a resume logs on into it when given the same
+``--tensorboard DIR`` again; the resume hint in status.json repeats it. Without it SB3 gets a
+logger that writes nothing, so that it makes no ``SB3-<date>`` folder in the temp directory.
 """
 
 from __future__ import annotations
@@ -23,6 +30,56 @@ from biped_bench import agents, placement, runs
 from biped_bench.paths import command_line
 from biped_bench.experiments.evaluate import EVAL_SEED_OFFSET, make_env, run_episodes, sb3_actor, summarize
 from biped_bench.runs import PROGRESS_COLUMNS, RunError, TrainConfig  # noqa: F401  (the names users import)
+
+# A training episode's own scalars (one point per episode, beside SB3's rollout/ep_rew_mean, the
+# mean of the last 100) and an evaluation's, tag -> the progress.csv column they come from.
+EPISODE_TAGS = {"rollout/ep_return": "return", "rollout/ep_distance_m": "distance_m",
+                "rollout/ep_speed_mps": "speed_mps", "rollout/ep_success": "success_rate",
+                "rollout/ep_fell": "fell"}
+EVAL_TAGS = {"eval/return": "return", "eval/distance_m": "distance_m", "eval/speed_mps": "speed_mps",
+             "eval/success_rate": "success_rate", "eval/fall_rate": "fell"}
+STEPS_PER_S_TAG = "time/steps_per_s"
+
+
+# -- TensorBoard -----------------------------------------------------------------------------
+
+def tensorboard_dir(root: Path, run: Path) -> Path:
+    """The folder of ``run``'s TensorBoard events under ``--tensorboard root``: ``root/RUN-NAME``
+    (SB3's and the RL Zoo's convention: one sub-folder per run, so ``tensorboard --logdir root``
+    compares them)."""
+    return Path(root) / Path(run).absolute().name
+
+
+def make_logger(folder: Path | None, purge_step: int = 0):
+    """SB3's logger for a run: TensorBoard events in ``folder``, or nothing anywhere (None).
+
+    Scalars, all against ``num_timesteps``: SB3's own (``rollout/ep_rew_mean``,
+    ``rollout/ep_len_mean``, ``time/fps``, the ``train/*`` losses); at each training episode's
+    end :data:`EPISODE_TAGS` and ``time/steps_per_s``; at each evaluation :data:`EVAL_TAGS`,
+    the numbers of progress.csv's rows. ``purge_step``: the step this process starts from plus
+    one (0 for a run started afresh). It writes a session-start marker there, as torch's
+    ``SummaryWriter(purge_step=...)`` does, so TensorBoard hides what an earlier process of the
+    run logged from that step on (what it did after its last checkpoint, redone now); what it
+    logged up to the checkpoint stays, as the rows of progress.csv do.
+    """
+    from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+
+    from biped_bench.agents import quiet_logger
+
+    if folder is None:
+        return quiet_logger()
+    from tensorboard.compat.proto.event_pb2 import Event, SessionLog
+
+    board = TensorBoardOutputFormat(str(folder))
+    board.writer.file_writer.add_event(Event(step=purge_step, wall_time=time.time(),
+                                             session_log=SessionLog(status=SessionLog.START)))
+    return Logger(folder=str(folder), output_formats=[board])
+
+
+def _log_row(logger, row: dict[str, Any], tags: dict[str, str]) -> None:
+    """Record a progress.csv row's numbers under ``tags`` (tag -> column); the caller dumps."""
+    for tag, column in tags.items():
+        logger.record(tag, float(row[column]))
 
 
 # -- the training loop ---------------------------------------------------------------------
@@ -47,9 +104,24 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             self.pending_ckpt = False
             # The episode under way (a checkpoint may cut it): steps, return, last distance (m).
             self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
+            # (num_timesteps, perf_counter s) at the last training episode's end: its steps/s.
+            self.rate_mark = (0, self.t0)
 
         def wall_s(self) -> float:
             return counters["wall_s_before"] + time.perf_counter() - self.t0
+
+        def _on_training_start(self) -> None:
+            self.rate_mark = (int(self.model.num_timesteps), time.perf_counter())
+
+        def log_episode(self, row: dict[str, Any]) -> None:
+            """The training episode's scalars and the steps per wall second since the last one
+            (evaluations and checkpoints in between included), at its last step."""
+            now = time.perf_counter()
+            steps, since = row["timesteps"] - self.rate_mark[0], now - self.rate_mark[1]
+            self.rate_mark = (row["timesteps"], now)
+            _log_row(self.logger, row, EPISODE_TAGS)
+            self.logger.record(STEPS_PER_S_TAG, steps / max(since, 1e-9))
+            self.logger.dump(row["timesteps"])
 
         def _on_step(self) -> bool:
             for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
@@ -62,13 +134,15 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
                 counters["episodes"] += 1
                 ep = info["episode"]
                 length = int(ep["l"])
-                progress_rows.append({
+                row = {
                     "kind": "train", "timesteps": int(self.num_timesteps), "episode": counters["episodes"],
                     "wall_s": self.wall_s(), "return": float(ep["r"]), "length": float(length),
                     "distance_m": float(info["distance_m"]), "speed_mps": float(info["distance_m"]) / (length * dt),
                     "fell": float(bool(info.get("fell", False))),
                     "success_rate": float(bool(info.get("reached_goal")) and not info.get("fell")),
-                    "eval_episodes": None})
+                    "eval_episodes": None}
+                progress_rows.append(row)
+                self.log_episode(row)
                 if (self.num_timesteps >= counters["next_eval"]
                         or counters["episodes"] - counters["episodes_at_eval"] >= config.eval_every_episodes):
                     self.pending_eval = True
@@ -96,13 +170,16 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             counters["episodes_at_eval"] = counters["episodes"]
             counters["next_eval"] = self.num_timesteps + config.eval_every_steps
             counters["last_eval"] = s
-            progress_rows.append({
+            row = {
                 "kind": "eval", "timesteps": int(self.num_timesteps), "episode": counters["episodes"],
                 "wall_s": self.wall_s(), "return": s["return"],
                 "length": float(np.mean([e.steps for e in eps])), "distance_m": s["distance_m"],
                 "speed_mps": s["speed_mps"], "fell": s["fell"], "success_rate": s["success_rate"],
-                "eval_episodes": len(eps)})
+                "eval_episodes": len(eps)}
+            progress_rows.append(row)
             runs.write_progress(run, progress_rows)
+            _log_row(self.logger, row, EVAL_TAGS)
+            self.logger.dump(row["timesteps"])
             if config.stop_on_success and s["success_rate"] == 1.0:
                 raise _Stop()
 
@@ -118,8 +195,13 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
     return ProgressCallback()
 
 
-def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, command: str = "") -> dict[str, Any]:
+def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, command: str = "",
+          tensorboard: Path | None = None) -> dict[str, Any]:
     """Train (or resume) the run in folder ``run``; returns its final status.
+
+    ``tensorboard``: log TensorBoard events into ``tensorboard/RUN-NAME`` (see
+    :func:`make_logger`; ValueError if the tensorboard package is missing); a resume given the
+    same folder goes on logging where its checkpoint left off.
 
     Holds the run's lock throughout (:class:`~biped_bench.runs.RunLockedError` if another
     process trains it). Raises :class:`RunError` for a folder that cannot be trained (and
@@ -130,6 +212,8 @@ def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, 
     its learning curve then does not depend on the cores.
     """
     run = Path(run)
+    if tensorboard is not None:
+        agents.require_tensorboard()
     config = runs.read_config(run)
     _refuse_finished(run)  # before the lock: a finished run's folder is not written at all
     with runs.locked(run, command):
@@ -141,10 +225,13 @@ def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, 
 
             for pickled in (ckpt / runs.MODEL, ckpt / "replay_buffer.pkl"):
                 trust_mod.require_trusted(pickled, trust)
+        board = tensorboard_dir(tensorboard, run) if tensorboard is not None else None
+        resume_hint = command_line(["train", "--resume", str(run)]
+                                   + (["--tensorboard", str(tensorboard)] if tensorboard is not None else []))
         if config.impl != "sbx":
-            return _train(run, config, ckpt, status, on_update)
+            return _train(run, config, ckpt, status, on_update, board, resume_hint)
         with placement.one_cpu() as cpu:
-            return _train(run, config, ckpt, status, on_update, cpu)
+            return _train(run, config, ckpt, status, on_update, board, resume_hint, cpu)
 
 
 def _refuse_finished(run: Path) -> dict[str, Any]:
@@ -156,7 +243,7 @@ def _refuse_finished(run: Path) -> dict[str, Any]:
 
 
 def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, Any], on_update,
-           cpu: int | None = None) -> dict[str, Any]:
+           board: Path | None, resume_hint: str, cpu: int | None = None) -> dict[str, Any]:
     import socket
 
     import torch
@@ -166,7 +253,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
                                 "next_eval": config.eval_every_steps, "next_ckpt": config.checkpoint_every_steps,
                                 "resumes": 0, "running": {"pid": os.getpid(), "host": socket.gethostname(), **held}}
     done_steps = int(status.get("timesteps") or 0) if ckpt is not None else 0
-    model = None
+    model = logger = None
 
     def steps_now() -> int:
         return int(model.num_timesteps) if model is not None else done_steps
@@ -194,7 +281,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
             progress_rows = runs.read_progress(run, until_steps=int(state["timesteps"]))
             counters.update({k: state[k] for k in ("episodes", "episodes_at_eval", "evals", "next_eval", "next_ckpt")})
-            _record_cut_episode(progress_rows, counters, state, eval_env.unwrapped.dt)
+            cut = _record_cut_episode(progress_rows, counters, state, eval_env.unwrapped.dt)
             counters["last_eval"] = state.get("last_eval")
             counters["wall_s_before"] = float(state["wall_s"])
             counters["resumes"] = int(state.get("resumes", 0)) + 1
@@ -205,14 +292,22 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         else:
             # No checkpoint yet: start over (rows written so far belong to no checkpoint).
             model = agents.build_model(config.algo, resolved, env, config.seed, config.total_steps)
-            done_steps = 0
+            done_steps, cut = 0, None
+        # Always a logger of our own: SB3 would make one in a new SB3-<date> temp folder.
+        logger = make_logger(board, purge_step=done_steps + 1 if ckpt is not None else 0)
+        model.set_logger(logger)
+        if cut:
+            _log_row(logger, cut, EPISODE_TAGS)
+            logger.dump(cut["timesteps"])
         callback = _make_callback(run, config, progress_rows, counters, eval_env, on_update)
         callback.init_callback(model)
         remaining = config.total_steps - done_steps
         runs.set_status(run, "running", timesteps=done_steps, **counters["running"])
         try:
             if remaining > 0:
-                model.learn(remaining, callback=callback, reset_num_timesteps=ckpt is None, progress_bar=False)
+                # log_interval=1: SB3 logs its rollout/ep_rew_mean at every episode, as we do ours.
+                model.learn(remaining, callback=callback, reset_num_timesteps=ckpt is None, progress_bar=False,
+                            log_interval=1)
             evals = [r for r in progress_rows if r["kind"] == "eval"]
             if not evals or evals[-1]["timesteps"] != model.num_timesteps:
                 callback.evaluate()  # always end on an evaluation of the final policy
@@ -225,8 +320,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
     except KeyboardInterrupt:
         if progress_rows:
             runs.write_progress(run, progress_rows)
-        runs.set_status(run, "interrupted", timesteps=steps_now(),
-                        resume=command_line(["train", "--resume", str(run)]))
+        runs.set_status(run, "interrupted", timesteps=steps_now(), resume=resume_hint)
         raise
     except BaseException as exc:
         if progress_rows:
@@ -239,6 +333,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         for e in (env, eval_env):
             if e is not None:
                 e.close()
+        if logger is not None:
+            logger.close()  # flushes the events
     walk = runs.first_walk(progress_rows)
     evals = [r for r in progress_rows if r["kind"] == "eval"]
     final = {"timesteps": int(model.num_timesteps), "episodes": counters["episodes"],
@@ -251,20 +347,23 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
 
 
 def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], state: dict[str, Any],
-                        dt: float) -> None:
+                        dt: float) -> dict[str, Any] | None:
     """The episode a checkpoint cut, as a train row ending at the checkpoint (the resumed run
-    starts a fresh one): its steps, return and distance so far, not fallen, not a success."""
+    starts a fresh one): its steps, return and distance so far, not fallen, not a success.
+    Returns the row if it is new (None: no episode was cut, or an earlier resume recorded it)."""
     cut = state.get("open_episode") or {}
     length = int(cut.get("length", 0))
     if length <= 0:
-        return  # the checkpoint fell between two episodes
+        return None  # the checkpoint fell between two episodes
     counters["episodes"] += 1
     if rows and rows[-1]["kind"] == "train" and rows[-1]["timesteps"] == state["timesteps"]:
-        return  # an earlier resume from this checkpoint recorded it
-    rows.append({"kind": "train", "timesteps": int(state["timesteps"]), "episode": counters["episodes"],
-                 "wall_s": float(state["wall_s"]), "return": float(cut["return"]), "length": float(length),
-                 "distance_m": float(cut["distance_m"]), "speed_mps": float(cut["distance_m"]) / (length * dt),
-                 "fell": 0.0, "success_rate": 0.0, "eval_episodes": None})
+        return None  # an earlier resume from this checkpoint recorded it
+    row = {"kind": "train", "timesteps": int(state["timesteps"]), "episode": counters["episodes"],
+           "wall_s": float(state["wall_s"]), "return": float(cut["return"]), "length": float(length),
+           "distance_m": float(cut["distance_m"]), "speed_mps": float(cut["distance_m"]) / (length * dt),
+           "fell": 0.0, "success_rate": 0.0, "eval_episodes": None}
+    rows.append(row)
+    return row
 
 
 def _raise_keyboard_interrupt(signum, frame) -> None:
