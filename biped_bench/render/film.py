@@ -99,7 +99,9 @@ class Film:
             raise ValueError("a film needs at least one row of at least one track")
         # Strips and text scale with the panel (sizes in pixels at the 225-pixel-high panel).
         self._u = self.panel.height / 225
-        self.TITLE_H, self.ROW_H, self.TIMELINE_H = self._px(30), self._px(24), self._px(52)
+        self.TITLE_H, self.ROW_H = max(self._px(30), self._fs(15) + 8), max(self._px(24), self._fs(13) + 8)
+        # The timeline strip: the bar (14 px down), tick labels under it, the legend under those.
+        self.TIMELINE_H = max(14, self._px(14)) + self._px(9) + 2 * self._fs(10) + 10
         self._drawing = WalkerDrawing(self.spec)
         for row in self.rows:
             row.parted = parting_step(row.tracks, self.spec, self.part_threshold_m)
@@ -157,7 +159,7 @@ class Film:
             y = self.TITLE_H + i * (self.ROW_H + self.panel.height)
             d.text((GAP + 2, y + self._px(4)), row.title, fill=TEXT, font=font(self._fs(13), bold=True))
         # Timeline: the film's time axis with every event on it.
-        y = self.size[1] - self.TIMELINE_H + self._px(14)
+        y = self.size[1] - self.TIMELINE_H + max(14, self._px(14))
         x0, x1 = self._timeline_x(0), self._timeline_x(self.steps)
         d.text((GAP + 2, y - self._px(8)), "timeline", fill=MUTED, font=font(self._fs(12)))
         d.line((x0, y, x1, y), fill=(200, 200, 200), width=4)
@@ -208,7 +210,7 @@ class Film:
                 if parted and k < row.parted + flash:
                     d.rectangle((x - 3, yp - 3, x + self.panel.width + 2, yp + self.panel.height + 2),
                                 outline=PART, width=3)
-        y = self.size[1] - self.TIMELINE_H + self._px(14)
+        y = self.size[1] - self.TIMELINE_H + max(14, self._px(14))
         xc = self._timeline_x(k)
         d.line((xc, y - 9, xc, y + 6), fill=TEXT, width=2)
         return np.asarray(img)

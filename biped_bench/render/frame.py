@@ -175,7 +175,7 @@ class View:
     width: int = 480
     height: int = 270
     metres_high: float = 0.68
-    ground_px: int = 50  # ground line this far above the bottom edge (pixels)
+    ground_frac: float = 0.185  # the ground line is this fraction of the height above the bottom edge
     lead_m: float = 0.12  # the camera looks this far ahead of the waist (m)
 
 
@@ -206,7 +206,7 @@ def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
     poses = drawing.link_poses(q)
     wx, wz, _ = poses[drawing.spec.waist_link]
     cam_x = wx + view.lead_m
-    ground_y = h - view.ground_px * k
+    ground_y = h - int(round(view.ground_frac * view.height)) * k
 
     def px(x: float, z: float) -> tuple[float, float]:
         return (w / 2 + (x - cam_x) * ppm, ground_y - z * ppm)
@@ -287,7 +287,13 @@ def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
             paste_text(img, (gx / k, gy + 12), label, size - 2, GOAL, anchor="mt")
     distance = wx - x_start_m
     speed = _speed(trail, step_s)
-    paste_line(img, (7, 6), f"t {t_s:5.2f} s    x {distance:5.2f} m    v {speed:5.2f} m/s", size, TEXT)
+    # As much of time, distance and speed as fits beside the label (small panels drop the speed).
+    room = w - 20 - (font(size + 1, True).getlength(text.label) if text.label else 0)
+    for line in (f"t {t_s:5.2f} s    x {distance:5.2f} m    v {speed:5.2f} m/s", f"t {t_s:5.2f} s   x {distance:5.2f} m",
+                 f"t {t_s:5.2f} s"):
+        if font(size).getlength(line) <= room:
+            break
+    paste_line(img, (7, 6), line, size, TEXT)
     if text.label:
         paste_text(img, (w - 7, 6), text.label, size + 1, text.label_color, bold=True, anchor="ra")
     if text.status:
