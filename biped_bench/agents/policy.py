@@ -22,6 +22,7 @@ Only numpy and the standard library are imported here; torch or jax when a polic
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -524,6 +525,29 @@ def _check_arrays(path: Path, d: dict[str, Any], arrays: dict[str, np.ndarray]) 
 # --------------------------------------------------------------------------- forward passes
 
 
+@contextlib.contextmanager
+def one_torch_thread():
+    """Run torch on one thread inside the block (and restore the count after).
+
+    A policy's actions must not depend on the machine: torch splits a matrix product over its
+    threads, and the sums then round in another order, so the same policy gave actions a float32
+    ulp apart on 2 threads and on 1, and a walking episode (chaotic) ended at another step. One
+    thread is also the count training uses (``torch_threads``), so replays match the training
+    run's own evaluations. For a single observation it is no slower.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    if threads == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _torch_forward(layers: list[dict[str, Any]], arrays: dict[str, np.ndarray], dtype: str) -> Callable[[np.ndarray], np.ndarray]:
     """SB3's actor rebuilt from torch modules (CPU, eval mode, no grad): bit-exact with its predict."""
     import torch
@@ -567,7 +591,7 @@ def _torch_forward(layers: list[dict[str, Any]], arrays: dict[str, np.ndarray], 
         t = torch.as_tensor(x).float()
         if tdtype is not torch.float32:
             t = t.to(tdtype)
-        with torch.no_grad():
+        with one_torch_thread(), torch.no_grad():
             return net(t).cpu().numpy()
 
     return forward

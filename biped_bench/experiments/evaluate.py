@@ -106,9 +106,13 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.Env, n_episod
 
 
 def sb3_actor(model) -> Callable[[np.ndarray], np.ndarray]:
-    """Deterministic action function of an SB3 model."""
+    """Deterministic action function of an SB3 model, on one torch thread (as an exported
+    policy: see :func:`biped_bench.agents.policy.one_torch_thread`)."""
+    from biped_bench.agents.policy import one_torch_thread
+
     def act(obs: np.ndarray) -> np.ndarray:
-        action, _ = model.predict(obs, deterministic=True)
+        with one_torch_thread():
+            action, _ = model.predict(obs, deterministic=True)
         return action
     return act
 
