@@ -21,6 +21,7 @@ import biped_bench  # noqa: F401  (registers BipedBench-v0)
 from biped_bench import agents
 from biped_bench.agents.policy import (FORMAT, POLICY_JSON, POLICY_NPZ, VERSION, PolicyFileError, export_policy,
                                        load_policy, sha256_file)
+from tests.conftest import ROOT
 from tests.payloads import payload_object
 
 torch.set_num_threads(1)  # two shared cores on the test machine
@@ -334,3 +335,24 @@ def test_export_refuses_what_the_format_cannot_describe(env: gym.Env, tmp_path: 
     assert not any(tmp_path.iterdir())  # nothing half-written
     with pytest.raises(ValueError, match="impl"):
         export_policy(model, "td3", "tf", tmp_path)
+
+
+def test_a_policy_acts_the_same_on_any_number_of_torch_threads():
+    """torch splits a product over its threads and the sums round in another order: the replay
+    runs on one thread, so the actions (and the episodes) do not depend on the machine."""
+    import torch
+
+    from biped_bench.agents.policy import load_policy
+
+    policy = load_policy(ROOT / "results" / "reference" / "runs" / "mujoco-ddpg-paper-s0")
+    obs = np.random.default_rng(0).normal(size=(300, 12)).astype(np.float32)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        two = np.stack([policy(o) for o in obs])
+        assert torch.get_num_threads() == 2  # restored after each call
+        torch.set_num_threads(1)
+        one = np.stack([policy(o) for o in obs])
+    finally:
+        torch.set_num_threads(before)
+    assert np.array_equal(one, two)
