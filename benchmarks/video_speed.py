@@ -5,11 +5,12 @@
 Target: under 60 s on one core for the whole film (simulation, drawing, MP4 and GIF) of an
 episode of 1,600 control steps (32 s) in PyBullet, MuJoCo and DART side by side.
 
-Two films are timed. "policy": what ``biped-bench video RUN`` does, the run's policy in each
-engine (a panel whose episode ended early is drawn once and held, so it costs less). "worst
-case": the longest of those episodes in all three panels, every panel drawn at every one of
-the 1,600 steps, as if no engine's episode ended early. Times are wall seconds of this one
-process on one core (this machine is shared: compare them with each other, in one run).
+Two films are timed. "policy": what ``biped-bench video RUN`` does, the run's policy for one
+episode in each engine (a panel whose episode ended early is drawn once and held, so it costs
+less). "1,600 steps": 1,600 control steps of the policy in every engine (an episode that ends
+is followed by the next, seed + 1, ...), simulated and filmed: every panel drawn at every
+step, the cost of three episodes that all run to the time limit. Times are wall seconds of
+this one process on one core (this machine is shared: compare them with each other, in one run).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import platform
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from biped_bench import runs
 from biped_bench.backends import BACKEND_NAMES
@@ -31,6 +34,22 @@ from biped_bench.render.film import Film, FilmRow, Track, write_gif_within, writ
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RUN = ROOT / "results" / "reference" / "runs" / "mujoco-ddpg-paper-s0"
+
+
+FULL_STEPS = 1600  # an episode's time limit: 32 s at 50 Hz
+
+
+def steps_of(act, engine: str, env_kwargs: dict, seed: int, steps: int) -> Track:
+    """``steps`` control steps of ``act`` in ``engine``: episodes from seed, seed + 1, ... one
+    after another, as one track."""
+    qs, cs = [], []
+    need = steps + 1  # states: the start and one after each step
+    while need > 0:
+        t = record_episode(act, engine, env_kwargs, seed + len(qs), max_steps=max(need - 1, 1)).track
+        qs.append(t.q)
+        cs.append(t.contacts)
+        need -= len(t.q)
+    return Track(engine, np.concatenate(qs)[:steps + 1], np.concatenate(cs)[:steps + 1])
 
 
 def timed_film(film: Film, folder: Path) -> dict[str, float]:
@@ -56,11 +75,12 @@ def main() -> None:
     t0 = time.perf_counter()
     tracks = [record_episode(act, e, config.env_kwargs(), args.seed).track for e in BACKEND_NAMES]
     simulate_s = time.perf_counter() - t0
-    longest = max(tracks, key=lambda t: t.steps)
-    worst = [Track(e, longest.q, longest.contacts, "") for e in BACKEND_NAMES]
+    t0 = time.perf_counter()
+    full = [steps_of(act, e, config.env_kwargs(), args.seed, FULL_STEPS) for e in BACKEND_NAMES]
+    simulate_full_s = time.perf_counter() - t0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, film_tracks, sim in (("policy", tracks, simulate_s), ("worst case", worst, simulate_s)):
+        for name, film_tracks, sim in (("policy", tracks, simulate_s), ("1,600 steps", full, simulate_full_s)):
             film = Film([FilmRow(args.run.name, film_tracks)], spec, title="benchmark")
             r = timed_film(film, Path(tmp))
             rows.append({"film": name, "steps": film.steps, "episode_steps": " ".join(str(t.steps) for t in film_tracks),

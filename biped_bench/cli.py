@@ -553,7 +553,7 @@ def video(
     max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps (50 Hz) of each episode (default: all of it, up to 1600)."),
     gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser: for a page or a README)."),
     gif_max_mb: float = typer.Option(5.0, min=0.1, help="Largest GIF (MB): fewer frames and smaller panels until it fits."),
-    panel_width: int = typer.Option(400, min=160, max=1920, help="Width of one engine's panel in the MP4 (pixels; 16:9)."),
+    panel_width: int = typer.Option(360, min=160, max=1920, help="Width of one engine's panel in the MP4 (pixels; 16:9)."),
     out: Path = typer.Option(default_out("video"), help="Folder for video-seedS.mp4, video-seedS.gif, events.csv and manifest.json."),
     overwrite: bool = typer.Option(False, help="Replace a finished video in --out."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),

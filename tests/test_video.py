@@ -59,7 +59,7 @@ def test_video_films_the_evaluated_episodes_and_marks_where_the_engines_part(tmp
     with av.open(str(out / "video-seed3.mp4")) as container:
         stream = container.streams.video[0]
         frames = sum(1 for _ in container.decode(video=0))
-        assert (stream.width, stream.height) == (3 * 400 + 4 * 6, json.loads((out / "manifest.json").read_text())
+        assert (stream.width, stream.height) == (3 * 360 + 4 * 6, json.loads((out / "manifest.json").read_text())
                                                  ["films"][0]["size"][1])
     assert frames == STEPS + 1 + 50  # the start, every step, one second's hold
     assert 10_000 < (out / "video-seed3.gif").stat().st_size < 5_000_000

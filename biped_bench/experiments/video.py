@@ -69,7 +69,7 @@ def record_episode(act: Callable[[np.ndarray], np.ndarray], engine: str, env_kwa
 def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1,
                out: Path | None = None, overwrite: bool = False, command: str = "",
                max_steps: int | None = None, trust: bool = False, gif: bool = True,
-               panel: View = View(400, 225), gif_max_bytes: int = GIF_MAX_BYTES,
+               panel: View = View(360, 202), gif_max_bytes: int = GIF_MAX_BYTES,
                on_step: Callable[[str, int, int], None] | None = None) -> dict:
     """Films of the runs in ``paths`` (rows) in ``backends`` (columns), one MP4 (and GIF) per
     episode, ``events.csv`` and the manifest in ``out``. ``on_step(phase, done, total)``

@@ -23,7 +23,7 @@ from PIL import Image, ImageDraw
 from biped_bench.analysis.style import engine_color
 from biped_bench.model.spec import WalkerSpec
 from biped_bench.render.frame import (FELL, GOAL, TEXT, FrameText, View, WalkerDrawing, draw_frame, font,
-                                      hex_rgb, paste_line, paste_text)
+                                      draw_image, hex_rgb, paste_line, paste_text)
 
 PART_THRESHOLD_M = 0.05  # waists further apart than this: the engines have parted
 PART = (213, 94, 0)  # vermillion: the parting mark
@@ -89,7 +89,7 @@ class Film:
     spec: WalkerSpec
     step_s: float = 0.02
     goal_distance_m: float = 10.0
-    panel: View = View(400, 225)
+    panel: View = View(360, 202)
     title: str = ""
     part_threshold_m: float = PART_THRESHOLD_M
     _drawing: WalkerDrawing = field(init=False, repr=False)
@@ -111,7 +111,7 @@ class Film:
         h = self.TITLE_H + len(self.rows) * (self.ROW_H + self.panel.height) + GAP + self.TIMELINE_H
         self.size = (w + w % 2, h + h % 2)  # even sides, as H.264's 4:2:0 colour needs
         self._trails = [[t.waist(self.spec) for t in r.tracks] for r in self.rows]
-        self._last_panels: dict[tuple[int, int], np.ndarray] = {}  # an ended track's panel, drawn once
+        self._last_panels: dict[tuple[int, int], Image.Image] = {}  # an ended track's panel, drawn once
         self._background = self._draw_background()
 
     def _px(self, at_225: float) -> int:
@@ -192,8 +192,7 @@ class Film:
         d = ImageDraw.Draw(img)
         clock = f"t = {k * self.step_s:5.2f} s"
         size = self._fs(15)
-        paste_line(img, (self.size[0] - GAP - 2 - font(size, True).getlength(clock), self._px(7)), clock, size, TEXT,
-                   bold=True)
+        paste_line(img, (self.size[0] - GAP - 2, self._px(7)), clock, size, TEXT, bold=True, anchor="ra")
         flash = int(round(FLASH_S / self.step_s))
         for i, row in enumerate(self.rows):
             y = self.TITLE_H + i * (self.ROW_H + self.panel.height) + self._px(5)
@@ -206,7 +205,7 @@ class Film:
             for j, track in enumerate(row.tracks):
                 panel = self._panel(i, j, min(k, track.steps))
                 x, yp = self._panel_origin(i, j)
-                img.paste(Image.fromarray(panel), (x, yp))
+                img.paste(panel, (x, yp))
                 if parted and k < row.parted + flash:
                     d.rectangle((x - 3, yp - 3, x + self.panel.width + 2, yp + self.panel.height + 2),
                                 outline=PART, width=3)
@@ -215,7 +214,7 @@ class Film:
         d.line((xc, y - 9, xc, y + 6), fill=TEXT, width=2)
         return np.asarray(img)
 
-    def _panel(self, i: int, j: int, s: int) -> np.ndarray:
+    def _panel(self, i: int, j: int, s: int) -> Image.Image:
         """Row ``i``'s track ``j`` at its step ``s``; past its end, its last panel with how it ended."""
         track, trail = self.rows[i].tracks[j], self._trails[i][j]
         last = s == track.steps
@@ -226,7 +225,7 @@ class Film:
             status = f"{'fell' if track.end == 'fell' else 'goal'} at {track.steps * self.step_s:.2f} s"
         text = FrameText(track.label, hex_rgb(engine_color(track.label)), status,
                          FELL if track.end == "fell" else GOAL)
-        panel = draw_frame(self._drawing, track.q[s], track.contacts[s], s * self.step_s, trail[:s + 1],
+        panel = draw_image(self._drawing, track.q[s], track.contacts[s], s * self.step_s, trail[:s + 1],
                            step_s=self.step_s, x_start_m=float(trail[0][0]), goal_distance_m=self.goal_distance_m,
                            view=self.panel, text=text)
         if last:
@@ -260,7 +259,9 @@ def write_mp4(frames, path: Path, fps: float, on_frame: Callable[[int], None] | 
                 stream.pix_fmt = "yuv420p"
                 # One thread: the encoding (and the file) is the same on any machine. CRF 28: flat
                 # colours and thin lines stay sharp at half the bytes of x264's default 23.
-                stream.options = {"crf": str(crf), "preset": "veryfast", "threads": "1"}
+                # veryfast with the quickest motion search: 25 % less time, the same size here.
+                stream.options = {"crf": str(crf), "preset": "veryfast", "threads": "1",
+                                  "x264-params": "me=dia:subme=1:rc-lookahead=10:trellis=0"}
             for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
                 container.mux(packet)
             n += 1

@@ -68,13 +68,20 @@ def font(size_px: int, bold: bool = False) -> ImageFont.FreeTypeFont | ImageFont
 
 
 @lru_cache(maxsize=1024)
-def _text_image(text: str, size_px: int, bold: bool, color: tuple[int, int, int]) -> tuple[Image.Image, int, int]:
-    """``text`` drawn once on a transparent image, and its offset from the text origin (px)."""
+def _text_image(text: str, size_px: int, bold: bool, color: tuple[int, int, int]
+                ) -> tuple[Image.Image, int, int, float]:
+    """``text`` drawn once on a transparent image, its offset from the text origin and its
+    advance width (px)."""
     f = font(size_px, bold)
     left, top, right, bottom = f.getbbox(text)
     im = Image.new("RGBA", (max(1, right - left), max(1, bottom - top)), (*color, 0))
     ImageDraw.Draw(im).text((-left, -top), text, font=f, fill=(*color, 255))
-    return im, left, top
+    return im, left, top, f.getlength(text)
+
+
+def text_width(text: str, size_px: int, bold: bool = False) -> float:
+    """Advance width of ``text`` (px), from the cache of glyphs (no kerning)."""
+    return sum(_glyph(c, size_px, bold)[1] for c in text)
 
 
 def paste_text(img: Image.Image, xy: tuple[float, float], text: str, size_px: int,
@@ -82,8 +89,7 @@ def paste_text(img: Image.Image, xy: tuple[float, float], text: str, size_px: in
     """Draw ``text`` at ``xy`` like ``ImageDraw.text`` with anchor "la", "ra" or "mt" (left, right
     or middle of its top line), from a cache: static labels cost a paste, not a rasterisation.
     Returns the box it covers."""
-    im, left, top = _text_image(text, size_px, bold, color)
-    width = font(size_px, bold).getlength(text)
+    im, left, top, width = _text_image(text, size_px, bold, color)
     x = xy[0] - {"l": 0.0, "r": width, "m": width / 2}[anchor[0]]
     box = (int(round(x + left)), int(round(xy[1] + top)))
     img.paste(im, box, im)
@@ -91,19 +97,33 @@ def paste_text(img: Image.Image, xy: tuple[float, float], text: str, size_px: in
 
 
 @lru_cache(maxsize=512)
-def _advance(char: str, size_px: int, bold: bool) -> float:
-    return font(size_px, bold).getlength(char)
+def _glyph(char: str, size_px: int, bold: bool) -> tuple[np.ndarray, float]:
+    """One character's coverage (line height x cell width, uint8) and its advance (px)."""
+    f = font(size_px, bold)
+    ascent, descent = f.getmetrics()
+    advance = f.getlength(char)
+    cell = Image.new("L", (int(math.ceil(advance)) + 2, ascent + descent), 0)
+    ImageDraw.Draw(cell).text((0, 0), char, fill=255, font=f)
+    return np.asarray(cell), advance
 
 
 def paste_line(img: Image.Image, xy: tuple[float, float], text: str, size_px: int,
-               color: tuple[int, int, int], bold: bool = False) -> None:
-    """Draw a line that changes every frame (numbers) glyph by glyph from the cache, left-aligned
-    at ``xy``: several times cheaper than rasterising it anew (no kerning: none is needed here)."""
-    x, y = xy
-    for char in text:
-        if char != " ":
-            paste_text(img, (x, y), char, size_px, color, bold)
-        x += _advance(char, size_px, bold)
+               color: tuple[int, int, int], bold: bool = False, anchor: str = "la") -> None:
+    """Draw a line that changes every frame (numbers) from cached glyphs, put together in numpy
+    and pasted once: a fifth of the time of rasterising it anew (no kerning: none is needed for
+    digits and units). ``anchor``: "la" or "ra" (left or right end of the line's top)."""
+    glyphs = [_glyph(c, size_px, bold) for c in text]
+    if not glyphs:
+        return
+    x = np.cumsum([0.0] + [g[1] for g in glyphs])
+    height = glyphs[0][0].shape[0]
+    mask = np.zeros((height, int(math.ceil(x[-1])) + 2), np.uint8)
+    for (cover, _), left in zip(glyphs, x):
+        at = int(round(left))
+        region = mask[:, at:at + cover.shape[1]]
+        np.maximum(region, cover[:, :region.shape[1]], out=region)
+    left = xy[0] - (x[-1] if anchor[0] == "r" else 0.0)
+    img.paste(color, (int(round(left)), int(round(xy[1]))), Image.fromarray(mask))
 
 
 @dataclass(frozen=True)
@@ -192,7 +212,15 @@ class FrameText:
 def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[float], t_s: float,
                trail: np.ndarray | None = None, *, step_s: float = 0.02, x_start_m: float = 0.0,
                goal_distance_m: float = 10.0, view: View = View(), text: FrameText = FrameText()) -> np.ndarray:
-    """One frame, (height, width, 3) uint8, of the walker at coordinates ``q``.
+    """One frame, (height, width, 3) uint8: :func:`draw_image` as an array."""
+    return np.asarray(draw_image(drawing, q, contacts, t_s, trail, step_s=step_s, x_start_m=x_start_m,
+                                 goal_distance_m=goal_distance_m, view=view, text=text))
+
+
+def draw_image(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[float], t_s: float,
+               trail: np.ndarray | None = None, *, step_s: float = 0.02, x_start_m: float = 0.0,
+               goal_distance_m: float = 10.0, view: View = View(), text: FrameText = FrameText()) -> Image.Image:
+    """One frame, a ``view.width`` x ``view.height`` RGB image, of the walker at coordinates ``q``.
 
     ``contacts`` are the (right, left) foot contacts (lit when > 0); ``t_s`` the episode time
     (s); ``trail`` the waist's past world (x, z) positions (m), shape (n, 2), one per control
@@ -238,7 +266,8 @@ def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
     # would be a scribble).
     if trail is not None and len(trail) > 1:
         recent = np.asarray(trail, float)[-int(round(TRAIL_S / step_s)) - 1:]
-        d.line([px(x, z) for x, z in recent], fill=TRAIL, width=max(1, k))
+        points = np.column_stack([w / 2 + (recent[:, 0] - cam_x) * ppm, ground_y - recent[:, 1] * ppm])
+        d.line(points.ravel().tolist(), fill=TRAIL, width=max(1, k))  # px() for every point, in numpy
     # The boom: the waist slides along it and never rotates (drawn as a stub going back).
     d.line((*px(wx - 0.6, wz + 0.03), *px(wx, wz + 0.03)), fill=BOOM, width=2 * k)
 
@@ -275,23 +304,22 @@ def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
     d = ImageDraw.Draw(img)
     w, h, gy = view.width, view.height, ground_y / k
     size = max(9, round(h / 20))  # 13-14 px at the default size
-    small = font(size - 2)
     for xi, label in labels:
-        half = small.getlength(label) / 2
+        half = text_width(label, size - 2) / 2
         if half <= xi <= w - half:  # a label the edge would cut is left out
             paste_text(img, (xi, gy + 12), label, size - 2, TICK, anchor="mt")
     if goal_in_view:
         label = f"goal {goal_distance_m:g} m"
-        half = small.getlength(label) / 2
+        half = text_width(label, size - 2) / 2
         if half <= gx / k <= w - half:
             paste_text(img, (gx / k, gy + 12), label, size - 2, GOAL, anchor="mt")
     distance = wx - x_start_m
     speed = _speed(trail, step_s)
     # As much of time, distance and speed as fits beside the label (small panels drop the speed).
-    room = w - 20 - (font(size + 1, True).getlength(text.label) if text.label else 0)
+    room = w - 20 - (text_width(text.label, size + 1, True) if text.label else 0)
     for line in (f"t {t_s:5.2f} s    x {distance:5.2f} m    v {speed:5.2f} m/s", f"t {t_s:5.2f} s   x {distance:5.2f} m",
                  f"t {t_s:5.2f} s"):
-        if font(size).getlength(line) <= room:
+        if text_width(line, size) <= room:
             break
     paste_line(img, (7, 6), line, size, TEXT)
     if text.label:
@@ -302,7 +330,7 @@ def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
         box = d.textbbox(at, text.status, font=f, anchor="ra")
         d.rounded_rectangle((box[0] - 5, box[1] - 3, box[2] + 5, box[3] + 3), radius=4, fill=text.status_color)
         paste_text(img, at, text.status, size, (255, 255, 255), bold=True, anchor="ra")
-    return np.asarray(img)
+    return img
 
 
 def _speed(trail: np.ndarray | None, step_s: float, window_s: float = 1.0) -> float:
