@@ -30,8 +30,10 @@ demo: install
 	$(BIN)/biped-bench check --out $(OUT)/check --overwrite
 	$(BIN)/biped-bench bench --quick --out $(OUT)
 
+# Two workers (pytest-xdist): the suite is CPU-bound, and this machine has two cores.
+TEST_WORKERS ?= 2
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 # make lock                    - re-resolve '.[test,ray,sbx]' in a fresh venv, every package held to
 #                                its version in requirements.lock: rewrites the same file unless

@@ -49,8 +49,10 @@ def backends():
 
 def run_cli(*args: str, cwd: Path | None = None, timeout: float = 600,
             env: dict | None = None) -> subprocess.CompletedProcess:
-    """Run the real ``biped-bench`` command line in a subprocess."""
-    full_env = {**os.environ, "PYTHONHASHSEED": "0", **(env or {})}
+    """Run the real ``biped-bench`` command line in a subprocess, as a pipe sees it: without the
+    caller's terminal width (pytest-xdist's workers, for one, set COLUMNS)."""
+    full_env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    full_env.update({"PYTHONHASHSEED": "0", **(env or {})})
     return subprocess.run([sys.executable, "-m", "biped_bench.cli", *args], cwd=cwd or ROOT,
                           capture_output=True, text=True, timeout=timeout, env=full_env)
 
