@@ -7,6 +7,7 @@ talks to a backend through ``set_state``, ``step`` and ``read``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from gymnasium import spaces
 from biped_bench.backends import Backend, PhysicsConfig, check_backend_name, make_backend
 from biped_bench.backends.base import PhysicsDivergedError
 from biped_bench.model.spec import DEFAULT_URDF, load_spec
+from biped_bench.perturb import Perturbations
 
 MAX_EPISODE_STEPS = 1600  # 32 s at 50 Hz, as the original training script
 OBSERVATION_NAMES = (
@@ -153,6 +155,7 @@ class BipedBenchEnv(gym.Env):
     | urdf_path | the bundled walker | another walker URDF of the same structure |
     | render_mode | None | "rgb_array": ``render()`` returns the frame, (render_height, render_width, 3) uint8 |
     | render_width, render_height | 480, 270 | frame size (pixels) |
+    | perturb | Perturbations() | delay, torque and observation noise, a push (:mod:`biped_bench.perturb`) |
 
     ## Rendering
     ``render_mode="rgb_array"`` draws the walker with biped-bench's own renderer
@@ -172,7 +175,8 @@ class BipedBenchEnv(gym.Env):
                  fall_drop_m: float = 0.10, reset_noise_scale: float = 0.01,
                  physics: PhysicsConfig | dict | None = None,
                  urdf_path: str | Path = DEFAULT_URDF, render_mode: str | None = None,
-                 render_width: int = 480, render_height: int = 270, **reward_weights: float) -> None:
+                 render_width: int = 480, render_height: int = 270,
+                 perturb: Perturbations | dict | None = None, **reward_weights: float) -> None:
         self.backend_name = check_backend_name(backend)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}: valid are None and "
@@ -187,6 +191,11 @@ class BipedBenchEnv(gym.Env):
         if torque_scale_nm > min(efforts):
             raise ValueError(f"torque_scale_nm {torque_scale_nm} exceeds the URDF's effort limit {min(efforts)} N m")
         self.physics = PhysicsConfig.from_dict(physics) if isinstance(physics, dict) else (physics or PhysicsConfig())
+        self.perturb = Perturbations.from_dict(perturb) if isinstance(perturb, dict) else (perturb or Perturbations())
+        # Disturbances cost step() one test when there are none.
+        self._perturbed = self.perturb.any
+        self._delayed: deque[tuple[float, float, float, float]] = deque()
+        self._steps = 0
         self.rewards = RewardConfig.preset(reward, **reward_weights)
         self.reward_name = reward
         self.torque_scale_nm = float(torque_scale_nm)
@@ -236,6 +245,9 @@ class BipedBenchEnv(gym.Env):
             qd[2:] = self.np_random.uniform(-s, s, 4)
         self.backend.set_state(q, qd)
         q, qd, contacts = self.backend.read()
+        if self._perturbed:
+            self._steps = 0
+            self._delayed = deque([(0.0, 0.0, 0.0, 0.0)] * self.perturb.action_delay_steps)
         self._x, self._z = self._x0 + float(q[0]), self._z0 + float(q[1])
         self._x_start = self._x
         if self.render_mode is not None:
@@ -258,7 +270,10 @@ class BipedBenchEnv(gym.Env):
             raise ValueError(f"action must be finite, got {[a0, a1, a2, a3]}: refused, the state is unchanged")
         a = [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in (a0, a1, a2, a3)]  # clip
         s = self.torque_scale_nm
-        self.backend.step((a[0] * s, a[1] * s, a[2] * s, a[3] * s))
+        torque = (a[0] * s, a[1] * s, a[2] * s, a[3] * s)
+        if self._perturbed:
+            torque = self._disturb(torque)
+        self.backend.step(torque)
         q, qd, contacts = self.backend.read()
         ql, vl = q.tolist(), qd.tolist()
         x, z = self._x0 + ql[0], self._z0 + ql[1]
@@ -288,12 +303,38 @@ class BipedBenchEnv(gym.Env):
 
         c_r, c_l = contacts.tolist()
         obs = self._observation(ql, vl, c_r, c_l, vx, vz)
+        if self._perturbed and self.perturb.obs_noise > 0:
+            obs[:10] += self.np_random.normal(0.0, self.perturb.obs_noise, 10).astype(np.float32)
         info = {"x_position": x, "z_position": z, "x_velocity": vx, "z_velocity": vz,
                 "distance_m": distance, "contact_footR": c_r > 0, "contact_footL": c_l > 0,
                 "fell": fell, "reached_goal": reached,
                 "reward_time": r_time, "reward_progress": r_progress, "reward_velocity": r_velocity,
                 "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
         return obs, reward, fell or reached, False, info
+
+    # -- disturbances (biped_bench.perturb) ----------------------------------------------
+    def _disturb(self, torque: tuple[float, float, float, float]) -> tuple[float, ...]:
+        """The torque that acts this step (N m): the one given ``action_delay_steps`` ago, plus
+        noise; and the push, if this step starts at its time."""
+        p = self.perturb
+        if p.action_delay_steps:
+            self._delayed.append(torque)
+            torque = self._delayed.popleft()
+        if p.torque_noise_nm > 0:
+            torque = tuple(np.asarray(torque) + self.np_random.normal(0.0, p.torque_noise_nm, 4))
+        if p.push_ns != 0.0 and self._steps == int(round(p.push_at_s / self.dt)):
+            self.push(p.push_ns)
+        self._steps += 1
+        return torque
+
+    def push(self, impulse_ns: float) -> None:
+        """An impulse on the waist along +x (N s), now: the generalised velocities jump by
+        M(q)^-1 J^T impulse, and the waist only translates, so J^T = (1, 0, 0, 0, 0, 0): the
+        robot's forward momentum grows by exactly ``impulse_ns``."""
+        q, qd, _ = self.backend.read()
+        kick = np.zeros(6)
+        kick[0] = impulse_ns
+        self.backend.set_state(q, qd + np.linalg.solve(self.backend.mass_matrix(q), kick))
 
     # -- rendering -----------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
@@ -323,6 +364,9 @@ class BipedBenchEnv(gym.Env):
     def get_state(self) -> dict[str, Any]:
         """A snapshot of the episode (engine state included) for :meth:`set_state`."""
         state = {"backend": self.backend.snapshot(), "x": self._x, "z": self._z, "x_start": self._x_start}
+        if self._perturbed:  # the delayed torques, the step count (the push's clock), the noise stream
+            state["perturb"] = {"delayed": list(self._delayed), "steps": self._steps,
+                                "rng": self.np_random.bit_generator.state}
         if self._trail is not None:
             state["render"] = {"trail": list(self._trail), "ended": self._ended}
         return state
@@ -332,6 +376,9 @@ class BipedBenchEnv(gym.Env):
         when rendering, the same frames are drawn)."""
         self.backend.restore(state["backend"])
         self._x, self._z, self._x_start = state["x"], state["z"], state["x_start"]
+        if self._perturbed and "perturb" in state:
+            self._delayed, self._steps = deque(state["perturb"]["delayed"]), state["perturb"]["steps"]
+            self.np_random.bit_generator.state = state["perturb"]["rng"]
         if self.render_mode is not None and "render" in state:
             self._trail, self._ended = list(state["render"]["trail"]), state["render"]["ended"]
 

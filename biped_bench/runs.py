@@ -129,10 +129,13 @@ def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
     starting an engine. Raises ValueError naming the setting."""
     from biped_bench.backends.base import PhysicsConfig
 
-    physics = env_kwargs.get("physics") or {}
-    if not isinstance(physics, dict):
-        raise ValueError(f"env physics must be a mapping of settings, got {physics!r}")
-    PhysicsConfig.from_dict(physics)
+    from biped_bench.perturb import Perturbations
+
+    for key, check in (("physics", PhysicsConfig.from_dict), ("perturb", Perturbations.from_dict)):
+        values = env_kwargs.get(key) or {}
+        if not isinstance(values, dict):
+            raise ValueError(f"env {key} must be a mapping of settings, got {values!r}")
+        check(values)
 
 
 # -- versions ------------------------------------------------------------------------------

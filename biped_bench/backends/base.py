@@ -33,6 +33,7 @@ class PhysicsDivergedError(RuntimeError):
 # - gravity_mps2 <= 100 m/s^2: about 10 g, four times Jupiter's surface gravity. Every engine
 #   still runs the walker at 100 (it cannot stand); far beyond, the numbers overflow inside
 #   an engine (1e308 gave a traceback in one) instead of being refused here.
+# - mass_scale in (0, 10]: ten times heavier links still stand; 0 or less is no body.
 # - friction <= 10: a Coulomb coefficient; rubber on dry concrete is about 1, and above a few
 #   no foot slips anyway, so a larger value is a typing error, not an experiment.
 # - ground_half_extent_m <= 1e4 m: the walker covers about 10 m per episode.
@@ -42,6 +43,7 @@ PHYSICS_RANGES: dict[str, tuple[float, float]] = {
     "gravity_mps2": (0.0, 100.0),  # low exclusive, unless allow_upward_gravity: then [-100, 100]
     "friction": (0.0, 10.0),
     "ground_half_extent_m": (0.0, 1e4),  # low exclusive
+    "mass_scale": (0.0, 10.0),  # low exclusive
 }
 
 
@@ -67,6 +69,9 @@ class PhysicsConfig:
     # Joint limits are enforced as stiff constraints in every engine; where an engine makes
     # limits soft (MuJoCo), its backend sets the stiffest stable value (see that module).
     ground_half_extent_m: float = 200.0  # the ground is a box/plane at z = 0
+    # Every link a joint moves (the five links, the feet, and the boom's 1 g slider and boom)
+    # gets this times its URDF mass and inertia, in every engine; the mass matrix scales by it.
+    mass_scale: float = 1.0
     # MuJoCo only, for experiments: the time constant (s) of its soft contacts (solref), which
     # MuJoCo defaults to 0.02 s; None keeps that default. The other engines' contacts are rigid.
     mujoco_contact_timeconst_s: float | None = None
@@ -79,7 +84,7 @@ class PhysicsConfig:
         if not isinstance(self.allow_upward_gravity, (bool, np.bool_)):
             raise ValueError(f"allow_upward_gravity={self.allow_upward_gravity!r}: expected true or false")
         object.__setattr__(self, "allow_upward_gravity", bool(self.allow_upward_gravity))
-        for name in ("dt_s", "gravity_mps2", "friction", "ground_half_extent_m"):
+        for name in ("dt_s", "gravity_mps2", "friction", "ground_half_extent_m", "mass_scale"):
             value = getattr(self, name)
             if not _is_number(value) or not math.isfinite(value):
                 raise ValueError(f"{name}={value!r}: expected a finite number, {self._range_text(name)}")
@@ -106,7 +111,7 @@ class PhysicsConfig:
         low, high = PHYSICS_RANGES[name]
         if name == "gravity_mps2" and self.allow_upward_gravity:
             return -high <= value <= high
-        if name in ("dt_s", "gravity_mps2", "ground_half_extent_m"):
+        if name in ("dt_s", "gravity_mps2", "ground_half_extent_m", "mass_scale"):
             return low < value <= high
         return low <= value <= high
 
@@ -115,8 +120,8 @@ class PhysicsConfig:
         if name == "gravity_mps2":
             return (f"accepted range [{-high:g}, {high:g}] m/s^2 (with allow_upward_gravity)" if self.allow_upward_gravity
                     else f"accepted range (0, {high:g}] m/s^2 (the downward magnitude)")
-        unit = {"dt_s": " s", "ground_half_extent_m": " m", "substeps": "", "friction": ""}[name]
-        opening = "(" if name in ("dt_s", "ground_half_extent_m") else "["
+        unit = {"dt_s": " s", "ground_half_extent_m": " m", "substeps": "", "friction": "", "mass_scale": ""}[name]
+        opening = "(" if name in ("dt_s", "ground_half_extent_m", "mass_scale") else "["
         return f"accepted range {opening}{low:g}, {high:g}]{unit}"
 
     @classmethod

@@ -52,6 +52,13 @@ class DartBackend(Backend):
                     # DART combines frictions with min(): both sides get the configured value.
                     sn.getDynamicsAspect().setFrictionCoeff(physics.friction)
                     sn.getDynamicsAspect().setRestitutionCoeff(0.0)
+        if physics.mass_scale != 1.0:
+            for name in spec.moving_links:
+                bn = robot.getBodyNode(name)
+                inertia = bn.getInertia()
+                inertia.setMass(inertia.getMass() * physics.mass_scale)
+                inertia.setMoment(np.asarray(inertia.getMoment()) * physics.mass_scale)
+                bn.setInertia(inertia)
         ground = dart.dynamics.Skeleton("ground")
         _, body = ground.createWeldJointAndBodyNodePair()
         half = physics.ground_half_extent_m

@@ -68,6 +68,13 @@ class MujocoBackend(Backend):
                 geom.solref = [physics.mujoco_contact_timeconst_s, 1.0]
         for joint in mj.joints:
             joint.solref_limit = [2 * physics.dt_s, 1.0]
+        if physics.mass_scale != 1.0:
+            moving = set(spec.moving_links)
+            for body in mj.bodies:
+                if body.name in moving:
+                    body.mass *= physics.mass_scale
+                    body.inertia = np.asarray(body.inertia) * physics.mass_scale
+                    body.fullinertia = np.asarray(body.fullinertia) * physics.mass_scale
         for name in spec.leg_joints:
             mj.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                             gainprm=[1.0] + [0.0] * 9, ctrllimited=False)

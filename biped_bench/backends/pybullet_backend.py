@@ -90,6 +90,12 @@ class PybulletBackend(Backend):
             pb.changeDynamics(robot, link, linearDamping=0.0, angularDamping=0.0,
                               jointDamping=0.0, restitution=0.0,
                               lateralFriction=physics.friction, physicsClientId=cid)
+        if physics.mass_scale != 1.0:
+            for name in spec.moving_links:
+                link = self._link_index[name]
+                info = pb.getDynamicsInfo(robot, link, physicsClientId=cid)
+                pb.changeDynamics(robot, link, mass=info[0] * physics.mass_scale,
+                                  localInertiaDiagonal=[v * physics.mass_scale for v in info[2]], physicsClientId=cid)
         pb.setJointMotorControlArray(robot, self._dof, pb.VELOCITY_CONTROL,
                                      forces=[0.0] * len(self._dof), physicsClientId=cid)
         self._torque_mode = pb.TORQUE_CONTROL

@@ -247,7 +247,8 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
                                                  "--seed", str(seed)]),
                    files, {"run": relative_to(run, out), "policy_sha256": policy_sha256(run), "backend": engine,
-                           "trained_on": config.backend, **({"physics": physics} if physics else {})})
+                           "trained_on": config.backend, **({"physics": physics} if physics else {}),
+                           **({"perturb": env_kwargs["perturb"]} if env_kwargs.get("perturb") else {})})
     return out, eps
 
 
