@@ -69,3 +69,18 @@ def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
     assert previous <= total
     steps = [int(r["timesteps"]) for r in rows]
     assert steps == sorted(steps)
+
+
+def assert_replays_from_saved_state(env, actions, seed: int, split: int) -> None:
+    """Save mid-episode (after ``split`` steps), go on, come back, replay: the observations
+    are bit-identical."""
+    import numpy as np
+
+    env.reset(seed=seed)
+    for act in actions[:split]:
+        env.step(act)
+    saved = env.unwrapped.get_state()
+    first = [env.step(act)[0] for act in actions[split:]]
+    env.unwrapped.set_state(saved)
+    second = [env.step(act)[0] for act in actions[split:]]
+    np.testing.assert_array_equal(np.array(first), np.array(second))

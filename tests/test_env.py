@@ -14,6 +14,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import biped_bench
 from biped_bench.backends import BACKEND_NAMES
 from biped_bench.env import OBSERVATION_NAMES, REWARD_TERMS, PhysicsDivergedError
+from tests.conftest import assert_replays_from_saved_state
 
 STEPS = 120
 
@@ -137,15 +138,7 @@ def test_same_seed_same_actions_identical_and_exact_replay(engine):
     np.testing.assert_array_equal(a, b)
     c, _ = rollout(env1, actions, seed=8)
     assert not np.array_equal(a[0], c[0]), "different seeds must give different starts"
-    # Save mid-episode, go on, come back, replay: bit-identical.
-    env1.reset(seed=7)
-    for act in actions[:30]:
-        env1.step(act)
-    saved = env1.unwrapped.get_state()
-    first = [env1.step(act)[0] for act in actions[30:60]]
-    env1.unwrapped.set_state(saved)
-    second = [env1.step(act)[0] for act in actions[30:60]]
-    np.testing.assert_array_equal(np.array(first), np.array(second))
+    assert_replays_from_saved_state(env1, actions[:60], seed=7, split=30)
     env1.close()
     env2.close()
 

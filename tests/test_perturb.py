@@ -10,7 +10,7 @@ import biped_bench  # noqa: F401  (registers the envs)
 from biped_bench.backends import BACKEND_NAMES, PhysicsConfig, make_backend
 from biped_bench.model.spec import load_spec
 from biped_bench.perturb import Perturbations
-from tests.conftest import run_cli
+from tests.conftest import assert_replays_from_saved_state, run_cli
 
 ACTIONS = (0.5 * np.random.default_rng(1).uniform(-1, 1, (60, 4))).astype(np.float32)
 
@@ -92,14 +92,7 @@ def test_noise_repeats_from_the_seed_and_observation_noise_leaves_the_physics_al
 def test_a_saved_state_replays_a_disturbed_episode_exactly():
     env = gym.make("BipedBench-v0", backend="pybullet",
                    perturb={"action_delay_steps": 2, "torque_noise_nm": 0.1, "push_ns": 0.1, "push_at_s": 0.5})
-    env.reset(seed=0)
-    for a in ACTIONS[:10]:
-        env.step(a)
-    saved = env.unwrapped.get_state()
-    first = [env.step(a)[0] for a in ACTIONS[10:40]]
-    env.unwrapped.set_state(saved)
-    again = [env.step(a)[0] for a in ACTIONS[10:40]]
-    assert np.array_equal(np.array(first), np.array(again))
+    assert_replays_from_saved_state(env, ACTIONS[:40], seed=0, split=10)
 
 
 def test_bad_perturbations_are_refused_naming_the_setting(tmp_path):
