@@ -261,6 +261,7 @@ def evaluate(
     out: Optional[Path] = typer.Option(None, help=f"Output folder (default: {DEFAULT_OUT_ROOT}/eval/RUN-POLICY/ENGINE-seedS-nN; the run folder is never written)."),
     overwrite: bool = typer.Option(False, help="Replace a finished evaluation in the output folder."),
     physics: list[str] = typer.Option([], "--physics", help="Change a physics setting of the run's task, e.g. --physics mujoco_contact_timeconst_s=0.002 (null: the default); the default folder's name says so."),
+    perturb: list[str] = typer.Option([], "--perturb", help="Disturb the episodes, e.g. --perturb push_ns=0.2 --perturb push_at_s=2 (action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s); recorded in the manifest."),
     trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
 ) -> None:
     """Evaluate a run's policy deterministically; writes eval.csv and trajectory.csv.
@@ -277,7 +278,7 @@ def evaluate(
     try:
         config = runs.read_config(run)
         engine = engine or config.backend
-        changes = ev.parse_physics(physics)
+        changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
         _say_version_drift([run])
         with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):
             out, eps = ev.evaluate_run(run, engine, episodes, seed, out, overwrite,

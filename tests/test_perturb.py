@@ -107,3 +107,26 @@ def test_bad_perturbations_are_refused_naming_the_setting(tmp_path):
                   "--set", 'env={"perturb": {"obs_noise": -1}}')
     assert res.returncode == 2 and "obs_noise=-1" in res.stderr, res.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_eval_perturb_disturbs_the_episodes_and_records_it(tmp_path):
+    import json
+
+    from biped_bench.io import read_csv
+    from tests.conftest import ROOT
+
+    run = ROOT / "results" / "reference" / "runs" / "mujoco-ddpg-paper-s0"
+    plain = run_cli("eval", str(run), "--episodes", "1", "--out", str(tmp_path / "plain"))
+    pushed = run_cli("eval", str(run), "--episodes", "1", "--perturb", "push_ns=-0.4", "--perturb", "push_at_s=1")
+    assert plain.returncode == 0 and pushed.returncode == 0, plain.stderr + pushed.stderr
+    (folder,) = (tmp_path / "default-out" / "eval").glob("*/mujoco-seed0-n1-perturb.push_at_s=1-perturb.push_ns=-0.4")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["perturb"] == {"push_ns": -0.4, "push_at_s": 1} and "physics" not in manifest
+    # Identical until the push (it acts in the step that starts at 1 s); then about 0.4 N s over
+    # the robot's 0.6 kg slower.
+    a = read_csv(tmp_path / "plain" / "trajectory.csv", numeric=("t_s", "vx_mps"))
+    b = read_csv(folder / "trajectory.csv", numeric=("t_s", "vx_mps"))
+    assert a[:50] == b[:50] and float(b[50]["t_s"]) == pytest.approx(1.02)
+    assert float(b[50]["vx_mps"]) < float(a[50]["vx_mps"]) - 0.3
+    bad = run_cli("eval", str(run), "--perturb", "push_ns=99", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "push_ns=99" in bad.stderr and not (tmp_path / "bad").exists()

@@ -164,12 +164,43 @@ def parse_physics(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+PERTURB_PREFIX = "perturb."  # a change of a perturbation among the physics changes: perturb.push_ns
+
+
+def parse_perturb(items: Sequence[str]) -> dict[str, Any]:
+    """``--perturb KEY=VALUE`` items (:mod:`biped_bench.perturb`) as changes keyed
+    ``perturb.KEY``, to travel with the physics changes (folder names, manifests); ValueError
+    naming the setting for an unknown one or a value out of range."""
+    from biped_bench.agents import parse_overrides
+    from biped_bench.perturb import Perturbations
+
+    out = parse_overrides(list(items))
+    try:
+        Perturbations.from_dict({k: v for k, v in out.items() if v is not None})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"--perturb: {exc}") from None
+    return {PERTURB_PREFIX + k: v for k, v in out.items()}
+
+
+def split_changes(changes: dict[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(physics changes, perturbation changes) of a changes dict."""
+    changes = changes or {}
+    physics = {k: v for k, v in changes.items() if not k.startswith(PERTURB_PREFIX)}
+    perturb = {k[len(PERTURB_PREFIX):]: v for k, v in changes.items() if k.startswith(PERTURB_PREFIX)}
+    return physics, perturb
+
+
 def with_physics(env_kwargs: dict[str, Any], physics: dict[str, Any] | None) -> dict[str, Any]:
-    """``env_kwargs`` with its physics fields changed (a ``None`` value: back to the default)."""
+    """``env_kwargs`` with its physics fields and perturbations (keys ``perturb.KEY``) changed
+    (a ``None`` value: back to the default)."""
     if not physics:
         return env_kwargs
-    merged = {**env_kwargs.get("physics", {}), **physics}
-    return {**env_kwargs, "physics": {k: v for k, v in merged.items() if v is not None}}
+    out = dict(env_kwargs)
+    for key, change in zip(("physics", "perturb"), split_changes(physics)):
+        if change:
+            merged = {**env_kwargs.get(key, {}), **change}
+            out[key] = {k: v for k, v in merged.items() if v is not None}
+    return out
 
 
 def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.ndarray], np.ndarray]:
@@ -247,7 +278,8 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
                                                  "--seed", str(seed)]),
                    files, {"run": relative_to(run, out), "policy_sha256": policy_sha256(run), "backend": engine,
-                           "trained_on": config.backend, **({"physics": physics} if physics else {}),
+                           "trained_on": config.backend, **({"physics": split_changes(physics)[0]}
+                                                            if split_changes(physics)[0] else {}),
                            **({"perturb": env_kwargs["perturb"]} if env_kwargs.get("perturb") else {})})
     return out, eps
 
