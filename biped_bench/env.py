@@ -196,6 +196,7 @@ class BipedBenchEnv(gym.Env):
         self._perturbed = self.perturb.any
         self._delayed: deque[tuple[float, float, float, float]] = deque()
         self._steps = 0
+        self._push_step = int(round(self.perturb.push_at_s / self.physics.control_dt_s))
         self.rewards = RewardConfig.preset(reward, **reward_weights)
         self.reward_name = reward
         self.torque_scale_nm = float(torque_scale_nm)
@@ -299,7 +300,9 @@ class BipedBenchEnv(gym.Env):
         if self._trail is not None:
             self._trail.append((x, z))
             if (fell or reached) and not self._ended:
-                self._ended = f"{'fell' if fell else 'goal'} at {(len(self._trail) - 1) * dt:.2f} s"
+                from biped_bench.render.frame import end_badge  # Pillow only for an env that renders
+
+                self._ended = end_badge("fell" if fell else "goal", (len(self._trail) - 1) * dt)
 
         c_r, c_l = contacts.tolist()
         obs = self._observation(ql, vl, c_r, c_l, vx, vz)
@@ -322,7 +325,7 @@ class BipedBenchEnv(gym.Env):
             torque = self._delayed.popleft()
         if p.torque_noise_nm > 0:
             torque = tuple(np.asarray(torque) + self.np_random.normal(0.0, p.torque_noise_nm, 4))
-        if p.push_ns != 0.0 and self._steps == int(round(p.push_at_s / self.dt)):
+        if p.push_ns != 0.0 and self._steps == self._push_step:
             self.push(p.push_ns)
         self._steps += 1
         return torque

@@ -46,6 +46,7 @@ class Episode:
     reached_goal: bool
     dt_s: float
     trajectory: list[dict[str, Any]] = field(default_factory=list)
+    cut: bool = False  # stopped at max_steps before the episode ended
 
     @property
     def mean_speed_mps(self) -> float:
@@ -68,10 +69,13 @@ def make_env(backend: str, env_kwargs: dict[str, Any]) -> gym.Env:
 
 
 def run_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.Env, n_episodes: int, seed: int,
-                 record: bool = False) -> list[Episode]:
+                 record: bool = False, max_steps: int | None = None,
+                 on_state: Callable[[gym.Env], None] | None = None) -> list[Episode]:
     """``n_episodes`` episodes of the deterministic policy ``act`` (obs -> action in [-1, 1]).
 
-    Episode ``i`` is reset with seed ``seed + i``, so any subset can be replayed.
+    Episode ``i`` is reset with seed ``seed + i``, so any subset can be replayed. ``max_steps``
+    cuts an episode short (``Episode.cut``); ``on_state(env.unwrapped)`` is called after the
+    reset and after every step (the films read the engine's state there).
     """
     base = env.unwrapped
     backend, dt = base.backend_name, base.dt
@@ -80,13 +84,20 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.Env, n_episod
     for i in range(n_episodes):
         obs, info = env.reset(seed=seed + i)
         ep = Episode(backend, i, seed + i, 0.0, 0.0, 0, False, False, dt)
+        if on_state is not None:
+            on_state(base)
         done = False
         while not done:
+            if max_steps is not None and ep.steps >= max_steps:
+                ep.cut = True
+                break
             action = np.asarray(act(obs), dtype=np.float32).reshape(4)
             obs, reward, terminated, truncated, info = env.step(action)
             ep.ret += float(reward)
             ep.steps += 1
             done = terminated or truncated
+            if on_state is not None:
+                on_state(base)
             if record:
                 q, qd = base.joint_state
                 row = {"episode": i, "t_s": ep.steps * dt, "x_m": info["x_position"], "z_m": info["z_position"],
@@ -264,6 +275,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     engine = backend or config.backend
     _require_finished(run)
     env_kwargs = with_physics(config.env_kwargs(), physics)
+    physics_changes = split_changes(physics)[0]
     runs.check_env_kwargs(env_kwargs)  # before anything is written: bad physics fails here
     out = Path(out) if out else default_eval_dir(run, engine, seed, episodes, physics)
     act = policy_actor(run, config, trust)
@@ -278,8 +290,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
                                                  "--seed", str(seed)]),
                    files, {"run": relative_to(run, out), "policy_sha256": policy_sha256(run), "backend": engine,
-                           "trained_on": config.backend, **({"physics": split_changes(physics)[0]}
-                                                            if split_changes(physics)[0] else {}),
+                           "trained_on": config.backend, **({"physics": physics_changes} if physics_changes else {}),
                            **({"perturb": env_kwargs["perturb"]} if env_kwargs.get("perturb") else {})})
     return out, eps
 

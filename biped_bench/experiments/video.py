@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
-from biped_bench.backends.base import PhysicsConfig
 from biped_bench.render.film import GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
 from biped_bench.render.frame import View
 
@@ -37,33 +36,31 @@ class Recorded:
     distance_m: float
     ret: float
     cut: bool  # stopped by max_steps before the episode ended
+    step_s: float  # the control period (s)
 
 
 def record_episode(act: Callable[[np.ndarray], np.ndarray], engine: str, env_kwargs: dict[str, Any],
                    seed: int, max_steps: int | None = None) -> Recorded:
-    """One deterministic episode of ``act`` in ``engine`` from the reset with ``seed``: the state
-    at every control step, at most ``max_steps`` steps (the episode's own limit otherwise)."""
-    from biped_bench.experiments.evaluate import make_env
+    """One deterministic episode of ``act`` in ``engine`` from the reset with ``seed`` (the
+    evaluation's own loop, :func:`~biped_bench.experiments.evaluate.run_episodes`): the state at
+    every control step, at most ``max_steps`` steps (the episode's own limit otherwise)."""
+    from biped_bench.experiments.evaluate import make_env, run_episodes
+
+    qs: list[np.ndarray] = []
+    cs: list[np.ndarray] = []
+
+    def keep(base) -> None:
+        q, _, c = base.backend.read()
+        qs.append(q.copy())
+        cs.append(c.copy())
 
     env = make_env(engine, env_kwargs)
     try:
-        base = env.unwrapped
-        obs, info = env.reset(seed=seed)
-        q, _, c = base.backend.read()
-        qs, cs = [q.copy()], [c.copy()]
-        end, ret, done = "", 0.0, False
-        while not done and (max_steps is None or len(qs) <= max_steps):
-            obs, reward, terminated, truncated, info = env.step(np.asarray(act(obs), np.float32).reshape(4))
-            q, _, c = base.backend.read()
-            qs.append(q.copy())
-            cs.append(c.copy())
-            ret += float(reward)
-            done = terminated or truncated
-            if terminated:
-                end = "fell" if info.get("fell") else "goal"
-        return Recorded(Track(engine, np.array(qs), np.array(cs), end), float(info["distance_m"]), ret, not done)
+        (ep,) = run_episodes(act, env, 1, seed, max_steps=max_steps, on_state=keep)
     finally:
         env.close()
+    end = "fell" if ep.fell else "goal" if ep.reached_goal else ""
+    return Recorded(Track(engine, np.array(qs), np.array(cs), end), ep.distance_m, ep.ret, ep.cut, ep.dt_s)
 
 
 def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1,
@@ -111,9 +108,7 @@ def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: 
                 done += 1
                 report("simulate", done, total)
             rows.append(FilmRow(f"{r.name}  (trained in {configs[r].backend})", tracks))
-        first = configs[run_paths[0]]
-        film = Film(rows, spec, step_s=PhysicsConfig.from_dict(first.env_kwargs().get("physics") or {}).control_dt_s,
-                    goal_distance_m=first.goal_distance_m, panel=panel,
+        film = Film(rows, spec, step_s=rec.step_s, goal_distance_m=configs[run_paths[0]].goal_distance_m, panel=panel,
                     title=f"biped-bench video: same policy, same start (seed {ep_seed}), every engine")
         mp4 = out / f"video-seed{ep_seed}.mp4"
         n = write_mp4(film.frames(), mp4, fps=1 / film.step_s,

@@ -81,7 +81,7 @@ class WalkerSpec:
     @property
     def moving_links(self) -> tuple[str, ...]:
         """Links that some joint moves: everything below the forward slider."""
-        return tuple(self._subtree(self.joints[self.dof_joints[0]].child))
+        return tuple(self.subtree(self.joints[self.dof_joints[0]].child))
 
     @property
     def total_mass_kg(self) -> float:
@@ -90,7 +90,7 @@ class WalkerSpec:
     @property
     def robot_mass_kg(self) -> float:
         """Mass of the five links and the feet: what the boom carries, boom excluded."""
-        chain = self._subtree(self.waist_link)
+        chain = self.subtree(self.waist_link)
         return float(sum(self.links[name].mass_kg for name in chain))
 
     @property
@@ -101,7 +101,8 @@ class WalkerSpec:
     def upper_limits(self) -> np.ndarray:
         return np.array([self.joints[j].upper for j in self.leg_joints])
 
-    def _subtree(self, root: str) -> list[str]:
+    def subtree(self, root: str) -> list[str]:
+        """``root`` and every link below it."""
         out, stack = [], [root]
         while stack:
             link = stack.pop()

@@ -22,11 +22,11 @@ from PIL import Image, ImageDraw
 
 from biped_bench.analysis.style import engine_color
 from biped_bench.model.spec import WalkerSpec
-from biped_bench.render.frame import (FELL, GOAL, TEXT, FrameText, View, WalkerDrawing, draw_frame, font,
-                                      draw_image, hex_rgb, paste_line, paste_text)
+from biped_bench.render.frame import (FELL, GOAL, TEXT, FrameText, View, WalkerDrawing, draw_image, end_badge,
+                                      font, hex_rgb, paste_line, paste_text)
 
 PART_THRESHOLD_M = 0.05  # waists further apart than this: the engines have parted
-PART = (213, 94, 0)  # vermillion: the parting mark
+PART = FELL  # vermillion, as a fall: the parting mark
 MUTED = (110, 110, 110)
 BACKGROUND = (255, 255, 255)
 HOLD_S = 1.0  # the last frame is held this long, so that the end can be read
@@ -78,7 +78,6 @@ class FilmRow:
 
     title: str
     tracks: list[Track]
-    parted: int | None = None  # set by the film
 
 
 @dataclass
@@ -99,16 +98,16 @@ class Film:
             raise ValueError("a film needs at least one row of at least one track")
         # Strips and text scale with the panel (sizes in pixels at the 225-pixel-high panel).
         self._u = self.panel.height / 225
-        self.TITLE_H, self.ROW_H = max(self._px(30), self._fs(15) + 8), max(self._px(24), self._fs(13) + 8)
+        self.title_h, self.row_h = max(self._px(30), self._fs(15) + 8), max(self._px(24), self._fs(13) + 8)
         # The timeline strip: the bar (14 px down), tick labels under it, the legend under those.
-        self.TIMELINE_H = max(14, self._px(14)) + self._px(9) + 2 * self._fs(10) + 10
+        self.timeline_h = max(14, self._px(14)) + self._px(9) + 2 * self._fs(10) + 10
         self._drawing = WalkerDrawing(self.spec)
-        for row in self.rows:
-            row.parted = parting_step(row.tracks, self.spec, self.part_threshold_m)
+        # Per row, the step at which its engines part (None: never).
+        self.parted = [parting_step(r.tracks, self.spec, self.part_threshold_m) for r in self.rows]
         self.steps = max(t.steps for r in self.rows for t in r.tracks)
         cols = max(len(r.tracks) for r in self.rows)
         w = cols * self.panel.width + (cols + 1) * GAP
-        h = self.TITLE_H + len(self.rows) * (self.ROW_H + self.panel.height) + GAP + self.TIMELINE_H
+        h = self.title_h + len(self.rows) * (self.row_h + self.panel.height) + GAP + self.timeline_h
         self.size = (w + w % 2, h + h % 2)  # even sides, as H.264's 4:2:0 colour needs
         self._trails = [[t.waist(self.spec) for t in r.tracks] for r in self.rows]
         self._last_panels: dict[tuple[int, int], Image.Image] = {}  # an ended track's panel, drawn once
@@ -134,9 +133,9 @@ class Film:
         """Every marked event: a row's parting step, each track's end (step and time in s)."""
         out = []
         for i, row in enumerate(self.rows):
-            if row.parted is not None:
+            if self.parted[i] is not None:
                 out.append({"row": i, "policy": row.title, "engine": "", "event": "parted",
-                            "step": row.parted, "t_s": row.parted * self.step_s})
+                            "step": self.parted[i], "t_s": self.parted[i] * self.step_s})
             for t in row.tracks:
                 out.append({"row": i, "policy": row.title, "engine": t.label, "event": t.end or "time_limit",
                             "step": t.steps, "t_s": t.steps * self.step_s})
@@ -145,7 +144,7 @@ class Film:
     # -- layout ------------------------------------------------------------------------
     def _panel_origin(self, i: int, j: int) -> tuple[int, int]:
         return (GAP + j * (self.panel.width + GAP),
-                self.TITLE_H + i * (self.ROW_H + self.panel.height) + self.ROW_H)
+                self.title_h + i * (self.row_h + self.panel.height) + self.row_h)
 
     def _timeline_x(self, step: float) -> float:
         left, right = self._px(110), self.size[0] - self._px(20)
@@ -156,10 +155,10 @@ class Film:
         d = ImageDraw.Draw(img)
         d.text((GAP + 2, self._px(7)), self.title, fill=TEXT, font=font(self._fs(15), bold=True))
         for i, row in enumerate(self.rows):
-            y = self.TITLE_H + i * (self.ROW_H + self.panel.height)
+            y = self.title_h + i * (self.row_h + self.panel.height)
             d.text((GAP + 2, y + self._px(4)), row.title, fill=TEXT, font=font(self._fs(13), bold=True))
         # Timeline: the film's time axis with every event on it.
-        y = self.size[1] - self.TIMELINE_H + max(14, self._px(14))
+        y = self.size[1] - self.timeline_h + max(14, self._px(14))
         x0, x1 = self._timeline_x(0), self._timeline_x(self.steps)
         d.text((GAP + 2, y - self._px(8)), "timeline", fill=MUTED, font=font(self._fs(12)))
         d.line((x0, y, x1, y), fill=(200, 200, 200), width=4)
@@ -169,14 +168,14 @@ class Film:
             xs = self._timeline_x(s / self.step_s)
             d.line((xs, y + 3, xs, y + self._px(8)), fill=MUTED)
             d.text((xs, y + self._px(9)), f"{s} s", fill=MUTED, font=font(self._fs(10)), anchor="mt")
-        for row in self.rows:
+        for row, parted in zip(self.rows, self.parted):
             for t in row.tracks:
                 if t.end:
                     xe = self._timeline_x(t.steps)
                     color = FELL if t.end == "fell" else GOAL
                     d.ellipse((xe - 5, y - 5, xe + 5, y + 5), fill=hex_rgb(engine_color(t.label)), outline=color, width=2)
-            if row.parted is not None:
-                xp = self._timeline_x(row.parted)
+            if parted is not None:
+                xp = self._timeline_x(parted)
                 d.polygon([(xp, y - 3), (xp - 5, y - 12), (xp + 5, y - 12)], fill=PART)
         legend = (f"\u25b2 the engines part (waists > {self.part_threshold_m * 100:g} cm apart)     "
                   "\u25cf an episode ends (engine colour; red ring: a fall, green: the goal)")
@@ -195,10 +194,11 @@ class Film:
         paste_line(img, (self.size[0] - GAP - 2, self._px(7)), clock, size, TEXT, bold=True, anchor="ra")
         flash = int(round(FLASH_S / self.step_s))
         for i, row in enumerate(self.rows):
-            y = self.TITLE_H + i * (self.ROW_H + self.panel.height) + self._px(5)
-            parted = row.parted is not None and k >= row.parted
+            y = self.title_h + i * (self.row_h + self.panel.height) + self._px(5)
+            step = self.parted[i]
+            parted = step is not None and k >= step
             if len(row.tracks) > 1:
-                note = (f"engines parted at {row.parted * self.step_s:.2f} s" if parted
+                note = (f"engines parted at {step * self.step_s:.2f} s" if parted
                         else f"engines within {self.part_threshold_m * 100:g} cm")
                 paste_text(img, (self.size[0] - GAP - 2, y), note, self._fs(12), PART if parted else MUTED,
                            bold=parted, anchor="ra")
@@ -206,10 +206,10 @@ class Film:
                 panel = self._panel(i, j, min(k, track.steps))
                 x, yp = self._panel_origin(i, j)
                 img.paste(panel, (x, yp))
-                if parted and k < row.parted + flash:
+                if parted and k < step + flash:
                     d.rectangle((x - 3, yp - 3, x + self.panel.width + 2, yp + self.panel.height + 2),
                                 outline=PART, width=3)
-        y = self.size[1] - self.TIMELINE_H + max(14, self._px(14))
+        y = self.size[1] - self.timeline_h + max(14, self._px(14))
         xc = self._timeline_x(k)
         d.line((xc, y - 9, xc, y + 6), fill=TEXT, width=2)
         return np.asarray(img)
@@ -220,9 +220,7 @@ class Film:
         last = s == track.steps
         if last and (i, j) in self._last_panels:
             return self._last_panels[(i, j)]
-        status = ""
-        if last and track.end:
-            status = f"{'fell' if track.end == 'fell' else 'goal'} at {track.steps * self.step_s:.2f} s"
+        status = end_badge(track.end, track.steps * self.step_s) if last and track.end else ""
         text = FrameText(track.label, hex_rgb(engine_color(track.label)), status,
                          FELL if track.end == "fell" else GOAL)
         panel = draw_image(self._drawing, track.q[s], track.contacts[s], s * self.step_s, trail[:s + 1],
@@ -234,8 +232,7 @@ class Film:
 
     def resized(self, panel: View) -> "Film":
         """The same film with panels of another size (text and strips scale with them)."""
-        rows = [FilmRow(r.title, r.tracks) for r in self.rows]
-        return Film(rows, self.spec, self.step_s, self.goal_distance_m, panel, self.title, self.part_threshold_m)
+        return Film(self.rows, self.spec, self.step_s, self.goal_distance_m, panel, self.title, self.part_threshold_m)
 
     def frames(self) -> "itertools.chain[np.ndarray]":
         """Every frame in order (the last one repeated for the hold)."""
@@ -284,6 +281,7 @@ def write_gif_within(film: Film, path: Path, max_bytes: int = GIF_MAX_BYTES) -> 
     stays readable, unlike a shrunk frame), every few steps, coarser until it fits. Returns how
     it was made."""
     for every, width in GIF_TRIES:
+        width = min(width, film.panel.width)  # never larger than the film's own panels
         small = film.resized(View(width, int(round(width * 9 / 16))))
         steps = list(range(0, film.steps + 1, every))
         if steps[-1] != film.steps:
@@ -314,7 +312,7 @@ def write_gif(frames: Sequence[np.ndarray], path: Path, frame_s: float, hold_s: 
     rgb += [0] * (3 * clear - len(rgb)) + [255, 0, 255]  # the transparent index, never shown
     images, previous = [], None
     for frame in frames:
-        index = np.asarray(Image.fromarray(frame).quantize(palette=palette, dither=Image.Dither.NONE)).copy()
+        index = np.asarray(Image.fromarray(frame).quantize(palette=palette, dither=Image.Dither.NONE))
         shown = index.copy()
         if previous is not None:
             shown[index == previous] = clear

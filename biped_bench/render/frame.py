@@ -85,15 +85,13 @@ def text_width(text: str, size_px: int, bold: bool = False) -> float:
 
 
 def paste_text(img: Image.Image, xy: tuple[float, float], text: str, size_px: int,
-               color: tuple[int, int, int], bold: bool = False, anchor: str = "la") -> tuple[int, int, int, int]:
+               color: tuple[int, int, int], bold: bool = False, anchor: str = "la") -> None:
     """Draw ``text`` at ``xy`` like ``ImageDraw.text`` with anchor "la", "ra" or "mt" (left, right
-    or middle of its top line), from a cache: static labels cost a paste, not a rasterisation.
-    Returns the box it covers."""
+    or middle of its top line), from a cache: static labels cost a paste, not a rasterisation."""
     im, left, top, width = _text_image(text, size_px, bold, color)
     x = xy[0] - {"l": 0.0, "r": width, "m": width / 2}[anchor[0]]
     box = (int(round(x + left)), int(round(xy[1] + top)))
     img.paste(im, box, im)
-    return (*box, box[0] + im.width, box[1] + im.height)
 
 
 @lru_cache(maxsize=512)
@@ -110,7 +108,7 @@ def _glyph(char: str, size_px: int, bold: bool) -> tuple[np.ndarray, float]:
 def paste_line(img: Image.Image, xy: tuple[float, float], text: str, size_px: int,
                color: tuple[int, int, int], bold: bool = False, anchor: str = "la") -> None:
     """Draw a line that changes every frame (numbers) from cached glyphs, put together in numpy
-    and pasted once: a fifth of the time of rasterising it anew (no kerning: none is needed for
+    and pasted once, instead of rasterising it anew each frame (no kerning: none is needed for
     digits and units). ``anchor``: "la" or "ra" (left or right end of the line's top)."""
     glyphs = [_glyph(c, size_px, bold) for c in text]
     if not glyphs:
@@ -143,11 +141,13 @@ class WalkerDrawing:
 
     spec: WalkerSpec
     limbs: list[_Limb] = field(default_factory=list)
+    _children: dict[str, list] = field(init=False, repr=False)
+    _roots: list[str] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         spec = self.spec
-        right = set(spec._subtree(spec.joints[spec.leg_joints[0]].child))
-        legs = set(spec._subtree(spec.waist_link)) - {spec.waist_link}
+        right = set(spec.subtree(spec.joints[spec.leg_joints[0]].child))
+        legs = set(spec.subtree(spec.waist_link)) - {spec.waist_link}
         for joint in spec.joints.values():
             if joint.parent not in legs:
                 continue  # the waist is drawn as a box, the boom as a stub
@@ -156,6 +156,11 @@ class WalkerDrawing:
         for link in spec.foot_links:
             for centre, radius in spec.links[link].spheres:
                 self.limbs.append(_Limb(link, (centre[0], centre[2]), None, radius, link in right))
+        # The tree, once: each link's child joints, and the links no joint moves into.
+        self._children: dict[str, list] = {}
+        for joint in spec.joints.values():
+            self._children.setdefault(joint.parent, []).append(joint)
+        self._roots = sorted(set(self._children) - {j.child for j in spec.joints.values()})
 
     def link_poses(self, q: Sequence[float]) -> dict[str, tuple[float, float, float]]:
         """World pose (x, z, pitch) of every link (m, m, rad) for coordinates ``q``.
@@ -166,11 +171,8 @@ class WalkerDrawing:
         spec = self.spec
         value = dict(zip(spec.dof_joints, (float(v) for v in q)))
         poses: dict[str, tuple[float, float, float]] = {}
-        children: dict[str, list] = {}
-        for joint in spec.joints.values():
-            children.setdefault(joint.parent, []).append(joint)
-        roots = set(children) - {j.child for j in spec.joints.values()}
-        stack = [(root, (0.0, 0.0, 0.0)) for root in roots]
+        children = self._children
+        stack = [(root, (0.0, 0.0, 0.0)) for root in self._roots]
         while stack:
             link, (x, z, p) = stack.pop()
             poses[link] = (x, z, p)
@@ -207,6 +209,11 @@ class FrameText:
     label_color: tuple[int, int, int] = TEXT
     status: str = ""  # e.g. "fell at 3.24 s"; drawn as a badge under the label
     status_color: tuple[int, int, int] = FELL
+
+
+def end_badge(end: str, t_s: float) -> str:
+    """The badge of an episode that ended: ``"fell at 3.24 s"`` or ``"goal at 9.14 s"``."""
+    return f"{'fell' if end == 'fell' else 'goal'} at {t_s:.2f} s"
 
 
 def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[float], t_s: float,
