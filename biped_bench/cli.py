@@ -167,9 +167,16 @@ def _progress(total: int, label: str, enabled: bool):
     return progress, update
 
 
+RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every training episode, uniform on "
+                  "[LO, HI], from the run's seed (repeatable, and a resume goes on with the same sequence); "
+                  "evaluations stay on the nominal settings. Repeat it for several. Settings: friction, "
+                  "mass_scale, contact_timeconst_s (s; pybullet and mujoco only, left out in dart), "
+                  "gravity_mps2, action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s.")
+
+
 @app.command()
 def train(
-    backend: str = typer.Option("mujoco", help="Engine: pybullet, mujoco or dart."),
+    backend: str = typer.Option("mujoco", help="Engine: pybullet, mujoco or dart; or several, 'pybullet,mujoco,dart' (or 'all'): each training episode then runs in one of them, drawn from the seed, and every evaluation runs in each."),
     algo: str = typer.Option("ddpg", help="Algorithm: ddpg (default), td3 or sac."),
     preset: str = typer.Option("paper", help="Preset from biped_bench/agents/presets.json: 'paper' (the paper's DDPG), 'fast', ...; td3/sprint-small walks soonest."),
     seed: int = typer.Option(0, help="Seed of the network, the noise and the env."),
@@ -182,7 +189,9 @@ def train(
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
     checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
     goal_distance: float = typer.Option(10.0, help="Goal distance (m): success = walking it without a fall."),
-    stop_on_success: bool = typer.Option(False, help="Stop at the first evaluation in which every episode succeeds."),
+    stop_on_success: bool = typer.Option(False, help="Stop once the run walks, by --success-rule."),
+    success_rule: str = typer.Option("eval", help="When a run walks: 'eval' (an evaluation's episodes all walk the goal without a fall) or 'robust' (then also at least 9 of 10 fresh episodes, in every training engine)."),
+    randomize: list[str] = typer.Option([], "--randomize", metavar="NAME=LO:HI", help=RANDOMIZE_HELP),
     resume: Optional[Path] = typer.Option(None, help="Resume this interrupted run folder from its last checkpoint (other options are ignored)."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
     trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
@@ -215,13 +224,14 @@ def train(
             run = resume
             config = runs.read_config(run)
         else:
-            _backends(backend)
+            from biped_bench.backends import parse_engine_set
+
             config = runs.TrainConfig(
-                backend=backend, algo=agents.check_algo(algo), preset=preset, seed=seed, total_steps=steps,
-                overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
+                backend=parse_engine_set(backend), algo=agents.check_algo(algo), preset=preset, seed=seed,
+                total_steps=steps, overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
                 eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
                 checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
-                stop_on_success=stop_on_success)
+                stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule)
             run = runs.create_run(config, out, name, command=command_line())
     except ValueError as exc:  # a bad engine, preset, field, value, physics setting or --out; not a run
         fail(str(exc))
@@ -250,6 +260,11 @@ def train(
     if final["first_walk_timesteps"] is not None:
         console.print(f"first walked the goal in every evaluation episode after {final['first_walk_timesteps']} steps "
                       f"({final['first_walk_wall_s']:.0f} s)")
+    if final["robust_walk_timesteps"] is not None:
+        console.print(f"first walked robustly (at least 9 of 10 fresh episodes in every training engine) after "
+                      f"{final['robust_walk_timesteps']} steps ({final['robust_walk_wall_s']:.0f} s)")
+    if final.get("episodes_by_backend"):
+        console.print("episodes per engine: " + ", ".join(f"{b} {n}" for b, n in final["episodes_by_backend"].items()))
 
 
 @app.command("eval")
@@ -277,7 +292,7 @@ def evaluate(
     engine = _backends(backend)[0] if backend else None
     try:
         config = runs.read_config(run)
-        engine = engine or config.backend
+        engine = engine or config.backends[0]
         changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
         _say_version_drift([run])
         with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):

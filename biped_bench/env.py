@@ -315,6 +315,25 @@ class BipedBenchEnv(gym.Env):
                 "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
         return obs, reward, fell or reached, False, info
 
+    # -- settings changed between episodes (domain randomisation) ---------------------------
+    def set_physics(self, physics: PhysicsConfig) -> None:
+        """Rebuild the engine with other physics settings (same control period); takes effect
+        at the next ``reset``. Domain randomisation calls it between episodes."""
+        if physics.control_dt_s != self.physics.control_dt_s:
+            raise ValueError(f"set_physics keeps the control period ({self.physics.control_dt_s} s), "
+                             f"got {physics.control_dt_s} s")
+        if physics == self.physics:
+            return
+        backend = make_backend(self.backend_name, self.spec_, physics)  # first: a refusal changes nothing
+        self.backend.close()
+        self.backend, self.physics = backend, physics
+
+    def set_perturb(self, perturb: Perturbations) -> None:
+        """Other disturbances from the next ``reset`` on."""
+        self.perturb = perturb
+        self._perturbed = perturb.any
+        self._push_step = int(round(perturb.push_at_s / self.dt))
+
     # -- disturbances (biped_bench.perturb) ----------------------------------------------
     def _disturb(self, torque: tuple[float, float, float, float]) -> tuple[float, ...]:
         """The torque that acts this step (N m): the one given ``action_delay_steps`` ago, plus

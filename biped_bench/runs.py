@@ -50,6 +50,10 @@ PROGRESS_COLUMNS = ("kind", "timesteps", "episode", "wall_s", "return", "length"
                     "speed_mps", "fell", "success_rate", "eval_episodes")
 _INT_COLUMNS = ("timesteps", "episode")
 _FLOAT_COLUMNS = ("wall_s", "return", "length", "distance_m", "speed_mps", "fell", "success_rate")
+# "eval": the first evaluation whose episodes all walk; "robust": then at least 9 of 10 fresh
+# episodes (ROBUST_EPISODES, ROBUST_MIN) walk in every training engine.
+SUCCESS_RULES = ("eval", "robust")
+ROBUST_EPISODES, ROBUST_MIN = 10, 0.9
 STATES = ("created", "running", "interrupted", "failed", "finished")
 KEEP_CHECKPOINTS = 2
 # Packages whose versions a run records, and whose differences eval, report and check point out.
@@ -69,6 +73,8 @@ class RunLockedError(RunError):
 class TrainConfig:
     """Everything that defines a run. Saved, resolved, in ``config.json``."""
 
+    # One engine, or several joined by "+" ("pybullet+mujoco"): each training episode then runs
+    # in one of them, drawn from the run's seed (biped_bench.randomize.EpisodePlan).
     backend: str = "mujoco"
     algo: str = agents.DEFAULT_ALGO
     preset: str = agents.DEFAULT_PRESET
@@ -82,6 +88,24 @@ class TrainConfig:
     goal_distance_m: float = 10.0
     stop_on_success: bool = False  # end the run at the first evaluation with every episode a success
     torch_threads: int = 1  # small networks train fastest on one thread per run
+    # Domain randomisation: "NAME=LO:HI" texts (biped_bench.randomize), drawn anew every episode.
+    randomize: list[str] = field(default_factory=list)
+    # When a run has walked: "eval" (an evaluation's episodes all walk) or "robust" (at least
+    # 9 of 10 fresh episodes walk, in every training engine); stop_on_success stops there.
+    success_rule: str = "eval"
+
+    @property
+    def backends(self) -> list[str]:
+        """The training engines (one for a plain run)."""
+        from biped_bench.backends import engines_of
+
+        return engines_of(self.backend)
+
+    def randomize_ranges(self) -> list:
+        """The randomised settings as :class:`biped_bench.randomize.Range` (checked)."""
+        from biped_bench.randomize import parse_ranges
+
+        return parse_ranges(self.randomize)
 
     def resolved(self, check: bool = False) -> dict[str, Any]:
         """The preset with the overrides applied; ``check``: every value type-checked against
@@ -106,10 +130,15 @@ class TrainConfig:
         """Check every field before anything is written: the engine, the algorithm and preset,
         each override's type (``full``; a run read back was checked when made), the env's
         physics, the counts. Raises ValueError naming the field."""
-        from biped_bench.backends import check_backend_name
+        from biped_bench.backends import parse_engine_set
 
-        self.backend = check_backend_name(self.backend)
+        self.backend = parse_engine_set(self.backend)
         self.algo = agents.check_algo(self.algo)
+        if not isinstance(self.randomize, list) or not all(isinstance(t, str) for t in self.randomize):
+            raise ValueError(f"randomize must be a list of NAME=LO:HI texts, got {self.randomize!r}")
+        self.randomize = [r.as_text() for r in self.randomize_ranges()]
+        if self.success_rule not in SUCCESS_RULES:
+            raise ValueError(f"unknown success rule {self.success_rule!r}: valid are {', '.join(SUCCESS_RULES)}")
         self.resolved(check=full)
         for name in ("seed", "total_steps", "eval_every_steps", "eval_every_episodes", "eval_episodes",
                      "checkpoint_every_steps", "torch_threads"):
@@ -308,14 +337,14 @@ def read_progress(run: Path, until_steps: int | None = None) -> list[dict[str, A
                 raise RunError(f"{path}, line {line}: {col} is {r[col]}, not a finite number")
             return v
 
-        if r["kind"] not in ("train", "eval"):
-            raise RunError(f"{path}, line {line}: kind must be train or eval, got {r['kind']!r}")
+        if r["kind"] not in ("train", "eval", "robust"):
+            raise RunError(f"{path}, line {line}: kind must be train, eval or robust, got {r['kind']!r}")
         row: dict[str, Any] = {"kind": r["kind"]}
         for col in _INT_COLUMNS:
             row[col] = int(num(col))
         for col in _FLOAT_COLUMNS:
             row[col] = num(col)
-        row["eval_episodes"] = int(num("eval_episodes")) if r["kind"] == "eval" else None
+        row["eval_episodes"] = int(num("eval_episodes")) if r["kind"] != "train" else None
         if until_steps is None or row["timesteps"] <= until_steps:
             out.append(row)
     return out
@@ -326,8 +355,13 @@ def write_progress(run: Path, rows: Sequence[dict[str, Any]]) -> None:
                                       else r["eval_episodes"]} for r in rows], PROGRESS_COLUMNS)
 
 
-def first_walk(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
-    """The first evaluation row in which every episode succeeded (None: never)."""
+def first_walk(rows: Sequence[dict[str, Any]], rule: str = "eval") -> dict[str, Any] | None:
+    """The row where a run first walked (None: never). ``rule="eval"``: the first evaluation in
+    which every episode succeeded; ``"robust"``: the first robust test (``kind`` robust, made
+    after such an evaluation on :data:`ROBUST_EPISODES` fresh episodes per training engine)
+    whose worst engine walked at least :data:`ROBUST_MIN` of them."""
+    if rule == "robust":
+        return next((r for r in rows if r["kind"] == "robust" and float(r["success_rate"]) >= ROBUST_MIN - 1e-9), None)
     return next((r for r in rows if r["kind"] == "eval" and float(r["success_rate"]) == 1.0), None)
 
 

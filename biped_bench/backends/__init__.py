@@ -44,6 +44,21 @@ def parse_backends(text: str) -> list[str]:
     return [check_backend_name(part) for part in text.split(",") if part.strip()]
 
 
+def parse_engine_set(text: str) -> str:
+    """A set of training engines, ``pybullet+mujoco`` (or ``pybullet,mujoco``; ``all`` for the
+    three), as its canonical name: the engines joined by ``+`` in biped-bench's order."""
+    names = BACKEND_NAMES if str(text).strip().lower() == "all" else \
+        {check_backend_name(p) for p in str(text).replace(",", "+").split("+") if p.strip()}
+    if not names:
+        raise UnknownBackendError(f"no engine in {text!r}: valid backends are {', '.join(BACKEND_NAMES)}")
+    return "+".join(b for b in BACKEND_NAMES if b in names)
+
+
+def engines_of(engine_set: str) -> list[str]:
+    """The engines of a canonical engine set (``"pybullet+dart"`` -> ``["pybullet", "dart"]``)."""
+    return [check_backend_name(p) for p in engine_set.split("+")]
+
+
 def backend_class(name: str) -> type[Backend]:
     """The backend class for ``name``, importing its engine now."""
     module_name, class_name, requirement = _REGISTRY[check_backend_name(name)]
@@ -65,4 +80,5 @@ def make_backend(name: str, spec: "WalkerSpec | None" = None,
 
 
 __all__ = ["BACKEND_NAMES", "Backend", "LoadedModel", "PhysicsConfig", "UnknownBackendError",
-           "backend_class", "check_backend_name", "make_backend", "parse_backends"]
+           "backend_class", "check_backend_name", "engines_of", "make_backend", "parse_backends",
+           "parse_engine_set"]

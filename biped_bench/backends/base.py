@@ -72,8 +72,14 @@ class PhysicsConfig:
     # Every link a joint moves (the five links, the feet, and the boom's 1 g slider and boom)
     # gets this times its URDF mass and inertia, in every engine; the mass matrix scales by it.
     mass_scale: float = 1.0
-    # MuJoCo only, for experiments: the time constant (s) of its soft contacts (solref), which
-    # MuJoCo defaults to 0.02 s; None keeps that default. The other engines' contacts are rigid.
+    # The time constant (s) of a soft, critically damped foot-ground contact, in the engines that
+    # have one (see CONTACT_TIMECONST_ENGINES); None keeps each engine's own contact. MuJoCo: its
+    # solref (timeconst, dampratio 1), by default 0.02 s. PyBullet: contactStiffness k = m / tc^2
+    # and contactDamping b = 2 m / tc on the feet, m the robot's mass, boom excluded (the same spring and
+    # damper per kilogram as MuJoCo's), by default rigid. DART's contacts are rigid constraints with
+    # no such setting: a DART backend refuses it rather than fake it.
+    contact_timeconst_s: float | None = None
+    # MuJoCo only, kept for the runs made with it: contact_timeconst_s for MuJoCo alone.
     mujoco_contact_timeconst_s: float | None = None
     # gravity_mps2 = 0 (weightless) or < 0 (pulling up, along +z) is a deliberate experiment,
     # never a default: it is accepted only with this set (then |gravity_mps2| <= 100).
@@ -97,15 +103,25 @@ class PhysicsConfig:
                 hint = ("; 0 or upward gravity needs allow_upward_gravity=true"
                         if name == "gravity_mps2" and not self.allow_upward_gravity and -100 <= self.gravity_mps2 <= 0 else "")
                 raise ValueError(f"{name}={given[name]!r}: out of range, {self._range_text(name)}{hint}")
-        tc = self.mujoco_contact_timeconst_s
-        if tc is not None:
+        for name in ("contact_timeconst_s", "mujoco_contact_timeconst_s"):
+            tc = getattr(self, name)
+            if tc is None:
+                continue
             if not _is_number(tc) or not math.isfinite(tc):
-                raise ValueError(f"mujoco_contact_timeconst_s={tc!r}: expected a finite number of seconds "
-                                 "(at least 2 physics steps) or null for MuJoCo's default")
-            if not tc >= 2 * self.dt_s:
-                raise ValueError(f"mujoco_contact_timeconst_s must be at least 2 physics steps ({2 * self.dt_s} s; "
-                                 f"stiffer is unstable), got {tc}")
-            object.__setattr__(self, "mujoco_contact_timeconst_s", float(tc))
+                raise ValueError(f"{name}={tc!r}: expected a finite number of seconds "
+                                 "(at least 2 physics steps) or null for the engine's own contact")
+            if not 2 * self.dt_s <= tc <= 1.0:
+                raise ValueError(f"{name} must be from 2 physics steps ({2 * self.dt_s} s; stiffer is unstable) "
+                                 f"to 1 s, got {tc}")
+            object.__setattr__(self, name, float(tc))
+        if self.contact_timeconst_s is not None and self.mujoco_contact_timeconst_s is not None:
+            raise ValueError("contact_timeconst_s and mujoco_contact_timeconst_s both set: give contact_timeconst_s only")
+
+    def contact_timeconst_for(self, engine: str) -> float | None:
+        """The contact time constant ``engine`` is to use (s), None for its own contact model."""
+        if engine == "mujoco" and self.mujoco_contact_timeconst_s is not None:
+            return self.mujoco_contact_timeconst_s
+        return self.contact_timeconst_s
 
     def _in_range(self, name: str, value: float) -> bool:
         low, high = PHYSICS_RANGES[name]
@@ -156,6 +172,10 @@ class PhysicsConfig:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+# The engines that have a contact softness to set (PhysicsConfig.contact_timeconst_s).
+CONTACT_TIMECONST_ENGINES = ("pybullet", "mujoco")
 
 
 def check_physics(values: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -26,6 +26,9 @@ class DartBackend(Backend):
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
+        if physics.contact_timeconst_s is not None:
+            raise ValueError("dart: contact_timeconst_s is not available: DART's contacts are rigid constraints "
+                             "with no stiffness or time constant to set (it is for pybullet and mujoco)")
         world = dart.simulation.World()
         world.setGravity([0.0, 0.0, -physics.gravity_mps2])
         world.setTimeStep(physics.dt_s)

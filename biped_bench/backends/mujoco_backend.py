@@ -11,8 +11,8 @@ Quirks handled (see shared ENGINE-NOTES.md):
 - On a NaN or huge position, velocity or acceleration MuJoCo silently resets the state to the model's home pose
   and goes on: that is caught here (its BADQPOS/QVEL/QACC warning counters) and raised.
 - Contacts stay MuJoCo's default soft contacts: that softness is one of the engine
-  differences biped-bench exists to show. ``PhysicsConfig.mujoco_contact_timeconst_s`` stiffens
-  them, for experiments on that difference.
+  differences biped-bench exists to show. ``PhysicsConfig.contact_timeconst_s`` sets
+  their time constant (solref), for experiments on that difference.
 - MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working directory:
   they are Python warnings here instead (unless the process set a handler of its own).
 """
@@ -63,9 +63,10 @@ class MujocoBackend(Backend):
             if geom.name != FLOOR_NAME:
                 geom.contype, geom.conaffinity = 1, 0  # robot geoms touch the floor only
                 geom.friction = [physics.friction, 0.005, 0.0001]
-        if physics.mujoco_contact_timeconst_s is not None:  # both sides: MuJoCo averages them
+        timeconst = physics.contact_timeconst_for(self.name)
+        if timeconst is not None:  # both sides: MuJoCo averages them
             for geom in mj.geoms:
-                geom.solref = [physics.mujoco_contact_timeconst_s, 1.0]
+                geom.solref = [timeconst, 1.0]
         for joint in mj.joints:
             joint.solref_limit = [2 * physics.dt_s, 1.0]
         if physics.mass_scale != 1.0:

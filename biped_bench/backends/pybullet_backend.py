@@ -96,6 +96,14 @@ class PybulletBackend(Backend):
                 info = pb.getDynamicsInfo(robot, link, physicsClientId=cid)
                 pb.changeDynamics(robot, link, mass=info[0] * physics.mass_scale,
                                   localInertiaDiagonal=[v * physics.mass_scale for v in info[2]], physicsClientId=cid)
+        timeconst = physics.contact_timeconst_for(self.name)
+        if timeconst is not None:
+            # A spring and damper per kilogram of robot equal to MuJoCo's solref (timeconst,
+            # dampratio 1): k / m = 1 / tc^2, b / m = 2 / tc (Bullet's contacts are rigid otherwise).
+            m = spec.robot_mass_kg * physics.mass_scale
+            for name in spec.foot_links:
+                pb.changeDynamics(robot, self._link_index[name], contactStiffness=m / timeconst ** 2,
+                                  contactDamping=2.0 * m / timeconst, physicsClientId=cid)
         pb.setJointMotorControlArray(robot, self._dof, pb.VELOCITY_CONTROL,
                                      forces=[0.0] * len(self._dof), physicsClientId=cid)
         self._torque_mode = pb.TORQUE_CONTROL

@@ -272,7 +272,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
 
     run = Path(run)
     config = runs.read_config(run)
-    engine = backend or config.backend
+    engine = backend or config.backends[0]
     _require_finished(run)
     env_kwargs = with_physics(config.env_kwargs(), physics)
     physics_changes = split_changes(physics)[0]

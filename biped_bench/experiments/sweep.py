@@ -134,9 +134,9 @@ def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable
     preset ``PresetError`` (both ValueErrors whose message lists the valid values).
     """
     from biped_bench import agents
-    from biped_bench.backends import check_backend_name
+    from biped_bench.backends import parse_engine_set
 
-    backends = [check_backend_name(b) for b in backends]
+    backends = [parse_engine_set(b) for b in backends]
     algos = [agents.check_algo(a) for a in algos]
     presets, seeds = list(presets), [int(s) for s in seeds]
     for algo, preset in itertools.product(algos, presets):
@@ -673,7 +673,7 @@ def results_table(rows: Sequence[dict[str, Any]], title: str):
 
 
 def sweep_command(
-    backends: str = typer.Option("all", help="Engines, comma-separated, or 'all' (pybullet, mujoco, dart)."),
+    backends: str = typer.Option("all", help="Engines, comma-separated, or 'all' (pybullet, mujoco, dart). Join engines with '+' for a run that trains in several: 'pybullet+mujoco,pybullet+dart,mujoco+dart' is leave-one-out."),
     algos: str = typer.Option("ddpg", help="Algorithms, comma-separated: ddpg, td3, sac (or 'all')."),
     presets: str = typer.Option("paper", help="Presets, comma-separated (biped_bench/agents/presets.json): paper, fast."),
     seeds: str = typer.Option("0-4", help="Seeds: a range '0-4' (both ends included), a list '0,2,5' or one '3'."),
@@ -687,7 +687,9 @@ def sweep_command(
     eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
     checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
-    stop_on_success: bool = typer.Option(False, help="End each run at its first evaluation in which every episode succeeds."),
+    stop_on_success: bool = typer.Option(False, help="End each run once it walks, by --success-rule."),
+    success_rule: str = typer.Option("eval", help="When a run walks: 'eval' (an evaluation's episodes all walk) or 'robust' (then also 9 of 10 fresh episodes in every training engine)."),
+    randomize: list[str] = typer.Option([], "--randomize", metavar="NAME=LO:HI", help="Domain randomisation in every run (see 'biped-bench train --help')."),
     tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help="Log every run for TensorBoard into DIR/ENGINE-ALGO-PRESET-sSEED, one sub-folder per run, named as its run folder ('tensorboard --logdir DIR' compares them); resumed runs log on into theirs. Needs pip install 'biped-bench\\[tensorboard]'."),
 ) -> None:
     """Train every combination of engines x algorithms x presets x seeds; writes OUT/sweep.csv.
@@ -706,6 +708,7 @@ def sweep_command(
 
     from biped_bench import agents
     from biped_bench.backends import parse_backends
+    from biped_bench.randomize import parse_ranges
 
     err = make_console(stderr=True)
 
@@ -724,7 +727,10 @@ def sweep_command(
         except ValueError as exc:
             fail(str(exc))
     try:
-        engines = parse_backends(backends)
+        engines = parse_backends(backends) if "+" not in backends else parse_names(backends)
+        randomized = [r.as_text() for r in parse_ranges(randomize)]
+        if success_rule not in runs.SUCCESS_RULES:
+            raise ValueError(f"unknown success rule {success_rule!r}: valid are {', '.join(runs.SUCCESS_RULES)}")
         algo_list = list(agents.ALGORITHMS) if algos.strip().lower() == "all" else parse_names(algos)
         overrides = agents.parse_overrides(set_)
         for algo, preset in itertools.product(algo_list, parse_names(presets)):
@@ -748,7 +754,9 @@ def sweep_command(
     except ValueError as exc:
         fail(str(exc))
     train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
-                  "--checkpoint-every", str(checkpoint_every), *(["--stop-on-success"] if stop_on_success else [])]
+                  "--checkpoint-every", str(checkpoint_every), *(["--stop-on-success"] if stop_on_success else []),
+                  *(["--success-rule", success_rule] if success_rule != "eval" else []),
+                  *[x for r in randomized for x in ("--randomize", r)]]
     err.print(f"sweep: {len(specs)} run{'' if len(specs) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
               f"{'cluster CPUs' if address else _plural(workers or default_workers(), 'worker')})", highlight=False)
     t0 = time.perf_counter()

@@ -39,6 +39,9 @@ EPISODE_TAGS = {"rollout/ep_return": "return", "rollout/ep_distance_m": "distanc
 EVAL_TAGS = {"eval/return": "return", "eval/distance_m": "distance_m", "eval/speed_mps": "speed_mps",
              "eval/success_rate": "success_rate", "eval/fall_rate": "fell"}
 STEPS_PER_S_TAG = "time/steps_per_s"
+ROBUST_TAG = "eval/robust_success_rate"  # the worst engine's, over fresh episodes
+# The robust test's fresh episodes: seeds of their own, apart from training's and evaluation's.
+ROBUST_SEED_OFFSET = 500_000_000
 
 
 # -- TensorBoard -----------------------------------------------------------------------------
@@ -89,10 +92,10 @@ class _Stop(Exception):
 
 
 def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], counters: dict[str, Any],
-                   eval_env, on_update):
+                   eval_envs: list, on_update):
     from stable_baselines3.common.callbacks import BaseCallback
 
-    dt = eval_env.unwrapped.dt
+    dt = eval_envs[0].unwrapped.dt
 
     class ProgressCallback(BaseCallback):
         """Rows for progress.csv, periodic evaluations and checkpoints, at episode boundaries."""
@@ -162,25 +165,41 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
                 self.pending_ckpt = False
                 self.checkpoint()
 
-        def evaluate(self) -> None:
-            seed = EVAL_SEED_OFFSET + config.seed * 1000
-            eps = run_episodes(sb3_actor(self.model), eval_env, config.eval_episodes, seed)
+        def eval_row(self, kind: str, per_engine: list[list]) -> dict[str, Any]:
+            """A progress row for evaluation episodes (one list per training engine): means over
+            all of them; a robust test's success rate is its worst engine's."""
+            eps = [e for engine in per_engine for e in engine]
             s = summarize(eps)
+            rate = min(summarize(e)["success_rate"] for e in per_engine) if kind == "robust" else s["success_rate"]
+            return {"kind": kind, "timesteps": int(self.num_timesteps), "episode": counters["episodes"],
+                    "wall_s": self.wall_s(), "return": s["return"],
+                    "length": float(np.mean([e.steps for e in eps])), "distance_m": s["distance_m"],
+                    "speed_mps": s["speed_mps"], "fell": s["fell"], "success_rate": rate,
+                    "eval_episodes": len(eps)}
+
+        def evaluate(self) -> None:
+            """The periodic evaluation (the same ``eval_episodes`` seeds every time, in every
+            training engine, on the nominal settings); when all of its episodes walk, the robust
+            test: ROBUST_EPISODES fresh episodes per engine, seeds never used before."""
+            act = sb3_actor(self.model)
+            seed = EVAL_SEED_OFFSET + config.seed * 1000
+            row = self.eval_row("eval", [run_episodes(act, e, config.eval_episodes, seed) for e in eval_envs])
             counters["evals"] += 1
             counters["episodes_at_eval"] = counters["episodes"]
             counters["next_eval"] = self.num_timesteps + config.eval_every_steps
-            counters["last_eval"] = s
-            row = {
-                "kind": "eval", "timesteps": int(self.num_timesteps), "episode": counters["episodes"],
-                "wall_s": self.wall_s(), "return": s["return"],
-                "length": float(np.mean([e.steps for e in eps])), "distance_m": s["distance_m"],
-                "speed_mps": s["speed_mps"], "fell": s["fell"], "success_rate": s["success_rate"],
-                "eval_episodes": len(eps)}
+            counters["last_eval"] = {k: row[k] for k in ("return", "distance_m", "speed_mps", "fell", "success_rate")}
             progress_rows.append(row)
-            runs.write_progress(run, progress_rows)
             _log_row(self.logger, row, EVAL_TAGS)
+            walked = row["success_rate"] == 1.0
+            if walked:
+                fresh = ROBUST_SEED_OFFSET + config.seed * 100_000 + counters["evals"] * runs.ROBUST_EPISODES
+                robust = self.eval_row("robust", [run_episodes(act, e, runs.ROBUST_EPISODES, fresh) for e in eval_envs])
+                progress_rows.append(robust)
+                self.logger.record(ROBUST_TAG, robust["success_rate"])
+                walked = config.success_rule == "eval" or robust["success_rate"] >= runs.ROBUST_MIN - 1e-9
+            runs.write_progress(run, progress_rows)
             self.logger.dump(row["timesteps"])
-            if config.stop_on_success and s["success_rate"] == 1.0:
+            if config.stop_on_success and walked:
                 raise _Stop()
 
         def checkpoint(self) -> None:
@@ -258,7 +277,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
     def steps_now() -> int:
         return int(model.num_timesteps) if model is not None else done_steps
 
-    env = eval_env = None
+    env, eval_envs, plan_env = None, [], None
     # Ctrl-C and SIGTERM both end the run cleanly. SIGINT is set explicitly because a process
     # started in the background by a non-interactive shell inherits it ignored.
     previous = {sig: signal.signal(sig, _raise_keyboard_interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
@@ -267,8 +286,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
     try:
         torch.set_num_threads(config.torch_threads)
         on_update = on_update or (lambda *a: None)
-        env = make_env(config.backend, config.env_kwargs())
-        eval_env = make_env(config.backend, config.env_kwargs())
+        env, plan_env = _training_env(config)
+        eval_envs = [make_env(b, config.env_kwargs()) for b in config.backends]  # nominal settings
         resolved = config.resolved()
         # Imported here, not inside the load below: SBX missing is no corrupt checkpoint.
         agents.algorithm_class(config.algo, config.impl)
@@ -281,7 +300,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
             progress_rows = runs.read_progress(run, until_steps=int(state["timesteps"]))
             counters.update({k: state[k] for k in ("episodes", "episodes_at_eval", "evals", "next_eval", "next_ckpt")})
-            cut = _record_cut_episode(progress_rows, counters, state, eval_env.unwrapped.dt)
+            cut = _record_cut_episode(progress_rows, counters, state, eval_envs[0].unwrapped.dt)
             counters["last_eval"] = state.get("last_eval")
             counters["wall_s_before"] = float(state["wall_s"])
             counters["resumes"] = int(state.get("resumes", 0)) + 1
@@ -293,13 +312,15 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
             # No checkpoint yet: start over (rows written so far belong to no checkpoint).
             model = agents.build_model(config.algo, resolved, env, config.seed, config.total_steps)
             done_steps, cut = 0, None
+        if plan_env is not None:  # the episodes of the plan go on where the checkpoint left them
+            plan_env.next_episode = counters["episodes"]
         # Always a logger of our own: SB3 would make one in a new SB3-<date> temp folder.
         logger = make_logger(board, purge_step=done_steps + 1 if ckpt is not None else 0)
         model.set_logger(logger)
         if cut:
             _log_row(logger, cut, EPISODE_TAGS)
             logger.dump(cut["timesteps"])
-        callback = _make_callback(run, config, progress_rows, counters, eval_env, on_update)
+        callback = _make_callback(run, config, progress_rows, counters, eval_envs, on_update)
         callback.init_callback(model)
         remaining = config.total_steps - done_steps
         runs.set_status(run, "running", timesteps=done_steps, **counters["running"])
@@ -330,20 +351,37 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        for e in (env, eval_env):
+        for e in (env, *eval_envs):
             if e is not None:
                 e.close()
         if logger is not None:
             logger.close()  # flushes the events
     walk = runs.first_walk(progress_rows)
+    robust = runs.first_walk(progress_rows, "robust")
     evals = [r for r in progress_rows if r["kind"] == "eval"]
     final = {"timesteps": int(model.num_timesteps), "episodes": counters["episodes"],
              "wall_s": callback.wall_s(), "stopped_on_success": stopped_early,
              "final_eval": evals[-1] if evals else None,
              "first_walk_timesteps": walk["timesteps"] if walk else None,
-             "first_walk_wall_s": walk["wall_s"] if walk else None, "policy": policy, **held}
+             "first_walk_wall_s": walk["wall_s"] if walk else None,
+             "robust_walk_timesteps": robust["timesteps"] if robust else None,
+             "robust_walk_wall_s": robust["wall_s"] if robust else None, "policy": policy, **held}
+    if plan_env is not None:  # every episode's engine, from the plan (resumed runs included)
+        final["episodes_by_backend"] = plan_env.plan.engine_counts(counters["episodes"])
     runs.set_status(run, "finished", **final)
     return final
+
+
+def _training_env(config: TrainConfig):
+    """The env a run trains in and, for a multi-engine or randomised run, its
+    :class:`~biped_bench.randomize.TrainingEnv` (None for a plain run, which trains in the
+    registered env exactly as before)."""
+    if len(config.backends) == 1 and not config.randomize:
+        return make_env(config.backend, config.env_kwargs()), None
+    from biped_bench.randomize import make_training_env
+
+    env = make_training_env(config.backends, config.randomize_ranges(), config.seed, config.env_kwargs())
+    return env, env.unwrapped
 
 
 def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], state: dict[str, Any],

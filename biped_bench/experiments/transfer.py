@@ -1,6 +1,8 @@
 """``biped-bench transfer``: sim-to-sim transfer, train on one engine, evaluate on every engine.
 
-The matrix has one row per engine trained on and one column per engine evaluated on. Each
+The matrix has one row per engine trained on (or set of engines, ``pybullet+mujoco``, for runs
+trained in several: the other column is then the engine never seen) and one column per engine
+evaluated on. Each
 cell is the success rate (goal distance without a fall), mean distance and mean return over
 every run (seed) trained on the row's engine, each evaluated for N seeded episodes on the
 column's engine, with a 95 % confidence interval from a two-level bootstrap (seeds, then
@@ -31,10 +33,10 @@ MATRIX_COLUMNS = tuple(c for c in TRANSFER_COLUMNS if c not in ("kind", "seed", 
 
 
 def _task(run: Path) -> tuple[str, str, str]:
-    """(algorithm, preset, env settings as sorted JSON): runs of one task share it. JSON, since
-    env settings may nest (physics={...})."""
+    """(algorithm, preset, env settings and randomisation as sorted JSON): runs of one task share
+    it. JSON, since env settings may nest (physics={...})."""
     c = read_config(run)
-    return (c.algo, c.preset, json.dumps(c.env_kwargs(), sort_keys=True))
+    return (c.algo, c.preset, json.dumps({**c.env_kwargs(), "randomize": sorted(c.randomize)}, sort_keys=True))
 
 
 def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: int = 0,
@@ -102,10 +104,10 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
     from biped_bench.io import save_figure
 
     apply_style()
-    rows = [b for b in backends if any(m["train_backend"] == b for m in matrix)]
+    rows = list(dict.fromkeys(m["train_backend"] for m in matrix))  # engines, then engine sets ("a+b")
     cols = [b for b in backends if any(m["eval_backend"] == b for m in matrix)]
     cell = {(m["train_backend"], m["eval_backend"]): m for m in matrix}
-    fig = matplotlib.figure.Figure(figsize=(12, 4.8))
+    fig = matplotlib.figure.Figure(figsize=(12, 2.4 + 0.8 * max(len(rows), 3)))
     axes = fig.subplots(1, 2)
     panels = [("success_rate", "success", "Success rate (10 m without a fall)", 0.0, 1.0, "{:.0%}"),
               ("distance_m", "distance", "Mean distance walked (m)", None, None, "{:.1f}")]
@@ -126,7 +128,7 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                 frac = (data[i, j] - im.norm.vmin) / max(im.norm.vmax - im.norm.vmin, 1e-12)
                 text = f"{fmt.format(m[key])}\n[{fmt.format(m[ci + '_low'])}, {fmt.format(m[ci + '_high'])}]"
                 ax.text(j, i, text, ha="center", va="center", fontsize=10,
-                        color="black" if frac > 0.6 else "white", fontweight="bold" if r == c else "normal")
+                        color="black" if frac > 0.6 else "white", fontweight="bold" if c in r.split("+") else "normal")
         ax.set_xticks(range(len(cols)), cols)
         ax.set_yticks(range(len(rows)), rows)
         for lbl in ax.get_xticklabels() + ax.get_yticklabels():
