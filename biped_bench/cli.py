@@ -399,6 +399,66 @@ def transfer(
 
 
 @app.command()
+def robustness(
+    paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding run folders (searched recursively)."),
+    param: list[str] = typer.Option(..., "--param", metavar="NAME=LO:HI:N", help="A setting and its grid: N values from LO to HI, e.g. --param friction=0.4:1.6:7; repeat for several. Settings: friction, mass_scale, contact_timeconst_s (s; pybullet and mujoco only), gravity_mps2, action_delay_steps, torque_noise_nm (N m), obs_noise, push_ns (N s, at push_at_s), push_at_s."),
+    backends: str = typer.Option("all", help="Engines to evaluate on, comma-separated, or 'all'."),
+    episodes: int = typer.Option(10, min=1, help="Fresh seeded episodes per policy, engine and grid point."),
+    seed: int = typer.Option(0, help="Base seed: point j of a grid starts its episodes at seed + 1000 (j + 1)."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Evaluations at a time, each in its own process (default: the cores here)."),
+    out: Path = typer.Option(default_out("robustness"), help="Folder for robustness.csv and robustness.png."),
+    overwrite: bool = typer.Option(False, help="Replace a finished robustness result in --out."),
+    progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+) -> None:
+    """What the gap is made of: every policy in every engine over a grid of one setting at a time.
+
+    Success rate and distance at each grid point, with 95 % bootstrap intervals over seeds
+    (policies of one training group) and episodes; a figure with a panel per setting and
+    training group, a line and band per engine, the nominal value dashed. Settings an engine
+    lacks are left out for it (DART has no contact time constant). E.g. whether softening
+    PyBullet's contacts (contact_timeconst_s) does to a policy what MuJoCo does.
+    """
+    from biped_bench.experiments import robustness as rb
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.randomize import parse_ranges
+
+    engines = _backends(backends)
+    try:
+        params = parse_ranges(param, grid=True)
+        _say_version_drift(paths)
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    progress = Progress(TextColumn("[bold]evaluating grid points"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
+                        disable=not (progress_bar and err.is_terminal))
+    task = progress.add_task("grid", total=None)
+    try:
+        with progress:
+            rows = rb.robustness(paths, params, engines, episodes, seed, workers or rb.default_workers(), trust=trust,
+                                 progress=lambda done, total: progress.update(task, completed=done, total=total))
+    except ValueError as exc:  # no runs, unfinished, untrusted, an engine refusing a setting
+        fail(f"{exc} (nothing written to {out})")
+    files = [write_csv(out / "robustness.csv", rows, rb.ROBUSTNESS_COLUMNS),
+             rb.plot_robustness(rows, params, engines, out / "robustness.png", episodes)]
+    finish_out_dir(out, command_line(), files, {"params": [p.as_text() for p in params], "backends": engines,
+                                                "episodes": episodes, "seed": seed})
+    table = Table(title=f"Robustness: success rate per grid point ({episodes} episodes per policy)")
+    for col in ("trained on", "setting", "value", *engines):
+        table.add_column(col, justify="left" if col in ("trained on", "setting") else "right")
+    points = [r for r in rows if r["kind"] == "point"]
+    for key in dict.fromkeys((r["train_backend"], r["param"], r["value"]) for r in points):
+        cells = {r["eval_backend"]: r for r in points if (r["train_backend"], r["param"], r["value"]) == key}
+        table.add_row(key[0], key[1], f"{key[2]:g}",
+                      *[f"{c['success_rate']:.0%}" if (c := cells.get(e)) else "-" for e in engines])
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
+
+
+@app.command()
 def gait(
     runs: list[Path] = typer.Argument(..., help="Run folders (one per engine, say), or folders holding them."),
     reference: Optional[Path] = typer.Option(None, help="A reference gait CSV to overlay (t_s or gait_phase, hip_rad, knee_rad; see biped_bench/analysis/gait.py)."),

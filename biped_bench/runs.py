@@ -47,7 +47,10 @@ POLICY_NPZ = "policy.npz"
 CHECKPOINTS = "checkpoints"
 LOCK = ".lock"
 PROGRESS_COLUMNS = ("kind", "timesteps", "episode", "wall_s", "return", "length", "distance_m",
-                    "speed_mps", "fell", "success_rate", "eval_episodes")
+                    "speed_mps", "fell", "success_rate", "eval_episodes", "backend")
+# Read from every progress.csv; "backend" (the engine of a training episode, the run's engines
+# for an evaluation) came later: rows of older runs get the run's own.
+REQUIRED_PROGRESS_COLUMNS = PROGRESS_COLUMNS[:-1]
 _INT_COLUMNS = ("timesteps", "episode")
 _FLOAT_COLUMNS = ("wall_s", "return", "length", "distance_m", "speed_mps", "fell", "success_rate")
 # "eval": the first evaluation whose episodes all walk; "robust": then at least 9 of 10 fresh
@@ -325,7 +328,8 @@ def read_progress(run: Path, until_steps: int | None = None) -> list[dict[str, A
     path = Path(run) / PROGRESS
     if not path.exists():
         return []
-    rows = read_csv(path, PROGRESS_COLUMNS)
+    rows = read_csv(path, REQUIRED_PROGRESS_COLUMNS)
+    own = None
     out = []
     for line, r in enumerate(rows, start=2):
         def num(col: str) -> float:
@@ -345,6 +349,9 @@ def read_progress(run: Path, until_steps: int | None = None) -> list[dict[str, A
         for col in _FLOAT_COLUMNS:
             row[col] = num(col)
         row["eval_episodes"] = int(num("eval_episodes")) if r["kind"] != "train" else None
+        if not r.get("backend"):
+            own = own or read_config(run).backend
+        row["backend"] = r.get("backend") or own
         if until_steps is None or row["timesteps"] <= until_steps:
             out.append(row)
     return out

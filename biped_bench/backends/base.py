@@ -111,8 +111,8 @@ class PhysicsConfig:
                 raise ValueError(f"{name}={tc!r}: expected a finite number of seconds "
                                  "(at least 2 physics steps) or null for the engine's own contact")
             if not 2 * self.dt_s <= tc <= 1.0:
-                raise ValueError(f"{name} must be from 2 physics steps ({2 * self.dt_s} s; stiffer is unstable) "
-                                 f"to 1 s, got {tc}")
+                raise ValueError(f"{name} must be at least 2 physics steps ({2 * self.dt_s} s; stiffer is unstable) "
+                                 f"and at most 1 s, got {tc}")
             object.__setattr__(self, name, float(tc))
         if self.contact_timeconst_s is not None and self.mujoco_contact_timeconst_s is not None:
             raise ValueError("contact_timeconst_s and mujoco_contact_timeconst_s both set: give contact_timeconst_s only")

@@ -143,7 +143,7 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
                     "distance_m": float(info["distance_m"]), "speed_mps": float(info["distance_m"]) / (length * dt),
                     "fell": float(bool(info.get("fell", False))),
                     "success_rate": float(bool(info.get("reached_goal")) and not info.get("fell")),
-                    "eval_episodes": None}
+                    "eval_episodes": None, "backend": info.get("backend", config.backend)}
                 progress_rows.append(row)
                 self.log_episode(row)
                 if (self.num_timesteps >= counters["next_eval"]
@@ -175,7 +175,7 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
                     "wall_s": self.wall_s(), "return": s["return"],
                     "length": float(np.mean([e.steps for e in eps])), "distance_m": s["distance_m"],
                     "speed_mps": s["speed_mps"], "fell": s["fell"], "success_rate": rate,
-                    "eval_episodes": len(eps)}
+                    "eval_episodes": len(eps), "backend": config.backend}
 
         def evaluate(self) -> None:
             """The periodic evaluation (the same ``eval_episodes`` seeds every time, in every
@@ -300,7 +300,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
             progress_rows = runs.read_progress(run, until_steps=int(state["timesteps"]))
             counters.update({k: state[k] for k in ("episodes", "episodes_at_eval", "evals", "next_eval", "next_ckpt")})
-            cut = _record_cut_episode(progress_rows, counters, state, eval_envs[0].unwrapped.dt)
+            cut = _record_cut_episode(progress_rows, counters, state, eval_envs[0].unwrapped.dt,
+                                      plan_env.plan.episode(counters["episodes"])[0] if plan_env else config.backend)
             counters["last_eval"] = state.get("last_eval")
             counters["wall_s_before"] = float(state["wall_s"])
             counters["resumes"] = int(state.get("resumes", 0)) + 1
@@ -385,9 +386,10 @@ def _training_env(config: TrainConfig):
 
 
 def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], state: dict[str, Any],
-                        dt: float) -> dict[str, Any] | None:
+                        dt: float, engine: str) -> dict[str, Any] | None:
     """The episode a checkpoint cut, as a train row ending at the checkpoint (the resumed run
-    starts a fresh one): its steps, return and distance so far, not fallen, not a success.
+    starts a fresh one): its steps, return and distance so far, not fallen, not a success;
+    ``engine`` is the one it ran in.
     Returns the row if it is new (None: no episode was cut, or an earlier resume recorded it)."""
     cut = state.get("open_episode") or {}
     length = int(cut.get("length", 0))
@@ -399,7 +401,7 @@ def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], st
     row = {"kind": "train", "timesteps": int(state["timesteps"]), "episode": counters["episodes"],
            "wall_s": float(state["wall_s"]), "return": float(cut["return"]), "length": float(length),
            "distance_m": float(cut["distance_m"]), "speed_mps": float(cut["distance_m"]) / (length * dt),
-           "fell": 0.0, "success_rate": 0.0, "eval_episodes": None}
+           "fell": 0.0, "success_rate": 0.0, "eval_episodes": None, "backend": engine}
     rows.append(row)
     return row
 
