@@ -220,6 +220,14 @@ def test_a_robust_walk_is_tested_on_fresh_episodes_in_every_engine_and_stops_the
     if walked:
         assert status["robust_walk_timesteps"] == int(first["timesteps"])
         assert int(rows[-1]["timesteps"]) == int(first["timesteps"])
+    # curves reports it beside the first walk.
+    res = run_cli("curves", str(tmp_path / "r"), "--metric", "success_rate", "--out", str(tmp_path / "curves"))
+    assert res.returncode == 0, res.stderr
+    final = read(tmp_path / "curves" / "final.csv")[0]
+    assert final["group"] == "pybullet+dart ddpg/fast"
+    assert final["robust"] == ("1/1" if walked else "0/1")
+    if walked:
+        assert float(final["median_robust_walk_steps"]) == float(first["timesteps"])
     # The rule, on rows: the first robust test with at least 9 of 10.
     made = [{"kind": "eval", "timesteps": 1, "success_rate": 1.0}, {"kind": "robust", "timesteps": 1, "success_rate": 0.8},
             {"kind": "eval", "timesteps": 2, "success_rate": 1.0}, {"kind": "robust", "timesteps": 2, "success_rate": 0.9}]

@@ -42,9 +42,11 @@ CURVES_COLUMNS = ("group", "backend", "algo", "preset", "axis", "x", "mean", "lo
 FINAL_COLUMNS = ("group", "backend", "algo", "preset", "n_seeds", "metric", "final_iqm", "final_iqm_low",
                  "final_iqm_high", "final_mean", "final_distance_m_mean", "final_success_rate_mean",
                  "walked", "n_walked", "median_first_walk_steps", "median_first_walk_wall_s",
+                 "robust", "n_robust", "median_robust_walk_steps", "median_robust_walk_wall_s",
                  "confidence", "n_boot", "n_unfinished")
 FINAL_SEEDS_COLUMNS = ("group", "seed", "run", "final_return", "final_distance_m", "final_success_rate",
-                       "first_walk_steps", "first_walk_wall_s", "final_steps", "run_state")
+                       "first_walk_steps", "first_walk_wall_s", "robust_walk_steps", "robust_walk_wall_s",
+                       "final_steps", "run_state")
 CONFIDENCE = 0.95
 MAX_GRID = 400  # curve points per group and axis: enough for a smooth plot, small CSV
 ENGINE_ORDER = ("pybullet", "mujoco", "dart")
@@ -73,10 +75,17 @@ class RunCurves:
     steps: np.ndarray
     wall_s: np.ndarray
     values: dict[str, np.ndarray] = field(default_factory=dict)  # metric -> per eval row
+    randomize: list[str] = field(default_factory=list)  # the run's domain randomisation
+    # The first robust walk (9 of 10 fresh episodes in every training engine): steps, seconds.
+    robust_walk: tuple[float, float] | None = None
+    robust_tested: bool = False  # runs made before the robust test have no robust rows
 
     @property
     def label(self) -> str:
-        return f"{self.backend} {self.algo}/{self.preset}"
+        """"engine algo/preset", "pybullet+dart td3/fast" for a multi-engine run, and the
+        randomised settings: a randomised run is trained differently, on the same task."""
+        names = ",".join(t.partition("=")[0] for t in self.randomize)
+        return f"{self.backend} {self.algo}/{self.preset}" + (f" DR({names})" if names else "")
 
     @property
     def task(self) -> str:
@@ -95,7 +104,9 @@ def load_runs(runs: Sequence[Path]) -> list[RunCurves]:
         config = rf.read_config(run)  # RunError (a ValueError) names the file
         raw = rf.read_config_json(run)
         status = rf.read_status(run)
-        evals = [r for r in rf.read_progress(run) if r["kind"] == "eval"]
+        progress = rf.read_progress(run)
+        evals = [r for r in progress if r["kind"] == "eval"]
+        robust = rf.first_walk(progress, "robust")
         if not evals:
             raise ValueError(f"{run}: has no evaluation yet ({run / rf.PROGRESS} has no kind=eval row); "
                              "wait for its first evaluation or leave it out")
@@ -109,7 +120,9 @@ def load_runs(runs: Sequence[Path]) -> list[RunCurves]:
             env=raw.get("env", {}), preset_config=raw.get("preset", {}),
             steps=cols["timesteps"], wall_s=cols["wall_s"],
             values={"return": cols["return"], "distance_m": cols["distance_m"],
-                    "success_rate": cols["success_rate"]}))
+                    "success_rate": cols["success_rate"]}, randomize=list(config.randomize),
+            robust_walk=(float(robust["timesteps"]), float(robust["wall_s"])) if robust else None,
+            robust_tested=any(r["kind"] == "robust" for r in progress) or "success_rule" in raw.get("train", {})))
     return out
 
 
@@ -239,6 +252,8 @@ def seed_rows(label: str, runs: Sequence[RunCurves]) -> list[dict[str, Any]]:
             "final_return": float(r.values["return"][-1]), "final_distance_m": float(r.values["distance_m"][-1]),
             "final_success_rate": float(r.values["success_rate"][-1]),
             "first_walk_steps": first_crossing(r.steps, walked), "first_walk_wall_s": first_crossing(r.wall_s, walked),
+            "robust_walk_steps": r.robust_walk[0] if r.robust_walk else None,
+            "robust_walk_wall_s": r.robust_walk[1] if r.robust_walk else None,
             "final_steps": int(r.steps[-1]), "run_state": r.state})
     return rows
 
@@ -259,6 +274,7 @@ def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: 
     final = np.array([float(r.values[metric][-1]) for r in runs])
     point, low, high = bootstrap_ci(final, _iqm, n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
     walked = [s for s in seeds if s["first_walk_steps"] is not None]
+    robust = [s for s in seeds if s["robust_walk_steps"] is not None]
     r0 = runs[0]
     return {
         "group": label, "backend": r0.backend, "algo": r0.algo, "preset": r0.preset, "n_seeds": len(runs),
@@ -269,6 +285,11 @@ def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: 
         "walked": f"{len(walked)}/{len(runs)}", "n_walked": len(walked),
         "median_first_walk_steps": _median_of_all(seeds, "first_walk_steps"),
         "median_first_walk_wall_s": _median_of_all(seeds, "first_walk_wall_s"),
+        # "-": runs made before the robust test existed were never tested (not: never robust).
+        "robust": f"{len(robust)}/{len(runs)}" if any(r.robust_tested for r in runs) else "-",
+        "n_robust": len(robust),
+        "median_robust_walk_steps": _median_of_all(seeds, "robust_walk_steps"),
+        "median_robust_walk_wall_s": _median_of_all(seeds, "robust_walk_wall_s"),
         "confidence": CONFIDENCE, "n_boot": n_boot,
         "n_unfinished": sum(r.state != "finished" for r in runs)}
 
@@ -402,16 +423,17 @@ def final_table(final: list[dict], metric: str) -> Table:
     table = Table(title=f"Final evaluation: {metric}, IQM over seeds [{CONFIDENCE:.0%} bootstrap CI]",
                   box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     for col in ("group", "n", f"final {metric}\nIQM [CI]", "final\ndist. (m)", "walked",
-                "median\nsteps to\nwalk", "median\nmin to\nwalk"):
+                "median\nsteps to\nwalk", "median\nmin to\nwalk", "robust\nwalk", "median\nmin to\nrobust"):
         # Cells stay on one line; headers are pre-wrapped.
         table.add_column(col, justify="left" if col == "group" else "right", no_wrap=True)
     for f in final:
-        wall = f["median_first_walk_wall_s"]
+        wall, robust = f["median_first_walk_wall_s"], f["median_robust_walk_wall_s"]
         table.add_row(f["group"], str(f["n_seeds"]),
                       f"{f['final_iqm']:.3g} [{f['final_iqm_low']:.3g}, {f['final_iqm_high']:.3g}]"
                       if f["n_seeds"] > 1 else f"{f['final_iqm']:.3g}",
                       f"{f['final_distance_m_mean']:.2f}", f["walked"],
-                      _fmt(f["median_first_walk_steps"], ",.0f"), _fmt(wall / 60 if wall != "" else "", ".1f"))
+                      _fmt(f["median_first_walk_steps"], ",.0f"), _fmt(wall / 60 if wall != "" else "", ".1f"),
+                      f["robust"], _fmt(robust / 60 if robust != "" else "", ".1f"))
     return table
 
 
