@@ -330,6 +330,7 @@ def transfer(
     workers: Optional[int] = typer.Option(None, min=1, help="With --train: runs at a time (default: the cores here)."),
     set_: list[str] = typer.Option([], "--set", help="With --train: override a preset field, as in 'biped-bench train'."),
     physics: list[str] = typer.Option([], "--physics", help="Evaluate with a physics setting changed in every engine, e.g. --physics friction=0.6 (as in 'biped-bench eval')."),
+    perturb: list[str] = typer.Option([], "--perturb", help="Disturb every evaluation episode, e.g. --perturb action_delay_steps=1 (as in 'biped-bench eval')."),
     trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
 ) -> None:
     """Sim-to-sim transfer: evaluate every policy on every engine and build the matrix.
@@ -344,12 +345,12 @@ def transfer(
     import subprocess
 
     from biped_bench.experiments import transfer as tf
-    from biped_bench.experiments.evaluate import parse_physics, physics_tag
+    from biped_bench.experiments.evaluate import parse_perturb, parse_physics, physics_tag
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
 
     engines = _backends(backends)
     try:
-        changes = parse_physics(physics)
+        changes = {**parse_physics(physics), **parse_perturb(perturb)}
     except ValueError as exc:
         fail(str(exc))
     if train and len(paths) != 1:

@@ -195,11 +195,14 @@ def test_a_randomised_multi_engine_run_killed_and_resumed_keeps_its_episode_sequ
     evals = [r for r in rows if r["kind"] == "eval"]
     assert evals and all(r["eval_episodes"] == "3" and r["backend"] == "pybullet+mujoco+dart" for r in evals)
     # Its transfer matrix has a row for the engine set.
-    res = run_cli("transfer", str(run), "--episodes", "1", "--out", str(tmp_path / "transfer"))
+    res = run_cli("transfer", str(run), "--episodes", "1", "--perturb", "torque_noise_nm=0.01",
+                  "--out", str(tmp_path / "transfer"))
     assert res.returncode == 0, res.stderr
     matrix = read(tmp_path / "transfer" / "transfer_matrix.csv")
     assert {(m["train_backend"], m["eval_backend"]) for m in matrix} == {("pybullet+mujoco+dart", e)
                                                                          for e in BACKEND_NAMES}
+    assert json.loads((tmp_path / "transfer" / "manifest.json").read_text())["physics"] == {
+        "perturb.torque_noise_nm": 0.01}
 
 
 def test_a_robust_walk_is_tested_on_fresh_episodes_in_every_engine_and_stops_the_run(tmp_path):
