@@ -43,6 +43,7 @@ SECTIONS: dict[str, tuple[str, tuple[str, ...]]] = {
     "curves": ("Learning curves and final performance", ("final.csv", "curves.csv")),
     "speed": ("Simulation speed", ("speed.csv",)),
     "transfer": ("Transfer between engines", ("transfer_matrix.csv", "transfer.csv")),
+    "robustness": ("What the gap is made of: one setting at a time", ("robustness.csv",)),
     "gait": ("Gait", ("gait.csv",)),
     "video": ("Films: each policy in every engine, side by side", ("events.csv",)),
 }
@@ -439,6 +440,25 @@ def _csv_table(doc: Doc, path: Path, folder: Path, columns: Sequence[str] | None
     doc.table(cols, [[_csv_cell(r[c]) for c in cols] for r in rows[:MAX_ROWS]], note)
 
 
+def _robustness_section(doc: Doc, res: "SubResult", folder: Path) -> None:
+    """robustness.csv's grid points (not its per-seed rows): the success rate and its interval
+    per training group, engine, setting and value."""
+    path = res.file("robustness.csv")
+    if path is None:
+        return
+    try:
+        points = [r for r in _read(path) if r.get("kind") == "point"]
+    except ValueError as exc:
+        doc.p(f"(could not read the table: {exc})")
+        return
+    rows = [[r["train_backend"], r["eval_backend"], r["param"], _csv_cell(r["value"]), r["n_seeds"], r["episodes"],
+             f"{_f(r['success_rate']):.0%} [{_f(r['success_low']):.0%}, {_f(r['success_high']):.0%}]",
+             f"{_f(r['distance_m']):.2f}"] for r in points]
+    note = f"{_show(path, folder)}: the grid points" + (f", first {MAX_ROWS} of {len(rows)}" if len(rows) > MAX_ROWS else "")
+    doc.table(["trained on", "evaluated on", "setting", "value", "seeds", "episodes", "success [95 % CI]",
+               "distance (m)"], rows[:MAX_ROWS], note)
+
+
 def _f(text: str) -> float:
     try:
         return float(text)
@@ -576,6 +596,8 @@ def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
         _curves_section(doc, res, folder)
     elif res.kind == "transfer" and _transfer_section(doc, res, folder):
         pass
+    elif res.kind == "robustness":
+        _robustness_section(doc, res, folder)
     else:
         name = MAIN_TABLE.get(res.kind)
         if res.kind == "transfer" and res.file("transfer_matrix.csv") is None:
@@ -607,7 +629,9 @@ def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None)
             rows.append([_show(run, folder), f"(unreadable: {exc})"] + [""] * (len(RUN_COLUMNS) + len(VERSION_KEYS) - 2))
             continue
         tr, ver = cfg.get("train", {}), cfg.get("versions", {})
-        overrides = tr.get("overrides") or {}
+        overrides = dict(tr.get("overrides") or {})
+        if tr.get("randomize"):
+            overrides["randomize"] = tr["randomize"]
         env = cfg.get("env", {})
         walked = status.get("first_walk_timesteps")
         rows.append([_show(run, folder), tr.get("backend", ""), tr.get("algo", ""), tr.get("preset", ""),
