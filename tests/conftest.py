@@ -57,6 +57,30 @@ def run_cli(*args: str, cwd: Path | None = None, timeout: float = 600,
                           capture_output=True, text=True, timeout=timeout, env=full_env)
 
 
+def train_and_kill(args: list[str], out: Path, after_steps: int = 300, timeout: float = 240) -> None:
+    """Start ``biped-bench train ARGS`` (its runs under ``out``) and SIGKILL it once a checkpoint
+    of at least ``after_steps`` steps is on disk: the kill a crash or a lost machine gives."""
+    import json
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "biped_bench.cli", "train", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            latest = list(out.glob("*/checkpoints/latest.json")) if out.exists() else []
+            if latest and json.loads(latest[0].read_text())["timesteps"] >= after_steps:
+                break
+            assert proc.poll() is None, proc.stderr.read().decode()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
     """progress.csv continues without a gap or a duplicate: episodes 1..n, each starting
     where the last ended."""

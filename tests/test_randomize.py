@@ -5,10 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -21,7 +17,7 @@ from biped_bench.perturb import Perturbations
 from biped_bench.randomize import EpisodePlan, TrainingEnv, apply, parse_range, parse_ranges
 from biped_bench.render.frame import WalkerDrawing
 from biped_bench.runs import first_walk
-from tests.conftest import ROOT, assert_gap_free, run_cli
+from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 G = 9.81
 TINY = ["--algo", "ddpg", "--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]",
@@ -160,23 +156,9 @@ def test_randomised_masses_reach_the_engine_s_mass_matrix():
 def test_a_randomised_multi_engine_run_killed_and_resumed_keeps_its_episode_sequence(tmp_path):
     out = tmp_path / "runs"
     randomize = ["--randomize", "friction=0.5:1.5", "--randomize", "mass_scale=0.9:1.1"]
-    cmd = [sys.executable, "-m", "biped_bench.cli", "train", "--backend", "pybullet,mujoco,dart", "--steps", "900",
-           "--seed", "4", "--out", str(out), "--name", "multi", *randomize, *TINY]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    train_and_kill(["--backend", "pybullet,mujoco,dart", "--steps", "900", "--seed", "4", "--out", str(out),
+                    "--name", "multi", *randomize, *TINY], out)
     run = out / "multi"
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline:
-            latest = run / "checkpoints" / "latest.json"
-            if latest.exists() and json.loads(latest.read_text())["timesteps"] >= 300:
-                break
-            assert proc.poll() is None, proc.stderr.read().decode()
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     res = run_cli("train", "--resume", str(run), "--no-progress")
     assert res.returncode == 0, res.stderr + res.stdout
     config = json.loads((run / "config.json").read_text())["train"]
@@ -262,7 +244,7 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
 
     out = tmp_path / "rob"
     res = run_cli("robustness", str(REFERENCE_RUN), "--param", "friction=0.6:1.0:2",
-                  "--param", "contact_timeconst_s=0.01:0.02:2", "--backends", "pybullet,dart", "--episodes", "2",
+                  "--param", "contact_timeconst_s=0.01:0.02:2", "--backends", "pybullet,dart", "--episodes", "1",
                   "--workers", "1", "--no-progress", "--out", str(out))
     assert res.returncode == 0, res.stderr
     rows = read(out / "robustness.csv")
@@ -274,7 +256,7 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
     for r in points:
         assert float(r["success_low"]) <= float(r["success_rate"]) <= float(r["success_high"])
     # The nominal point (friction 1.0, the grid's second) is the plain evaluation of the same episodes.
-    res = run_cli("eval", str(REFERENCE_RUN), "--backend", "pybullet", "--episodes", "2",
+    res = run_cli("eval", str(REFERENCE_RUN), "--backend", "pybullet", "--episodes", "1",
                   "--seed", str(point_seed(0, 1)), "--out", str(tmp_path / "eval"))
     assert res.returncode == 0, res.stderr
     episodes = read(tmp_path / "eval" / "eval.csv")

@@ -16,7 +16,7 @@ import pytest
 from biped_bench.backends import BACKEND_NAMES
 from biped_bench.experiments.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS, default_eval_dir
 from biped_bench.experiments.train import PROGRESS_COLUMNS
-from tests.conftest import ROOT, assert_gap_free, run_cli
+from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
         "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
@@ -135,22 +135,7 @@ def test_same_seed_twice_same_learning_curve(tmp_path):
 
 def test_killed_run_resumes_without_gap(tmp_path):
     out = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "biped_bench.cli", "train", "--backend", "mujoco", "--steps", "1500", "--seed", "2",
-           "--out", str(out), *TINY]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline:
-            runs = list(out.glob("*/checkpoints/latest.json")) if out.exists() else []
-            if runs and json.loads(runs[0].read_text())["timesteps"] >= 300:
-                break
-            assert proc.poll() is None, proc.stderr.read().decode()
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    train_and_kill(["--backend", "mujoco", "--steps", "1500", "--seed", "2", "--out", str(out), *TINY], out)
     run = only_run(out)
     assert json.loads((run / "status.json").read_text())["state"] == "running"  # killed: no chance to say more
     assert not (run / "model.zip").exists()
