@@ -400,6 +400,56 @@ def transfer(
 
 
 @app.command()
+def recipes(
+    recipes_: list[str] = typer.Argument(..., metavar="NAME=TRANSFER_FOLDER...", help="A name for each training recipe and the folder of its finished 'biped-bench transfer' result, e.g. plain=out/transfer-plain all3=out/transfer-all3."),
+    backends: str = typer.Option("all", help="Engines (columns), comma-separated, or 'all'."),
+    out: Path = typer.Option(default_out("recipes"), help="Folder for recipes.csv, recipes_summary.csv and recipes.png."),
+    overwrite: bool = typer.Option(False, help="Replace a finished recipes result in --out."),
+) -> None:
+    """Training recipes side by side: each one's transfer matrix, on one colour scale.
+
+    Reads only the transfer_matrix.csv of each folder (data). Per recipe: the worst cell, the
+    mean success rate in the engines its runs trained in ('home') and in those they never saw
+    ('away': every other column, the held-out engine for leave-one-out), and how many cells reach
+    90 %.
+    """
+    from biped_bench.experiments import transfer as tf
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+
+    engines = _backends(backends)
+    matrices: dict[str, list[dict]] = {}
+    sources: dict[str, str] = {}
+    try:
+        for item in recipes_:
+            name, sep, folder = item.partition("=")
+            if not sep or not name.strip() or not folder.strip():
+                raise ValueError(f"{item!r}: expected NAME=TRANSFER_FOLDER")
+            if name in matrices:
+                raise ValueError(f"recipe {name!r} given twice")
+            matrices[name] = tf.read_matrix(Path(folder))
+            sources[name] = folder
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    cells, summary = tf.recipe_rows(matrices)
+    files = [write_csv(out / "recipes.csv", cells, tf.RECIPE_COLUMNS),
+             write_csv(out / "recipes_summary.csv", summary, tf.RECIPE_SUMMARY_COLUMNS),
+             tf.plot_recipes(matrices, engines, out / "recipes.png")]
+    from biped_bench.paths import relative_to
+
+    finish_out_dir(out, command_line(), files, {"recipes": {n: relative_to(Path(f), out) for n, f in sources.items()}})
+    table = Table(title="Recipes: success rate of their policies in every engine")
+    for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %"):
+        table.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")
+    for r in summary:
+        table.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"], f"{r['worst_success']:.0%}",
+                      "-" if r["mean_home"] == "" else f"{r['mean_home']:.0%}",
+                      "-" if r["mean_away"] == "" else f"{r['mean_away']:.0%}", f"{r['cells_at_90']}/{r['cells']}")
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
+
+
+@app.command()
 def robustness(
     paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding run folders (searched recursively)."),
     param: list[str] = typer.Option(..., "--param", metavar="NAME=LO:HI:N", help="A setting and its grid: N values from LO to HI, e.g. --param friction=0.4:1.6:7; repeat for several. Settings: friction, mass_scale, contact_timeconst_s (s; pybullet and mujoco only), gravity_mps2, action_delay_steps, torque_noise_nm (N m), obs_noise, push_ns (N s, at push_at_s), push_at_s."),

@@ -267,3 +267,24 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["params"] == ["friction=0.6:1:2", "contact_timeconst_s=0.01:0.02:2"]
     assert (out / "robustness.png").stat().st_size > 10_000
+
+
+def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_path):
+    plain = ROOT / "results" / "time_to_walk" / "sprint-small" / "transfer"
+    stiff = ROOT / "results" / "time_to_walk" / "mujoco-stiff" / "transfer"
+    out = tmp_path / "recipes"
+    res = run_cli("recipes", f"plain={plain}", f"stiff={stiff}", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    summary = {r["recipe"]: r for r in read(out / "recipes_summary.csv")}
+    matrix = read(plain / "transfer_matrix.csv")
+    rates = {(m["train_backend"], m["eval_backend"]): float(m["success_rate"]) for m in matrix}
+    assert float(summary["plain"]["worst_success"]) == min(rates.values())
+    assert float(summary["plain"]["mean_home"]) == pytest.approx(np.mean([rates[(e, e)] for e in BACKEND_NAMES]))
+    assert float(summary["plain"]["mean_away"]) == pytest.approx(
+        np.mean([v for (t, e), v in rates.items() if t != e]))
+    assert summary["stiff"]["cells"] == "3" and len(read(out / "recipes.csv")) == 12
+    for bad, message in ((["plain"], "expected NAME=TRANSFER_FOLDER"),
+                         ([f"a={tmp_path}"], "transfer_matrix.csv: file not found")):
+        res = run_cli("recipes", *bad, "--out", str(tmp_path / "bad"))
+        assert res.returncode == 2 and message in res.stderr, res.stderr
+        assert not (tmp_path / "bad").exists()

@@ -142,3 +142,97 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                  "mean and 95 % bootstrap interval", fontsize=12)
     fig.tight_layout()
     return save_figure(fig, out_png)
+
+
+# -- recipes: several transfer matrices side by side -------------------------------------------
+
+RECIPE_COLUMNS = ("recipe", "train_backend", "eval_backend", "kind_of_cell", "n_seeds", "episodes",
+                  "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high")
+RECIPE_SUMMARY_COLUMNS = ("recipe", "cells", "worst_cell", "worst_success", "mean_home", "mean_away",
+                          "cells_at_90", "n_seeds")
+
+
+def cell_kind(trained: str, engine: str) -> str:
+    """"home" (evaluated in an engine it trained in) or "away" (an engine it never saw)."""
+    return "home" if engine in trained.split("+") else "away"
+
+
+def read_matrix(folder: Path) -> list[dict]:
+    """The matrix rows of a finished transfer result (``transfer_matrix.csv``), numbers checked."""
+    from biped_bench.io import read_csv
+
+    path = Path(folder) / "transfer_matrix.csv"
+    numeric = ("n_seeds", "episodes", "success_rate", "success_low", "success_high", "distance_m",
+               "distance_low", "distance_high")
+    rows = read_csv(path, ("train_backend", "eval_backend", *numeric), numeric=numeric)
+    return [{**r, **{k: float(r[k]) for k in numeric}} for r in rows]
+
+
+def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
+    """(every cell of every recipe, one summary row per recipe): the worst cell, the mean success
+    at home and away (engines trained in, engines never seen), how many cells reach 90 %."""
+    cells, summary = [], []
+    for name, matrix in recipes.items():
+        rows = [{"recipe": name, **{k: m[k] for k in RECIPE_COLUMNS if k in m},
+                 "kind_of_cell": cell_kind(m["train_backend"], m["eval_backend"])} for m in matrix]
+        cells += rows
+        worst = min(rows, key=lambda r: r["success_rate"])
+        by_kind = {k: [r["success_rate"] for r in rows if r["kind_of_cell"] == k] for k in ("home", "away")}
+        summary.append({"recipe": name, "cells": len(rows), "worst_cell": f"{worst['train_backend']} -> {worst['eval_backend']}",
+                        "worst_success": worst["success_rate"],
+                        "mean_home": float(np.mean(by_kind["home"])) if by_kind["home"] else "",
+                        "mean_away": float(np.mean(by_kind["away"])) if by_kind["away"] else "",
+                        "cells_at_90": sum(r["success_rate"] >= 0.9 for r in rows),
+                        "n_seeds": int(min(r["n_seeds"] for r in rows))})
+    return cells, summary
+
+
+def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: Path, episodes: str = "") -> Path:
+    """One success-rate matrix per recipe, side by side, on one colour scale; cells in engines a
+    row trained in are bold, those of engines it never saw framed."""
+    import matplotlib.figure
+    from matplotlib.patches import Rectangle
+
+    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.io import save_figure
+
+    apply_style()
+    n_rows = max(len({m["train_backend"] for m in mx}) for mx in recipes.values())
+    fig = matplotlib.figure.Figure(figsize=(3.9 * len(recipes), 1.2 + 0.85 * n_rows))
+    axes = np.atleast_1d(fig.subplots(1, len(recipes), squeeze=False)[0])
+    im = None
+    for ax, (name, matrix) in zip(axes, recipes.items()):
+        rows = list(dict.fromkeys(m["train_backend"] for m in matrix))
+        cell = {(m["train_backend"], m["eval_backend"]): m for m in matrix}
+        data = np.full((n_rows, len(backends)), np.nan)
+        for i, r in enumerate(rows):
+            for j, c in enumerate(backends):
+                if (r, c) in cell:
+                    data[i, j] = cell[(r, c)]["success_rate"]
+        im = ax.imshow(data, cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+        for i, r in enumerate(rows):
+            for j, c in enumerate(backends):
+                m = cell.get((r, c))
+                if m is None:
+                    continue
+                home = cell_kind(r, c) == "home"
+                ax.text(j, i, f"{m['success_rate']:.0%}\n[{m['success_low']:.0%}, {m['success_high']:.0%}]",
+                        ha="center", va="center", fontsize=9, color="black" if m["success_rate"] > 0.6 else "white",
+                        fontweight="bold" if home else "normal")
+                if not home and "+" in r:  # leave-one-out: the engine never seen
+                    ax.add_patch(Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, ec="#D55E00", lw=2.2))
+        ax.set_xticks(range(len(backends)), backends)
+        ax.set_yticks(range(len(rows)), [r.replace("+", "+\n") if len(r) > 12 else r for r in rows], fontsize=8)
+        for lbl in ax.get_xticklabels():
+            lbl.set_color(engine_color(lbl.get_text()))
+        ax.set_ylim(n_rows - 0.5, -0.5)  # one cell height in every panel: a one-row recipe fills the top
+        ax.set_xlabel("evaluated on")
+        ax.set_title(name, fontsize=10)
+        ax.grid(False)
+    axes[0].set_ylabel("trained on")
+    fig.subplots_adjust(top=0.8, left=0.09, right=0.97, wspace=0.35)
+    fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label="success rate")
+    fig.suptitle("Success rate (10 m without a fall) of each recipe's policies in every engine, mean and 95 % "
+                 f"bootstrap interval over seeds and episodes{episodes}\nbold: an engine the row trained in; "
+                 "framed: the engine a leave-one-out row never saw", fontsize=9.5, x=0.01, ha="left")
+    return save_figure(fig, out_png)
