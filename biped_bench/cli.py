@@ -197,9 +197,10 @@ def train(
     trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
     tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help=TENSORBOARD_HELP),
 ) -> None:
-    """Train DDPG (or TD3, SAC) on the walker in one engine; writes a run folder.
+    """Train DDPG (or TD3, SAC) on the walker in one engine, or several; writes a run folder.
 
-    The run folder holds config.json (resolved configuration and versions), progress.csv
+    --backend a,b trains in several engines (each episode in one, drawn from the seed; every
+    evaluation in each); --randomize varies physics or disturbances per episode. The run folder holds config.json (resolved configuration and versions), progress.csv
     (one row per training episode and per evaluation), checkpoints/ and, when finished,
     policy.json + policy.npz (the policy as data, to share) and model.zip (a pickle, to go on
     training). Ctrl-C or a kill loses at most the steps since the last checkpoint:
