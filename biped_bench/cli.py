@@ -478,6 +478,7 @@ def robustness(
     engines = _backends(backends)
     try:
         params = parse_ranges(param, grid=True)
+        rb.check_grid(params, engines)
         _say_version_drift(paths)
         prepare_out_dir(out, overwrite)
     except (ValueError, ResultExistsError) as exc:

@@ -67,6 +67,12 @@ def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: in
             "fell": [float(e.fell) for e in eps]}
 
 
+def check_grid(params: Sequence[Range], backends: Sequence[str]) -> None:
+    """ValueError if no engine of ``backends`` has any of the settings (nothing to evaluate)."""
+    if not any(engine_has(e, p.name) for e in backends for p in params):
+        raise ValueError(f"none of {', '.join(backends)} has any of the settings {', '.join(p.name for p in params)}")
+
+
 def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequence[str], episodes: int = 10,
                seed: int = 0, workers: int = 1, n_boot: int = 2000, trust: bool = False,
                progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
@@ -80,6 +86,7 @@ def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequenc
         raise ValueError(f"runs not finished (resume them first): {', '.join(unfinished)}")
     jobs = [(r, e, p.name, v, j) for r in found for p in params for j, v in enumerate(p.grid())
             for e in backends if engine_has(e, p.name)]
+    check_grid(params, backends)
     results: dict[tuple, dict[str, Any]] = {}
     with cf.ProcessPoolExecutor(max_workers=max(1, workers)) if workers > 1 else _Inline() as pool:
         futures = {pool.submit(_evaluate_point, str(r), e, n, v, episodes, point_seed(seed, j), trust): (r, e, n, v)
