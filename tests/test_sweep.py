@@ -145,15 +145,14 @@ def test_local_sweep_finishes_every_run_and_a_second_sweep_does_nothing(local_sw
         assert "finished: 200 steps" in (run / "sweep.log").read_text()
         assert_gap_free(read(run / "progress.csv"), 200)
     # The same command again finds every run finished: nothing started, nothing touched.
+    # (No timing: on a busy machine even doing nothing is slow; that no train process ran shows
+    # in the untouched folders, whose sweep.log a train would have appended to.)
     before = {name: tree_state(out / name) for name in GRID_NAMES}
-    t0 = time.perf_counter()
     res = run_sweep(*GRID, "--out", str(out))
-    took = time.perf_counter() - t0
     assert res.returncode == 0, res.stderr
     assert {r["status"] for r in by_name(out).values()} == {"skipped"}
     assert all(r["attempts"] == "0" and r["timesteps"] == "200" for r in by_name(out).values())
     assert {name: tree_state(out / name) for name in GRID_NAMES} == before
-    assert took < 15, f"a sweep with nothing to do took {took:.1f} s"
 
 
 def _unshare_works() -> bool:
