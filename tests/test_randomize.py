@@ -291,3 +291,15 @@ def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_pa
         res = run_cli("recipes", *bad, "--out", str(tmp_path / "bad"))
         assert res.returncode == 2 and message in res.stderr, res.stderr
         assert not (tmp_path / "bad").exists()
+
+
+def test_a_randomised_multi_engine_run_repeats_bit_for_bit_from_its_seed(tmp_path):
+    curves = []
+    for k in range(2):
+        res = run_cli("train", "--backend", "pybullet,dart", "--steps", "300", "--seed", "6",
+                      "--randomize", "friction=0.5:1.5", "--randomize", "torque_noise_nm=0:0.05",
+                      "--out", str(tmp_path / str(k)), "--name", "r", *TINY)
+        assert res.returncode == 0, res.stderr
+        curves.append([{c: v for c, v in r.items() if c != "wall_s"} for r in read(tmp_path / str(k) / "r" / "progress.csv")])
+    assert curves[0] == curves[1]
+    assert {r["backend"] for r in curves[0] if r["kind"] == "train"} == {"pybullet", "dart"}
