@@ -472,6 +472,7 @@ def robustness(
     PyBullet's contacts (contact_timeconst_s) does to a policy what MuJoCo does.
     """
     from biped_bench.experiments import robustness as rb
+    from biped_bench.experiments.sweep import default_workers
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
     from biped_bench.randomize import parse_ranges
 
@@ -491,7 +492,7 @@ def robustness(
     task = progress.add_task("grid", total=None)
     try:
         with progress:
-            rows = rb.robustness(paths, params, engines, episodes, seed, workers or rb.default_workers(), trust=trust,
+            rows = rb.robustness(paths, params, engines, episodes, seed, workers or default_workers(), trust=trust,
                                  progress=lambda done, total: progress.update(task, completed=done, total=total))
     except ValueError as exc:  # no runs, unfinished, untrusted, an engine refusing a setting
         fail(f"{exc} (nothing written to {out})")

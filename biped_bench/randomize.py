@@ -134,8 +134,6 @@ def apply(engine: str, physics: PhysicsConfig, perturb: Perturbations, values: M
     """The physics and disturbances with ``values`` set (those ``engine`` has; the rest left out)."""
     ph = {k: v for k, v in values.items() if SETTINGS[k] == "physics" and engine_has(engine, k)}
     pt = {k: v for k, v in values.items() if SETTINGS[k] == "perturb"}
-    if "contact_timeconst_s" in ph:
-        ph["mujoco_contact_timeconst_s"] = None  # the general setting replaces the MuJoCo-only one
     return replace(physics, **ph), replace(perturb, **pt)
 
 
@@ -186,7 +184,6 @@ class TrainingEnv(gym.Env):
         first = self._envs[plan.backends[0]]
         self.nominal = {b: (e.physics, e.perturb) for b, e in self._envs.items()}
         self.action_space, self.observation_space = first.action_space, first.observation_space
-        self.dt = first.dt
         self.env = first
         self.next_episode = 0
         self.visits: Counter[str] = Counter()

@@ -79,7 +79,8 @@ class PhysicsConfig:
     # damper per kilogram as MuJoCo's), by default rigid. DART's contacts are rigid constraints with
     # no such setting: a DART backend refuses it rather than fake it.
     contact_timeconst_s: float | None = None
-    # MuJoCo only, kept for the runs made with it: contact_timeconst_s for MuJoCo alone.
+    # MuJoCo only, kept for the runs made with it: contact_timeconst_s for MuJoCo alone (where
+    # both are set, contact_timeconst_s wins: it is the one an experiment changes).
     mujoco_contact_timeconst_s: float | None = None
     # gravity_mps2 = 0 (weightless) or < 0 (pulling up, along +z) is a deliberate experiment,
     # never a default: it is accepted only with this set (then |gravity_mps2| <= 100).
@@ -114,14 +115,6 @@ class PhysicsConfig:
                 raise ValueError(f"{name} must be at least 2 physics steps ({2 * self.dt_s} s; stiffer is unstable) "
                                  f"and at most 1 s, got {tc}")
             object.__setattr__(self, name, float(tc))
-        if self.contact_timeconst_s is not None and self.mujoco_contact_timeconst_s is not None:
-            raise ValueError("contact_timeconst_s and mujoco_contact_timeconst_s both set: give contact_timeconst_s only")
-
-    def contact_timeconst_for(self, engine: str) -> float | None:
-        """The contact time constant ``engine`` is to use (s), None for its own contact model."""
-        if engine == "mujoco" and self.mujoco_contact_timeconst_s is not None:
-            return self.mujoco_contact_timeconst_s
-        return self.contact_timeconst_s
 
     def _in_range(self, name: str, value: float) -> bool:
         low, high = PHYSICS_RANGES[name]

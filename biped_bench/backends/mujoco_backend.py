@@ -63,7 +63,9 @@ class MujocoBackend(Backend):
             if geom.name != FLOOR_NAME:
                 geom.contype, geom.conaffinity = 1, 0  # robot geoms touch the floor only
                 geom.friction = [physics.friction, 0.005, 0.0001]
-        timeconst = physics.contact_timeconst_for(self.name)
+        timeconst = physics.contact_timeconst_s
+        if timeconst is None:  # the older, MuJoCo-only name of the same setting
+            timeconst = physics.mujoco_contact_timeconst_s
         if timeconst is not None:  # both sides: MuJoCo averages them
             for geom in mj.geoms:
                 geom.solref = [timeconst, 1.0]

@@ -96,7 +96,7 @@ class PybulletBackend(Backend):
                 info = pb.getDynamicsInfo(robot, link, physicsClientId=cid)
                 pb.changeDynamics(robot, link, mass=info[0] * physics.mass_scale,
                                   localInertiaDiagonal=[v * physics.mass_scale for v in info[2]], physicsClientId=cid)
-        timeconst = physics.contact_timeconst_for(self.name)
+        timeconst = physics.contact_timeconst_s
         if timeconst is not None:
             # A spring and damper per kilogram of robot equal to MuJoCo's solref (timeconst,
             # dampratio 1): k / m = 1 / tc^2, b / m = 2 / tc (Bullet's contacts are rigid otherwise).

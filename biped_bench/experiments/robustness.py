@@ -16,7 +16,6 @@ over seeds and episodes and their 95 % two-level bootstrap intervals) and ``robu
 from __future__ import annotations
 
 import concurrent.futures as cf
-import os
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -41,12 +40,7 @@ def change_of(name: str, value: float) -> dict[str, Any]:
     """The evaluation change (as ``eval --physics``/``--perturb`` key it) that sets ``name``."""
     from biped_bench.experiments.evaluate import PERTURB_PREFIX
 
-    if SETTINGS[name] == "perturb":
-        return {PERTURB_PREFIX + name: value}
-    change: dict[str, Any] = {name: value}
-    if name == "contact_timeconst_s":
-        change["mujoco_contact_timeconst_s"] = None  # replaces a run's MuJoCo-only setting
-    return change
+    return {PERTURB_PREFIX + name: value} if SETTINGS[name] == "perturb" else {name: value}
 
 
 def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: int, seed: int,
@@ -88,13 +82,10 @@ def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequenc
             for e in backends if engine_has(e, p.name)]
     check_grid(params, backends)
     results: dict[tuple, dict[str, Any]] = {}
-    with cf.ProcessPoolExecutor(max_workers=max(1, workers)) if workers > 1 else _Inline() as pool:
-        futures = {pool.submit(_evaluate_point, str(r), e, n, v, episodes, point_seed(seed, j), trust): (r, e, n, v)
-                   for r, e, n, v, j in jobs}
-        for done, future in enumerate(cf.as_completed(futures), start=1):
-            results[futures[future]] = future.result()
-            if progress:
-                progress(done, len(jobs))
+    for done, (key, result) in enumerate(_evaluate_all(jobs, episodes, seed, workers, trust), start=1):
+        results[key] = result
+        if progress:
+            progress(done, len(jobs))
     rows: list[dict[str, Any]] = []
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for r, e, n, v, _ in jobs:  # in grid order
@@ -115,22 +106,21 @@ def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequenc
     return rows
 
 
-class _Inline:
-    """An executor that runs each job when submitted (one worker: no processes to start)."""
+def _evaluate_all(jobs: Sequence[tuple], episodes: int, seed: int, workers: int, trust: bool):
+    """(run, engine, setting, value) and its result for every job, as each finishes: in this
+    process for one worker, else in a pool of ``workers`` processes."""
+    def args(job: tuple) -> tuple:
+        r, e, n, v, j = job
+        return str(r), e, n, v, episodes, point_seed(seed, j), trust
 
-    def __enter__(self) -> "_Inline":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        return None
-
-    def submit(self, fn: Callable, *args: Any) -> cf.Future:
-        future: cf.Future = cf.Future()
-        try:
-            future.set_result(fn(*args))
-        except BaseException as exc:  # noqa: BLE001  (re-raised by result())
-            future.set_exception(exc)
-        return future
+    if workers <= 1:
+        for job in jobs:
+            yield job[:4], _evaluate_point(*args(job))
+        return
+    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(_evaluate_point, *args(job)): job[:4] for job in jobs}
+        for future in cf.as_completed(futures):
+            yield futures[future], future.result()
 
 
 def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], backends: Sequence[str],
@@ -186,11 +176,3 @@ def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], bac
                  fontsize=9.5)
     fig.tight_layout(rect=(0, 0.05, 1, 0.9))
     return save_figure(fig, out_png)
-
-
-def default_workers() -> int:
-    """One per usable core."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
