@@ -9,6 +9,8 @@ Rows (all on one core, after 300 warm-up steps so that every timed step trains):
 - the same with one torch thread;
 - biped-bench's ddpg/paper preset (batch-normalised actor, critic L2), one torch thread;
 - biped-bench's ddpg/paper-sbx preset: the same settings on SBX (JAX), no batch norm;
+- biped-bench's ddpg/paper-jax preset: the paper's DDPG (batch norm, critic L2) on JAX, its
+  updates fused 8 at a time, and the same unfused (train_freq 1, gradient_steps 1);
 - td3/fast (SB3, 256-256, batch 256), td3/fast-sbx (the same on SBX), td3/sprint (fast-sbx
   with its updates fused 8 at a time) and td3/sprint-small (sprint with 128-128 layers and
   batch 128, the time-to-walk preset), against td3/fast.
@@ -32,8 +34,11 @@ from biped_bench.experiments.speed import measure_training
 kind, engine, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
 if kind in ("preset", "preset-sbx"):
     print(measure_training(engine, steps, preset="paper" if kind == "preset" else "paper-sbx"))
-elif kind.startswith("td3/"):
-    print(measure_training(engine, steps, algo="td3", preset=kind.split("/")[1]))
+elif kind.startswith(("td3/", "ddpg/")):
+    name, _, unfused = kind.partition("+")
+    algo, preset = name.split("/")
+    print(measure_training(engine, steps, algo=algo, preset=preset,
+                           overrides={"train_freq": 1, "gradient_steps": 1} if unfused else None))
 else:
     if kind == "sb3-1thread":
         torch.set_num_threads(1)
@@ -49,7 +54,9 @@ else:
 
 KINDS = {"sb3": "plain SB3 DDPG, default torch threads", "sb3-1thread": "plain SB3 DDPG, 1 torch thread",
          "preset": "biped-bench ddpg/paper (SB3, batch-norm actor), 1 torch thread",
-         "preset-sbx": "biped-bench ddpg/paper-sbx (SBX, JAX)",
+         "preset-sbx": "biped-bench ddpg/paper-sbx (SBX, JAX; no batch norm)",
+         "ddpg/paper-jax+unfused": "biped-bench ddpg/paper-jax (JAX, batch-norm actor, critic L2), unfused",
+         "ddpg/paper-jax": "biped-bench ddpg/paper-jax (the same, updates fused 8 at a time)",
          "td3/fast": "biped-bench td3/fast (SB3, 256-256, batch 256)",
          "td3/fast-sbx": "biped-bench td3/fast-sbx (the same on SBX)",
          "td3/sprint": "biped-bench td3/sprint (fast-sbx, updates fused 8 at a time)",

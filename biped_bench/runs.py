@@ -125,6 +125,11 @@ class TrainConfig:
         """``sb3`` or ``sbx``."""
         return self.resolved().get("impl", "sb3")
 
+    @property
+    def policy(self) -> str:
+        """The preset's policy: ``mlp`` or ``paper`` (the batch-normalised actor)."""
+        return self.resolved().get("policy", "mlp")
+
     def run_name(self, when: float) -> str:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(when))
         return f"{self.backend}-{self.algo}-{self.preset}-s{self.seed}-{stamp}"
@@ -597,7 +602,7 @@ def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
     if not (run / MODEL).is_file():
         raise RunError(f"{run}: has no {MODEL} to export the policy from")
     trust_mod.require_trusted(run / MODEL, trust)
-    model = agents.load_model(config.algo, config.impl, run / MODEL)
+    model = agents.load_model(config.algo, config.impl, run / MODEL, config.policy)
     policy = _export(model, config, run)
     write_json(run / STATUS, {**status, "policy": policy})
     return policy

@@ -38,6 +38,8 @@ CASES = {
     "sbx-ddpg": ("ddpg", "fast-sbx", {}),
     "sbx-td3": ("td3", "fast-sbx", {}),
     "sbx-sac": ("sac", "fast", {"impl": "sbx"}),  # no sac SBX preset: the fast one on SBX
+    # batch-normalised flax actor, running statistics; fused 4 at a time so that STEPS is a multiple
+    "sbx-ddpg-paper": ("ddpg", "paper-jax", {"train_freq": 4, "gradient_steps": 4}),
 }
 
 
@@ -140,15 +142,23 @@ def test_exported_policy_is_bit_exact(name: str, env: gym.Env, observations: np.
     net_arch = agents.resolve(*CASES[name][:2], CASES[name][2])["net_arch"]
     assert widths == [*net_arch, 4]
     kinds = [layer["type"] for layer in d["layers"]]
-    if name == "sb3-ddpg-paper":
+    if name in ("sb3-ddpg-paper", "sbx-ddpg-paper"):
         # input BN, then (Linear, BN, ReLU) per hidden layer, then the output Linear
         assert kinds == ["batch_norm", "linear", "batch_norm", "relu", "linear", "batch_norm", "relu", "linear"]
-        bns = [m for m in model.actor.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+        if impl == "sb3":
+            stats = [(bn.running_mean.numpy(), bn.running_var.numpy())
+                     for bn in model.actor.modules() if isinstance(bn, torch.nn.BatchNorm1d)]
+        else:
+            batch_stats = model.policy.actor_state.batch_stats
+            stats = [(np.asarray(batch_stats[k]["mean"]), np.asarray(batch_stats[k]["var"])) for k in sorted(batch_stats)]
         with np.load(tmp_path / POLICY_NPZ, allow_pickle=False) as npz:
-            for layer, bn in zip([x for x in d["layers"] if x["type"] == "batch_norm"], bns):
-                assert (layer["eps"], layer["momentum"], layer["affine"]) == (1e-5, 0.1, False)
+            bn_layers = [x for x in d["layers"] if x["type"] == "batch_norm"]
+            assert len(bn_layers) == len(stats) == 3
+            for layer, (run_mean, run_var) in zip(bn_layers, stats):
+                assert (layer["eps"], layer["affine"]) == (1e-5, False)
+                assert layer["momentum"] == pytest.approx(0.1)  # torch's sense: the new batch's weight
                 mean, var = npz[layer["running_mean"]], npz[layer["running_var"]]
-                assert np.array_equal(mean, bn.running_mean.numpy()) and np.array_equal(var, bn.running_var.numpy())
+                assert np.array_equal(mean, run_mean) and np.array_equal(var, run_var)
                 assert np.abs(mean).max() > 1e-3 and np.abs(var - 1).max() > 1e-3  # moved from init (0, 1)
     elif name == "sb3-sac-sde":
         assert kinds == ["linear", "relu", "linear", "relu", "linear", "hardtanh"]
@@ -248,7 +258,7 @@ def test_json_faults(copy: Path) -> None:
     broken(lambda d: d.update(extra=1), "unknown keys ['extra']")
     broken(lambda d: d.pop("squash"), "missing keys ['squash']")
     broken(lambda d: d.update(algo="ppo"), "algo 'ppo'")
-    broken(lambda d: (d.update(impl="sbx"), d["action"].update(clip=[-1.0, 1.0])), "impl sbx has no batch_norm")
+    broken(lambda d: (d.update(impl="sbx"), d["action"].update(clip=[-1.0, 1.0])), "impl sbx stores 'in,out'")  # torch's (out, in) weights
     broken(lambda d: d["action"].update(high=[1.0] * 3), "action high")
     broken(lambda d: d["action"].update(clip=[-1.0, 1.0]), "clip")  # SB3 does not clip
     broken(lambda d: d["weights"].update(file="../elsewhere.npz"), "weights file")

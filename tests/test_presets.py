@@ -33,7 +33,9 @@ def test_preset_builds_what_it_says(algo, preset):
         assert model.action_noise is None
     else:
         assert isinstance(model.action_noise, OrnsteinUhlenbeckActionNoise if noise["type"] == "ou" else NormalActionNoise)
-    assert type(model).__module__.split(".")[0] == ("sbx" if config.get("impl") == "sbx" else "stable_baselines3")
+    # an SBX model (paper-jax: biped-bench's subclass of SBX's DDPG)
+    lib = "sbx" if config.get("impl") == "sbx" else "stable_baselines3"
+    assert any(cls.__module__.split(".")[0] == lib for cls in type(model).__mro__[:2])
     if config.get("impl", "sb3") == "sb3":
         linear = [m.out_features for m in model.actor.modules() if m.__class__.__name__ == "Linear"]
         assert linear[:len(config["net_arch"])] == config["net_arch"] and linear[len(config["net_arch"])] == 4

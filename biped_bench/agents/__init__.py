@@ -157,9 +157,6 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
                           "noise", config["noise"])
     if config.get("policy") == "paper" and algo != "ddpg":
         raise PresetError("the 'paper' policy (batch-normalised actor) is for ddpg only")
-    if config.get("impl") == "sbx" and config.get("policy") == "paper":
-        raise PresetError("the 'paper' policy (batch-normalised actor) exists for impl=sb3 only; "
-                          "use --set policy=mlp with impl=sbx")
     return config
 
 
@@ -437,8 +434,9 @@ def one_thread_xla(environ: dict[str, str]) -> dict[str, str]:
     return environ
 
 
-def algorithm_class(algo: str, impl: str = "sb3"):
-    """The stable-baselines3 (or SBX) class of ``algo``, imported now."""
+def algorithm_class(algo: str, impl: str = "sb3", policy: str = "mlp"):
+    """The stable-baselines3 (or SBX) class of ``algo``, imported now; for the ``paper`` policy
+    on SBX, :class:`~biped_bench.agents.paper_jax.PaperJaxDDPG` (SBX's DDPG with its own update)."""
     if impl == "sbx":
         if "jax" not in sys.modules:  # the flags are read once, when jax starts
             one_thread_xla(os.environ)
@@ -446,6 +444,10 @@ def algorithm_class(algo: str, impl: str = "sb3"):
             from sbx import DDPG, SAC, TD3
         except ImportError as exc:
             raise PresetError(f"impl=sbx needs SBX ({exc}): pip install 'biped-bench[sbx]'") from exc
+        if policy == "paper" and check_algo(algo) == "ddpg":
+            from biped_bench.agents.paper_jax import PaperJaxDDPG
+
+            return PaperJaxDDPG
     else:
         from stable_baselines3 import DDPG, SAC, TD3
     return {"ddpg": DDPG, "td3": TD3, "sac": SAC}[check_algo(algo)]
@@ -476,10 +478,11 @@ def quiet_logger():
     return Logger(folder=None, output_formats=[])
 
 
-def load_model(algo: str, impl: str, path: Path, **kwargs: Any):
+def load_model(algo: str, impl: str, path: Path, policy: str = "mlp", **kwargs: Any):
     """The SB3 (or SBX) model saved in ``path`` (a pickle: check it is trusted first), on the
-    CPU, with :func:`quiet_logger`; ``kwargs`` go to ``load`` (e.g. ``env``)."""
-    model = algorithm_class(algo, impl).load(path, device="cpu", **kwargs)
+    CPU, with :func:`quiet_logger`; ``policy`` is the preset's (it picks the class for
+    ``paper`` on SBX); ``kwargs`` go to ``load`` (e.g. ``env``)."""
+    model = algorithm_class(algo, impl, policy).load(path, device="cpu", **kwargs)
     model.set_logger(quiet_logger())
     return model
 
@@ -491,7 +494,7 @@ def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: 
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
     impl = config.get("impl", "sb3")
-    cls = algorithm_class(algo, impl)
+    cls = algorithm_class(algo, impl, config.get("policy", "mlp"))
     n_actions = env.action_space.shape[0]
     kwargs = {k: v for k, v in config.items() if k not in OWN_KEYS}
     # A buffer larger than the run never fills: same algorithm, a fraction of the memory.
@@ -509,7 +512,11 @@ def build_model(algo: str, config: dict[str, Any], env, seed: int, total_steps: 
     policy_kwargs: dict[str, Any] = {"net_arch": list(config.get("net_arch", [256, 256])),
                                      "activation_fn": activation}
     policy: Any = "MlpPolicy"
-    if config.get("policy") == "paper":
+    if config.get("policy") == "paper" and impl == "sbx":
+        from biped_bench.agents.paper_jax import PaperJaxPolicy
+
+        policy = PaperJaxPolicy
+    elif config.get("policy") == "paper":
         from biped_bench.agents.paper_policy import PaperDDPGPolicy
 
         policy = PaperDDPGPolicy

@@ -6,7 +6,8 @@ and a JSON description of the layers; :func:`load_policy` rebuilds the actor fro
 
 Bit-exact with ``model.predict(obs, deterministic=True)``: the loaded policy recomputes the
 actor in the framework that trained it, with the same ops in the same order (torch modules
-on the CPU for ``impl="sb3"``, flax ``Dense`` layers under ``jax.jit`` for ``impl="sbx"``),
+on the CPU for ``impl="sb3"``, flax ``Dense`` and ``BatchNorm`` layers under ``jax.jit`` for
+``impl="sbx"``),
 then applies the same numpy post-processing (SBX's clip, SB3's ``unscale_action``). Plain
 numpy would not be exact: its matrix products sum in another order than torch's or XLA's.
 
@@ -48,7 +49,7 @@ POLICY_JSON = "policy.json"
 DTYPES = ("float32", "float64")
 # Ops each implementation's actor is made of (what SB3's and SBX's actors can contain).
 OPS = {"sb3": {"linear", "batch_norm", "relu", "tanh", "hardtanh"},
-       "sbx": {"linear", "relu", "tanh"}}
+       "sbx": {"linear", "batch_norm", "relu", "tanh"}}
 # The weight layout each framework multiplies with natively: torch (out, in), flax (in, out).
 # Kept as stored, since a transposed copy could take another matmul kernel and another order.
 LAYOUT = {"sb3": "out,in", "sbx": "in,out"}
@@ -212,30 +213,93 @@ def _sb3_layers(model, algo: str) -> tuple[list[dict[str, Any]], dict[str, np.nd
     return layers, arrays, source
 
 
-def _sbx_layers(model, algo: str) -> tuple[list[dict[str, Any]], dict[str, np.ndarray], dict[str, str]]:
-    """The SBX (flax) actor as a layer list and its arrays (flax layout: kernel (in, out))."""
+def _flax_activation(fn: Callable) -> str:
+    """``"relu"`` or ``"tanh"`` for a flax/jax activation function (ValueError for others)."""
     import flax.linen
     import jax
-    import sbx
-    from sbx.common.policies import SquashedGaussianActor
-    from sbx.td3.policies import Actor
 
-    policy = model.policy
-    actor = policy.actor
-    # Exact classes: SBX's Simba actors (residual blocks, layer norm) are other networks.
-    expected = SquashedGaussianActor if algo == "sac" else Actor
-    if type(actor) is not expected:
-        raise ValueError(f"SBX actor {type(actor).__name__}: expected {expected.__name__} for {algo}")
     activations = {id(flax.linen.relu): "relu", id(jax.nn.relu): "relu",
                    id(flax.linen.tanh): "tanh", id(jax.numpy.tanh): "tanh"}
-    act = activations.get(id(actor.activation_fn))
-    fn = actor.activation_fn
+    act = activations.get(id(fn))
     if act is None and str(getattr(fn, "__module__", "")).startswith(("jax", "flax")) \
             and getattr(fn, "__name__", "") in ("relu", "tanh"):
         # A model loaded from its zip holds an unpickled copy of jax's function, not jax's own.
         act = fn.__name__
     if act is None:
-        raise ValueError(f"SBX activation {actor.activation_fn!r} is not in the policy format")
+        raise ValueError(f"SBX activation {fn!r} is not in the policy format")
+    return act
+
+
+def _source(model) -> dict[str, str]:
+    import flax
+    import jax
+    import sbx
+
+    return {"library": f"sbx {sbx.__version__}", "framework": f"jax {jax.__version__}, flax {flax.__version__}",
+            "policy_class": type(model.policy).__name__, "actor_class": type(model.policy.actor).__name__}
+
+
+def _paper_jax_layers(model) -> tuple[list[dict[str, Any]], dict[str, np.ndarray], dict[str, str]]:
+    """The batch-normalised flax actor of ``ddpg/paper-jax`` (inference mode: running statistics)."""
+    actor = model.policy.actor
+    act = _flax_activation(actor.activation_fn)
+    params = model.policy.actor_state.params["params"]
+    stats = model.policy.actor_state.batch_stats
+    n_hidden = len(actor.net_arch)
+    n_bn = n_hidden + int(actor.bn_input)
+    if set(params) - {f"BatchNorm_{j}" for j in range(n_bn)} != {f"Dense_{i}" for i in range(n_hidden + 1)} \
+            or set(stats) != {f"BatchNorm_{j}" for j in range(n_bn)}:
+        raise ValueError(f"paper-jax actor variables {sorted(params)}, {sorted(stats)}: not the network it builds")
+    layers: list[dict[str, Any]] = []
+    arrays: dict[str, np.ndarray] = {}
+    bn_done = 0
+
+    def batch_norm() -> None:
+        nonlocal bn_done
+        name, module = f"layer{len(layers)}", f"BatchNorm_{bn_done}"
+        mean, var = np.array(stats[module]["mean"]), np.array(stats[module]["var"])
+        # momentum in torch's sense (the new batch's weight), as the SB3 layers record it
+        layer = {"type": "batch_norm", "size": int(mean.shape[0]), "eps": float(actor.bn_eps),
+                 "momentum": round(1.0 - float(actor.bn_decay), 12), "affine": bool(actor.bn_affine),
+                 "running_mean": f"{name}.running_mean", "running_var": f"{name}.running_var"}
+        arrays[f"{name}.running_mean"], arrays[f"{name}.running_var"] = mean, var
+        if actor.bn_affine:
+            layer.update(weight=f"{name}.weight", bias=f"{name}.bias")
+            arrays[f"{name}.weight"] = np.array(params[module]["scale"])
+            arrays[f"{name}.bias"] = np.array(params[module]["bias"])
+        layers.append(layer)
+        bn_done += 1
+
+    if actor.bn_input:
+        batch_norm()
+    for i in range(n_hidden + 1):
+        name = f"layer{len(layers)}"
+        kernel, bias = np.array(params[f"Dense_{i}"]["kernel"]), np.array(params[f"Dense_{i}"]["bias"])
+        layers.append({"type": "linear", "in": int(kernel.shape[0]), "out": int(kernel.shape[1]),
+                       "weight": f"{name}.weight", "bias": f"{name}.bias", "layout": LAYOUT["sbx"]})
+        arrays[f"{name}.weight"], arrays[f"{name}.bias"] = kernel, bias
+        if i < n_hidden:
+            batch_norm()
+            layers.append({"type": act})
+    return layers, arrays, _source(model)
+
+
+def _sbx_layers(model, algo: str) -> tuple[list[dict[str, Any]], dict[str, np.ndarray], dict[str, str]]:
+    """The SBX (flax) actor as a layer list and its arrays (flax layout: kernel (in, out))."""
+    from sbx.common.policies import SquashedGaussianActor
+    from sbx.td3.policies import Actor
+
+    from biped_bench.agents.paper_jax import PaperActor
+
+    policy = model.policy
+    actor = policy.actor
+    if type(actor) is PaperActor:
+        return _paper_jax_layers(model)
+    # Exact classes: SBX's Simba actors (residual blocks, layer norm) are other networks.
+    expected = SquashedGaussianActor if algo == "sac" else Actor
+    if type(actor) is not expected:
+        raise ValueError(f"SBX actor {type(actor).__name__}: expected {expected.__name__} for {algo}")
+    act = _flax_activation(actor.activation_fn)
     params = policy.actor_state.params["params"]
     hidden = list(actor.net_arch)
     # Dense_0..Dense_{n-1} hidden, Dense_n the action (TD3) or the mean (SAC); SAC's
@@ -254,9 +318,7 @@ def _sbx_layers(model, algo: str) -> tuple[list[dict[str, Any]], dict[str, np.nd
         arrays[f"{name}.weight"], arrays[f"{name}.bias"] = kernel, bias
         if i < len(hidden):
             layers.append({"type": act})
-    source = {"library": f"sbx {sbx.__version__}", "framework": f"jax {jax.__version__}, flax {flax.__version__}",
-              "policy_class": type(policy).__name__, "actor_class": type(actor).__name__}
-    return layers, arrays, source
+    return layers, arrays, _source(model)
 
 
 # --------------------------------------------------------------------------- load
@@ -607,14 +669,18 @@ def _flax_mlp():
         import flax.linen as nn
 
         class ExportedActor(nn.Module):
-            ops: tuple[tuple[str, int], ...]  # ("linear", out) | ("relu", 0) | ("tanh", 0)
+            # (kind, width, eps, affine): ("linear", out, 0, False) | ("batch_norm", size, eps, affine)
+            # | ("relu", 0, 0, False) | ("tanh", 0, 0, False)
+            ops: tuple[tuple[str, int, float, bool], ...]
 
             @nn.compact
             def __call__(self, x):
                 x = x.reshape((x.shape[0], -1))  # SBX's Flatten
-                for kind, width in self.ops:
+                for kind, width, eps, affine in self.ops:
                     if kind == "linear":
                         x = nn.Dense(width)(x)
+                    elif kind == "batch_norm":  # inference mode, as PaperActor acts
+                        x = nn.BatchNorm(use_running_average=True, epsilon=eps, use_bias=affine, use_scale=affine)(x)
                     elif kind == "relu":
                         x = nn.relu(x)
                     else:
@@ -636,14 +702,24 @@ def _jax_forward(layers: list[dict[str, Any]], arrays: dict[str, np.ndarray], dt
     import jax
     import jax.numpy as jnp
 
-    ops = tuple((layer["type"], layer.get("out", 0)) for layer in layers)
+    ops = tuple((layer["type"], layer.get("out", layer.get("size", 0)), float(layer.get("eps", 0.0)),
+                 bool(layer.get("affine", False))) for layer in layers)
     module = _flax_mlp()(ops=ops)
     params: dict[str, dict[str, Any]] = {}
+    stats: dict[str, dict[str, Any]] = {}
+    n_dense = 0
     for layer in layers:
         if layer["type"] == "linear":
-            params[f"Dense_{len(params)}"] = {"kernel": jnp.asarray(arrays[layer["weight"]]),
-                                              "bias": jnp.asarray(arrays[layer["bias"]])}
-    variables = {"params": params}
+            params[f"Dense_{n_dense}"] = {"kernel": jnp.asarray(arrays[layer["weight"]]),
+                                          "bias": jnp.asarray(arrays[layer["bias"]])}
+            n_dense += 1
+        elif layer["type"] == "batch_norm":
+            name = f"BatchNorm_{len(stats)}"
+            stats[name] = {"mean": jnp.asarray(arrays[layer["running_mean"]]),
+                           "var": jnp.asarray(arrays[layer["running_var"]])}
+            if layer["affine"]:
+                params[name] = {"scale": jnp.asarray(arrays[layer["weight"]]), "bias": jnp.asarray(arrays[layer["bias"]])}
+    variables = {"params": params, **({"batch_stats": stats} if stats else {})}
     apply = jax.jit(module.apply)
 
     def forward(x: np.ndarray) -> np.ndarray:

@@ -230,7 +230,7 @@ def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.nd
         return load_policy(run)
     config = config or runs.read_config(run)
     trust_mod.require_trusted(run / runs.MODEL, trust)
-    return sb3_actor(load_model(config.algo, config.impl, run / runs.MODEL))
+    return sb3_actor(load_model(config.algo, config.impl, run / runs.MODEL, config.policy))
 
 
 def policy_sha256(run: Path) -> str:

@@ -290,11 +290,11 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         eval_envs = [make_env(b, config.env_kwargs()) for b in config.backends]  # nominal settings
         resolved = config.resolved()
         # Imported here, not inside the load below: SBX missing is no corrupt checkpoint.
-        agents.algorithm_class(config.algo, config.impl)
+        agents.algorithm_class(config.algo, config.impl, config.policy)
         if ckpt is not None:
             try:
                 state = runs.read_checkpoint_state(ckpt)
-                model = agents.load_model(config.algo, config.impl, ckpt / runs.MODEL, env=env)
+                model = agents.load_model(config.algo, config.impl, ckpt / runs.MODEL, config.policy, env=env)
                 model.load_replay_buffer(ckpt / "replay_buffer.pkl")
             except Exception as exc:  # zip, pickle and torch errors all mean the same thing here
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
