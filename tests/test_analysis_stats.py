@@ -213,3 +213,73 @@ def test_hierarchical_bootstrap_known_answers():
     a = hierarchical_bootstrap_ci(groups, n_boot=500, seed=1)
     assert a == hierarchical_bootstrap_ci(groups, n_boot=500, seed=1)
     assert a[1] < 2.0 < a[2] and a[1] < a[0] < a[2]
+
+
+# -- rliable's aggregates on scipy's bootstrap --------------------------------------------------
+
+def test_improvement_is_mann_whitney_u_over_pairs():
+    from scipy.stats import mannwhitneyu
+
+    from biped_bench.analysis.stats import improvement
+
+    assert improvement([3, 4], [1, 2, 3.5]) == pytest.approx(5 / 6)  # 3 beats 1 and 2, 4 beats all three
+    assert improvement([1, 2], [1, 2]) == 0.5  # ties count half
+    assert improvement([np.inf], [1e9]) == 1.0 and improvement([-np.inf], [-np.inf]) == 0.5
+    rng = np.random.default_rng(0)
+    x, y = rng.integers(0, 5, 30), rng.integers(1, 6, 20)  # many ties
+    assert improvement(x, y) == pytest.approx(mannwhitneyu(x, y).statistic / (30 * 20))
+
+
+def test_probability_of_improvement_known_answers():
+    from biped_bench.analysis.stats import probability_of_improvement
+
+    assert probability_of_improvement([[1, 2, 3]], [[0, 0, 0]]) == (1.0, 1.0, 1.0)
+    # X always wins task 1 and always loses task 2: 0.5 in every stratified resample. A bootstrap
+    # that pooled the tasks would move.
+    assert probability_of_improvement([[1, 1, 1], [0, 0]], [[0, 0], [1, 1, 1]]) == (0.5, 0.5, 0.5)
+    rng = np.random.default_rng(1)
+    same = [probability_of_improvement([rng.normal(size=10)], [rng.normal(size=10)], n_boot=500, seed=k)
+            for k in range(40)]
+    assert np.mean([lo <= 0.5 <= hi for _, lo, hi in same]) >= 0.85  # one distribution: 0.5 inside
+    shifted = probability_of_improvement([rng.normal(2, 1, 10)], [rng.normal(0, 1, 10)], n_boot=500)
+    assert shifted[1] > 0.5 and shifted[0] > 0.8  # two sigma apart: settled
+
+
+def test_stratified_bootstrap_covers_the_mean_and_repeats():
+    from biped_bench.analysis.stats import iqm_of, stratified_bootstrap_ci
+
+    rng = np.random.default_rng(2)
+    hits = [lo <= 0.0 <= hi for _, lo, hi in (stratified_bootstrap_ci([rng.normal(size=20)], np.mean, n_boot=400, seed=k)
+                                               for k in range(150))]
+    assert 0.86 <= np.mean(hits) <= 0.99  # a 95 % interval, near 95 % of the time
+    data = [rng.normal(size=8), rng.normal(5, 1, size=8)]
+    assert stratified_bootstrap_ci(data, iqm_of, seed=3) == stratified_bootstrap_ci(data, iqm_of, seed=3)
+    point, low, high = stratified_bootstrap_ci(data, iqm_of, seed=3)
+    assert point == pytest.approx(iqm(np.concatenate(data))) and low < point < high
+    assert stratified_bootstrap_ci([[4.0]], np.mean) == (4.0, 4.0, 4.0)
+    with pytest.raises(ValueError, match="empty"):
+        stratified_bootstrap_ci([], np.mean)
+
+
+def test_performance_profile_fractions_and_band():
+    from biped_bench.analysis.stats import performance_profile
+
+    prof = performance_profile([[0.1, 0.5, 0.9], [1.0, 1.0]], [0.0, 0.5, 0.95], n_boot=300)
+    # averaged over the two tasks: (3/3 + 2/2)/2, (1/3 + 1)/2, (0 + 1)/2
+    np.testing.assert_allclose(prof["fraction"], [1.0, 2 / 3, 0.5])
+    assert np.all(prof["low"] <= prof["fraction"]) and np.all(prof["fraction"] <= prof["high"])
+    assert prof["low"][0] == prof["high"][0] == 1.0  # every resample is above 0
+
+
+def test_seeds_for_width_is_the_normal_approximation_and_holds():
+    from biped_bench.analysis.stats import bootstrap_ci, seeds_for_width
+
+    values = [0.0, 1.0] * 10  # seeds that walk or do not, half and half: s = 0.513
+    n = seeds_for_width(values, 0.3)
+    assert n == int(np.ceil((2 * 1.959964 * np.std(values, ddof=1) / 0.3) ** 2)) == 45
+    assert seeds_for_width(values, 0.6) == 12  # half the width: a quarter of the seeds
+    rng = np.random.default_rng(4)
+    widths = [np.subtract(*bootstrap_ci(rng.integers(0, 2, n), n_boot=500, seed=k)[2:0:-1]) for k in range(30)]
+    assert 0.24 <= np.mean(widths) <= 0.32  # the seeds it asks for give about the width asked for
+    with pytest.raises(ValueError, match="two values"):
+        seeds_for_width([1.0], 0.3)

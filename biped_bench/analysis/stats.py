@@ -194,3 +194,103 @@ def hierarchical_bootstrap_ci(groups: Sequence[ArrayLike], n_boot: int = 2000, c
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(means, [alpha, 1.0 - alpha])
     return point, float(low), float(high)
+
+
+# -- rliable's aggregates (Agarwal et al. 2021), on scipy's bootstrap ------------------------------
+# A stratum is one task (an engine, a transfer cell): its runs are resampled within it and never
+# mixed with another's, which is what rliable calls the stratified bootstrap. scipy.stats.bootstrap
+# does exactly that for several samples with paired=False: each sample is resampled on its own.
+
+def stratified_bootstrap_ci(strata: Sequence[ArrayLike], statistic: Callable[..., float], n_boot: int = 2000,
+                            confidence: float = 0.95, seed: int = 0,
+                            vectorized: bool = False) -> tuple[float, float, float]:
+    """(point, low, high) of ``statistic(*strata)`` with a percentile interval from
+    ``scipy.stats.bootstrap``, each stratum resampled within itself (seeded: repeatable).
+
+    ``statistic`` takes one 1-D array per stratum (``vectorized``: arrays of resamples along
+    their last axis, and an ``axis`` keyword, as scipy's). Strata that are all single values
+    give a collapsed interval.
+    """
+    _check_confidence(confidence)
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    data = tuple(_as_1d(s, "a stratum") for s in strata)
+    if not data:
+        raise ValueError("strata is empty: need at least one stratum")
+    point = float(statistic(*data))
+    if all(d.size == 1 for d in data):
+        return point, point, point
+    with np.errstate(invalid="ignore"):  # a stratum of equal values: a degenerate, valid distribution
+        res = _sps.bootstrap(data, statistic if vectorized else (lambda *s: float(statistic(*s))),
+                             n_resamples=n_boot, vectorized=vectorized, paired=False, confidence_level=confidence,
+                             method="percentile", rng=np.random.default_rng(seed))
+    low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    # Rounding in the percentile of a constant distribution can leave the point a hair outside.
+    return point, min(low, point), max(high, point)
+
+
+def iqm_of(*strata: np.ndarray) -> float:
+    """IQM of all the strata's values together (rliable's aggregate IQM over runs and tasks)."""
+    return iqm(np.concatenate(strata))
+
+
+def improvement(x: ArrayLike, y: ArrayLike) -> float:
+    """P(X > Y) + P(X = Y) / 2 for one draw from each sample: the Mann-Whitney U statistic of x
+    over len(x) len(y) (rliable's probability of improvement for one task). Dimensionless, in
+    [0, 1]; 0.5 when neither tends to be larger. Infinite values compare as numbers do."""
+    xa, ya = _as_1d(x, "x")[:, None], _as_1d(y, "y")[None, :]
+    return float(np.mean((xa > ya) + 0.5 * (xa == ya)))
+
+
+def probability_of_improvement(xs: Sequence[ArrayLike], ys: Sequence[ArrayLike], n_boot: int = 2000,
+                               confidence: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """(point, low, high) of the probability that X improves on Y, averaged over tasks:
+    ``xs[t]`` and ``ys[t]`` are the two algorithms' scores (one per run) on task ``t``. The
+    interval is a stratified bootstrap over all 2T samples (rliable's ``probability_of_improvement``
+    with its interval estimates)."""
+    if len(xs) != len(ys) or not xs:
+        raise ValueError(f"need the same number (>= 1) of tasks for X and Y, got {len(xs)} and {len(ys)}")
+    k = len(xs)
+
+    def statistic(*s: np.ndarray, axis: int = -1) -> np.ndarray:
+        # resamples along the last axis: (..., n) against (..., m), pairs on the last two axes
+        def p(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+            x, y = x[..., :, None], y[..., None, :]
+            return np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1))
+        return np.mean([p(s[t], s[k + t]) for t in range(k)], axis=0)
+
+    return stratified_bootstrap_ci([*xs, *ys], statistic, n_boot=n_boot, confidence=confidence, seed=seed,
+                                   vectorized=True)
+
+
+def performance_profile(strata: Sequence[ArrayLike], taus: ArrayLike, n_boot: int = 1000, confidence: float = 0.95,
+                        seed: int = 0, inclusive: bool = False) -> dict[str, np.ndarray]:
+    """rliable's performance profile: for each threshold tau, the fraction of runs scoring above
+    tau (``inclusive``: at least tau), averaged over the strata (tasks), with a
+    stratified-bootstrap band.
+
+    Returns {"tau", "fraction", "low", "high"} (arrays over ``taus``)."""
+    taus = np.asarray(taus, dtype=float).ravel()
+    out = {"tau": taus, "fraction": np.empty(taus.size), "low": np.empty(taus.size), "high": np.empty(taus.size)}
+    above = np.greater_equal if inclusive else np.greater
+    for i, tau in enumerate(taus):
+        out["fraction"][i], out["low"][i], out["high"][i] = stratified_bootstrap_ci(
+            strata, lambda *s, t=tau, axis=-1: np.mean([np.mean(above(v, t), axis=axis) for v in s], axis=0),
+            n_boot=n_boot, confidence=confidence, seed=seed, vectorized=True)
+    return out
+
+
+def seeds_for_width(values: ArrayLike, width: float, confidence: float = 0.95) -> int:
+    """How many seeds a mean over seeds needs for its ``confidence`` interval to be at most
+    ``width`` wide (in the values' units), given seeds that vary as ``values`` do: the normal
+    approximation n = (2 z s / width)^2, s the sample standard deviation. A small power
+    analysis: it assumes the spread seen is the spread there is."""
+    _check_confidence(confidence)
+    if not width > 0:
+        raise ValueError(f"width must be > 0, got {width!r}")
+    x = _as_1d(values)
+    if x.size < 2:
+        raise ValueError("need at least two values to estimate how seeds vary")
+    z = float(_sps.norm.ppf(0.5 + confidence / 2))
+    s = float(np.std(x, ddof=1))
+    return max(2, int(np.ceil((2 * z * s / width) ** 2)))

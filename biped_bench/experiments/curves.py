@@ -47,6 +47,10 @@ FINAL_COLUMNS = ("group", "backend", "algo", "preset", "n_seeds", "metric", "fin
 FINAL_SEEDS_COLUMNS = ("group", "seed", "run", "final_return", "final_distance_m", "final_success_rate",
                        "first_walk_steps", "first_walk_wall_s", "robust_walk_steps", "robust_walk_wall_s",
                        "final_steps", "run_state")
+IMPROVEMENT_COLUMNS = ("group_x", "group_y", "score", "n_x", "n_y", "probability", "low", "high", "confidence", "n_boot")
+# The scores compared seed against seed: the final evaluation (higher is better), and how soon
+# a seed first walked (fewer steps is better; a seed that never did loses to every one that did).
+IMPROVEMENT_SCORES = ("final", "first_walk")
 CONFIDENCE = 0.95
 MAX_GRID = 400  # curve points per group and axis: enough for a smooth plot, small CSV
 ENGINE_ORDER = ("pybullet", "mujoco", "dart")
@@ -294,6 +298,78 @@ def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: 
         "n_unfinished": sum(r.state != "finished" for r in runs)}
 
 
+def _scores(seeds: list[dict], score: str, metric: str) -> np.ndarray:
+    """One score per seed, higher is better: the final ``metric``, or minus the steps to the
+    first walk (minus infinity for a seed that never walked)."""
+    if score == "final":
+        return np.array([float(s[f"final_{metric}"]) for s in seeds])
+    return np.array([-np.inf if s["first_walk_steps"] is None else -float(s["first_walk_steps"]) for s in seeds])
+
+
+def improvement_rows(seeds: dict[str, list[dict]], metric: str, n_boot: int, seed: int) -> list[dict[str, Any]]:
+    """For each pair of groups and each score of :data:`IMPROVEMENT_SCORES`: the probability
+    that a seed of the first beats a seed of the second (ties half), with a 95 % bootstrap
+    interval, each group's seeds resampled on their own (rliable's probability of improvement).
+    An interval that holds 0.5 does not tell the two apart."""
+    from biped_bench.analysis.stats import probability_of_improvement
+
+    labels = list(seeds)
+    rows = []
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            for score in IMPROVEMENT_SCORES:
+                x, y = _scores(seeds[a], score, metric), _scores(seeds[b], score, metric)
+                point, low, high = probability_of_improvement([x], [y], n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
+                rows.append({"group_x": a, "group_y": b, "score": metric if score == "final" else "first_walk_steps",
+                             "n_x": x.size, "n_y": y.size, "probability": point, "low": low, "high": high,
+                             "confidence": CONFIDENCE, "n_boot": n_boot})
+    return rows
+
+
+def plot_profiles(groups: dict[str, list[RunCurves]], seeds: dict[str, list[dict]], metric: str, n_boot: int,
+                  seed: int, out_png: Path) -> Path:
+    """rliable's performance profile of the final metric (fraction of seeds at or above each value), and
+    the fraction of seeds that had walked by each step count, a line and 95 % band per group."""
+    import matplotlib.figure
+    from matplotlib.ticker import FuncFormatter
+
+    from biped_bench.analysis.stats import performance_profile
+    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.io import save_figure
+
+    apply_style()
+    fig = matplotlib.figure.Figure(figsize=(12.5, 4.8))
+    ax_final, ax_walk = fig.subplots(1, 2)
+    finals = np.concatenate([_scores(rows, "final", metric) for rows in seeds.values()])
+    lo, hi = (0.0, 1.0) if metric == "success_rate" else (float(finals.min()), float(finals.max()))
+    taus = np.linspace(lo, hi, 41) if hi > lo else np.array([lo])
+    budget = max(float(r.total_steps) for rs in groups.values() for r in rs)
+    steps = np.linspace(0.0, budget, 61)
+    per_engine: dict[str, list[str]] = {}
+    for label, rs in groups.items():
+        per_engine.setdefault(rs[0].backend, []).append(label)
+    for label, rs in groups.items():
+        color = engine_color(rs[0].backend)
+        ls = LINE_STYLES[per_engine[rs[0].backend].index(label) % len(LINE_STYLES)]
+        walk = np.array([np.inf if s["first_walk_steps"] is None else float(s["first_walk_steps"]) for s in seeds[label]])
+        for ax, x, prof in ((ax_final, taus, performance_profile([_scores(seeds[label], "final", metric)], taus,
+                                                                  n_boot=n_boot, seed=seed, inclusive=True)),
+                            # walked by s: -first_walk > -s - 1/2 (steps are integers)
+                            (ax_walk, steps, performance_profile([-walk], -steps - 0.5, n_boot=n_boot, seed=seed))):
+            ax.plot(x, prof["fraction"], color=color, ls=ls, label=f"{label} (n={len(rs)})")
+            ax.fill_between(x, prof["low"], prof["high"], color=color, alpha=0.15, lw=0, step=None)
+    ax_final.set(xlabel=f"final {METRICS[metric]}", ylabel="fraction of seeds at or above", ylim=(-0.03, 1.03),
+                 title="Performance profile of the final evaluation")
+    ax_walk.set(xlabel="environment steps", ylabel="fraction of seeds that had walked", ylim=(-0.03, 1.03),
+                title="Seeds that had walked the goal distance, by steps")
+    if budget >= 10_000:
+        ax_walk.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
+    ax_walk.legend(loc="best")
+    fig.suptitle(f"{_seeds_text(groups)} per group; bands: {CONFIDENCE:.0%} bootstrap over seeds", fontsize=13)
+    fig.tight_layout()
+    return save_figure(fig, out_png)
+
+
 # -- the figure ---------------------------------------------------------------------------
 
 def _seeds_text(groups: dict[str, list[RunCurves]]) -> str:
@@ -386,6 +462,7 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
     aggregated = {label: aggregate_group(rs, metric, n_boot, seed) for label, rs in groups.items()}
     seeds = {label: seed_rows(label, rs) for label, rs in groups.items()}
     final = [final_row(label, rs, seeds[label], metric, n_boot, seed) for label, rs in groups.items()]
+    improvement = improvement_rows(seeds, metric, n_boot, seed)
 
     curve_rows = []
     for label, rs in groups.items():
@@ -405,11 +482,13 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
     files = [write_csv(out / "curves.csv", curve_rows, CURVES_COLUMNS),
              write_csv(out / "final.csv", final, FINAL_COLUMNS),
              write_csv(out / "final_seeds.csv", [s for rows in seeds.values() for s in rows], FINAL_SEEDS_COLUMNS),
-             plot_curves(groups, aggregated, metric, out / "curves.png")]
+             write_csv(out / "improvement.csv", improvement, IMPROVEMENT_COLUMNS),
+             plot_curves(groups, aggregated, metric, out / "curves.png"),
+             plot_profiles(groups, seeds, metric, n_boot, seed, out / "profiles.png")]
     finish_out_dir(out, command or _command_text(paths, out, metric, allow_mixed, n_boot, seed), files,
                    {"metric": metric, "n_boot": n_boot, "seed": seed, "confidence": CONFIDENCE,
                     "runs": [relative_to(r.path, out) for rs in groups.values() for r in rs]})
-    return {"files": files, "final": final, "seeds": seeds, "groups": groups}
+    return {"files": files, "final": final, "seeds": seeds, "groups": groups, "improvement": improvement}
 
 
 def _fmt(v: Any, spec: str) -> str:
@@ -440,7 +519,7 @@ def final_table(final: list[dict], metric: str) -> Table:
 def curves_command(
     paths: list[Path] = typer.Argument(..., metavar="RUNS_OR_FOLDER...",
                                        help="Run folders, or folders searched recursively for run folders."),
-    out: Path = typer.Option(default_out("curves"), help="Folder for curves.csv, curves.png, final.csv and final_seeds.csv."),
+    out: Path = typer.Option(default_out("curves"), help="Folder for curves.csv, curves.png, final.csv, final_seeds.csv, improvement.csv and profiles.png."),
     metric: str = typer.Option("return", help="Evaluation metric: return, distance_m or success_rate."),
     n_boot: int = typer.Option(2000, "--n-boot", min=1, help="Bootstrap resamples (over seeds) for the bands and intervals."),
     seed: int = typer.Option(0, help="Seed of the bootstrap: the same seed gives the same files."),
@@ -456,7 +535,11 @@ def curves_command(
     and counts the seeds that walked the goal distance, with the median steps and time it
     took over all seeds (a seed that never walked counts as the slowest, so the median is
     empty when half or more never walked); final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
-    last evaluation to the end of the group's largest step budget.
+    last evaluation to the end of the group's largest step budget. improvement.csv has, for
+    each pair of groups, the probability that a seed of one beats a seed of the other (on the
+    final metric, and on steps to the first walk) with a 95 % interval (rliable's probability of
+    improvement: an interval that holds 0.5 does not tell them apart); profiles.png the
+    performance profiles (fraction of seeds above each final value; seeds walked by each step).
     """
     from biped_bench.io import MANIFEST, ResultExistsError
 
@@ -481,4 +564,8 @@ def curves_command(
         err_console.print(f"[yellow]note:[/] {len(unfinished)} run(s) not finished; their last evaluation "
                           f"counts as final: {', '.join(unfinished)}")
     out_console.print(final_table(result["final"], metric))
+    for row in result["improvement"]:
+        settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
+        out_console.print(f"P({row['group_x']} beats {row['group_y']} on {row['score']}) = {row['probability']:.2f} "
+                          f"[{row['low']:.2f}, {row['high']:.2f}]{settled}", highlight=False)
     out_console.print(f"wrote {', '.join(str(f) for f in result['files'])}")
