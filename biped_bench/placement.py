@@ -115,7 +115,7 @@ def choose_cpu(environ: dict[str, str] | None = None) -> tuple[int, int | None]:
     """(the CPU to hold a run to, the descriptor of its lock or None).
 
     The only allowed CPU if there is one; ``$BIPED_BENCH_CPU`` if it is allowed (a sweep's
-    choice); else the idlest allowed CPU that no other biped-bench run holds (two runs starting
+    choice) and no other biped-bench run holds it; else the idlest allowed CPU that no other biped-bench run holds (two runs starting
     at once both see an idle machine; the locks keep them apart), or the idlest if all are held.
     ``environ`` (default ``os.environ``) gives both variables: the CPU and the lock folder.
     """
@@ -126,7 +126,16 @@ def choose_cpu(environ: dict[str, str] | None = None) -> tuple[int, int | None]:
         return cpus[0], None
     wanted = environ.get(CPU_ENV, "")
     if wanted.isdigit() and int(wanted) in cpus:
-        return int(wanted), _claim(int(wanted), directory)
+        fd = _claim(int(wanted), directory)
+        if fd is not None:
+            return int(wanted), fd
+        # Another biped-bench run holds it (another sweep, whose workers also start at the first
+        # CPU, or a run started by hand): a free CPU rather than half of a shared one.
+        for cpu in by_idleness(cpus):
+            fd = _claim(cpu, directory)
+            if fd is not None:
+                return cpu, fd
+        return int(wanted), None
     ranked = by_idleness(cpus)
     for cpu in ranked:
         fd = _claim(cpu, directory)

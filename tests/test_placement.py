@@ -88,6 +88,20 @@ def test_one_cpu_honours_the_sweep_cpu_and_gives_the_cpus_back(private_locks):
     assert os.sched_getaffinity(0) == before
 
 
+@needs_two_cpus
+def test_a_sweep_cpu_held_by_another_run_gives_way_to_a_free_one(private_locks):
+    """Two sweeps of one worker each both ask for the first CPU: the second gets another."""
+    held = placement._claim(CPUS[0], private_locks[placement.LOCK_DIR_ENV])  # the other sweep's run
+    assert held is not None
+    try:
+        with placement.one_cpu({**private_locks, placement.CPU_ENV: str(CPUS[0])}) as cpu:
+            assert cpu in CPUS and cpu != CPUS[0]
+    finally:
+        os.close(held)
+    with placement.one_cpu({**private_locks, placement.CPU_ENV: str(CPUS[0])}) as cpu:
+        assert cpu == CPUS[0]  # free again: the sweep's choice stands
+
+
 def test_lock_folder_is_the_temp_folder_unless_set(tmp_path):
     assert placement.lock_dir({}) == tempfile.gettempdir()  # machine-wide: every run sees every other
     assert placement.lock_dir({placement.LOCK_DIR_ENV: str(tmp_path / "x")}) == str(tmp_path / "x")
