@@ -339,8 +339,10 @@ def transfer(
     Rows: the engine trained on; columns: the engine evaluated on. Each cell gives the success
     rate (goal distance without a fall), mean distance and mean return with a 95 % bootstrap
     interval over seeds and episodes, and the transfer gap (the cell minus its row's diagonal,
-    paired by seed). Evaluations are cached (a run's own eval/ folder is read where it has them;
-    new ones go to out/eval/) and reused. With --train,
+    paired by seed). improvement.csv has rliable's probabilities of improvement with 95 %
+    intervals: home against away cells per row, and row against row in the same engines (an
+    interval holding 0.5 does not tell them apart). Evaluations are cached (a run's own eval/
+    folder is read where it has them; new ones go to out/eval/) and reused. With --train,
     the runs (ENGINE-ALGO-PRESET-sSEED) are first trained into PATH by the sweep runner.
     """
     import subprocess
@@ -382,8 +384,10 @@ def transfer(
                                            progress=lambda text: status.update(f"evaluating {text}"))
     except ValueError as exc:
         fail(f"{exc} (nothing written to {out})")
+    improvement = tf.improvement_rows(per_seed)
     files = [write_csv(out / "transfer.csv", per_seed + matrix, tf.TRANSFER_COLUMNS),
              write_csv(out / "transfer_matrix.csv", matrix, tf.MATRIX_COLUMNS),
+             write_csv(out / "improvement.csv", improvement, tf.IMPROVEMENT_COLUMNS),
              tf.plot_transfer(matrix, engines, out / "transfer.png", episodes, changes)]
     finish_out_dir(out, command_line(), files, {"physics": changes} if changes else None)
     table = Table(title=f"Transfer: success rate [95 % CI], mean distance; {episodes} episodes per policy and engine"
@@ -397,6 +401,10 @@ def transfer(
             (f"{c['success_rate']:.0%} [{c['success_low']:.0%}, {c['success_high']:.0%}]  {c['distance_m']:.2f} m"
              if (c := cells.get(e)) else "") for e in engines])
     console.print(table)
+    for row in improvement:
+        settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
+        console.print(f"P({row['x']} beats {row['y']}) = {row['probability']:.2f} [{row['low']:.2f}, {row['high']:.2f}] "
+                      f"over {row['tasks']}{settled}", highlight=False)
     console.print(f"wrote {', '.join(str(f) for f in files)}")
 
 

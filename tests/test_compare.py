@@ -60,6 +60,12 @@ def test_transfer_matrix_diagonal_is_each_runs_own_evaluation(runs):
         other = next(r for r in matrix if r["train_backend"] == engine and r["eval_backend"] != engine)
         assert float(other["gap_distance_m"]) == pytest.approx(float(other["distance_m"]) - float(diag["distance_m"]))
     assert (out / "transfer" / "transfer.png").stat().st_size > 20_000
+    # untrained policies walk nowhere: every comparison a tie, 0.5 exactly, with its interval
+    imp = read(out / "transfer" / "improvement.csv")
+    assert [(r["comparison"], r["x"], r["y"]) for r in imp] == [
+        ("home vs away", "mujoco at home", "mujoco away"), ("home vs away", "dart at home", "dart away"),
+        ("row vs row", "mujoco", "dart")]
+    assert all(float(r["low"]) <= float(r["probability"]) <= float(r["high"]) for r in imp)
 
 
 def test_transfer_refuses_mixed_tasks_and_empty_folders(runs, tmp_path):
@@ -158,3 +164,24 @@ def test_transfer_with_changed_physics_evaluates_apart_and_says_so(runs, tmp_pat
             assert manifest["physics"] == {"friction": 0.5} and manifest["backend"] == engine
     res = run_cli("transfer", str(out / "runs"), "--physics", "grip=2", "--out", str(tmp_path / "bad"))
     assert res.returncode == 2 and "KEY one of" in res.stderr and not (tmp_path / "bad").exists()
+
+
+def test_transfer_improvement_known_answers():
+    from biped_bench.experiments.transfer import improvement_rows
+
+    def seed_rows(trained: str, engine: str, rates: list[float]) -> list[dict]:
+        return [{"train_backend": trained, "eval_backend": engine, "success_rate": r} for r in rates]
+
+    per_seed = (seed_rows("pybullet", "pybullet", [1.0, 1.0, 0.8]) + seed_rows("pybullet", "mujoco", [0.0, 0.2, 0.0])
+                + seed_rows("mujoco", "pybullet", [0.0, 0.2, 0.0]) + seed_rows("mujoco", "mujoco", [1.0, 1.0, 0.8])
+                + seed_rows("pybullet+mujoco", "pybullet", [0.5, 0.5]) + seed_rows("pybullet+mujoco", "mujoco", [0.5, 0.5])
+                + seed_rows("pybullet+mujoco", "dart", [0.5, 0.0]))
+    rows = {(r["comparison"], r["x"], r["y"]): r for r in improvement_rows(per_seed, n_boot=500)}
+    home = rows[("home vs away", "pybullet at home", "pybullet away")]
+    assert (home["probability"], home["low"], home["high"], home["tasks"]) == (1.0, 1.0, 1.0, "mujoco")
+    # a mirror image: in each engine one row's seeds beat the other's as often as they lose
+    mirror = rows[("row vs row", "pybullet", "mujoco")]
+    assert mirror["probability"] == 0.5 and mirror["tasks"] == "pybullet mujoco"
+    # leave-one-out row: home is the mean over its two engines (0.5 each); away dart: 0.5 and 0.0
+    loo = rows[("home vs away", "pybullet+mujoco at home", "pybullet+mujoco away")]
+    assert loo["probability"] == pytest.approx((0.5 + 1.0 + 0.5 + 1.0) / 4) and loo["tasks"] == "dart"  # ties half

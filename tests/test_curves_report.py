@@ -168,14 +168,23 @@ def test_final_iqm_interval_and_first_walk(tmp_path):
     assert "mujoco ddpg/paper" in stdout and "3/4" in stdout  # the printed table
 
     manifest = json.loads((out / "manifest.json").read_text())
-    assert sorted(manifest["files"]) == ["curves.csv", "curves.png", "final.csv", "final_seeds.csv"]
+    assert sorted(manifest["files"]) == ["curves.csv", "curves.png", "final.csv", "final_seeds.csv", "improvement.csv",
+                                         "profiles.png"]
+    # every MuJoCo seed ends above every DART one; 3 of 4 MuJoCo seeds walked, no DART one did
+    imp = {r["score"]: r for r in read(out / "improvement.csv")}
+    assert all((r["group_x"], r["group_y"]) == ("mujoco ddpg/paper", "dart ddpg/paper") for r in imp.values())
+    assert float(imp["return"]["probability"]) == 1.0
+    assert float(imp["first_walk_steps"]["probability"]) == pytest.approx((3 * 4 + 0.5 * 4) / 16)  # ties half
+    low, high = float(imp["first_walk_steps"]["low"]), float(imp["first_walk_steps"]["high"])
+    assert low < 0.875 < high <= 1.0
+    assert "P(mujoco ddpg/paper beats dart ddpg/paper on return) = 1.00" in stdout
     assert manifest["command"].startswith("biped-bench curves") and len(manifest["runs"]) == 8
 
     # Same inputs and seed: the same bytes.
     out2 = tmp_path / "curves2"
     code, stdout, stderr = invoke("curves", str(runs), "--out", str(out2), "--n-boot", str(N_BOOT))
     assert code == 0, stdout + stderr
-    for name in ("curves.csv", "final.csv", "final_seeds.csv"):
+    for name in ("curves.csv", "final.csv", "final_seeds.csv", "improvement.csv"):
         assert (out / name).read_bytes() == (out2 / name).read_bytes(), name
 
 
@@ -456,7 +465,7 @@ def test_report_sections_and_self_contained_html(tmp_path):
     assert "| evals/mujoco-seed0-n1 | biped-bench eval runs/x --episodes 1 | eval.csv |" in md
 
     page = (results / "report.html").read_text()
-    assert page.count('src="data:image/png;base64,') == 2
+    assert page.count('src="data:image/png;base64,') == 3  # curves, profiles, transfer
     assert 'src="http' not in page and "<link" not in page and "<script" not in page and "url(" not in page
     assert "not in this folder" in page and "4.00e-03" in page
     # A derived view: a second report overwrites the first. Runs that disagree on a version get

@@ -1,5 +1,7 @@
 """Aggregate statistics over seeds, the rliable way: robust point estimates with seeded,
-repeatable percentile-bootstrap confidence intervals.
+repeatable percentile-bootstrap confidence intervals (scipy.stats.bootstrap; the learning-curve
+bands and the two-level seeds-then-episodes interval, which scipy has no form of, are written
+out here).
 
 Every random draw goes through a ``numpy.random.Generator`` built from an explicit seed,
 so the same inputs and seed always give the same interval.
@@ -38,18 +40,6 @@ def iqm(values: ArrayLike) -> float:
     return float(_sps.trim_mean(_as_1d(values), 0.25))
 
 
-def _apply_over_rows(statistic: Callable[..., Any], samples: np.ndarray) -> np.ndarray:
-    """statistic of every row of ``samples`` (n_boot, n), vectorised when it takes ``axis``."""
-    n_rows = samples.shape[0]
-    try:
-        out = np.asarray(statistic(samples, axis=1), dtype=float)
-        if out.shape == (n_rows,):
-            return out
-    except TypeError:
-        pass  # a statistic without an ``axis`` argument: fall back to a loop below
-    return np.array([float(statistic(row)) for row in samples])
-
-
 def bootstrap_ci(
     values: ArrayLike,
     statistic: Callable[..., Any] = np.mean,
@@ -57,25 +47,13 @@ def bootstrap_ci(
     confidence: float = 0.95,
     seed: int = 0,
 ) -> tuple[float, float, float]:
-    """Percentile-bootstrap confidence interval of ``statistic`` of the values.
+    """Percentile-bootstrap confidence interval of ``statistic`` of the values, by
+    ``scipy.stats.bootstrap`` (one stratum of :func:`stratified_bootstrap_ci`).
 
     Returns (point, low, high) in the units of the values; ``point`` is the statistic of the
     data itself. A single value gives a collapsed interval (v, v, v).
     """
-    x = _as_1d(values)
-    _check_confidence(confidence)
-    if n_boot < 1:
-        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    point = float(statistic(x))
-    if x.size == 1:
-        return point, point, point
-    rng = np.random.default_rng(seed)
-    # All resamples drawn at once as indices, so the statistic can run vectorised.
-    idx = rng.integers(0, x.size, size=(n_boot, x.size))
-    boot = _apply_over_rows(statistic, x[idx])
-    alpha = 1.0 - confidence
-    low, high = np.percentile(boot, [100 * alpha / 2, 100 * (1 - alpha / 2)])
-    return point, float(low), float(high)
+    return stratified_bootstrap_ci([values], statistic, n_boot=n_boot, confidence=confidence, seed=seed)
 
 
 def aggregate_curves(
@@ -208,8 +186,9 @@ def stratified_bootstrap_ci(strata: Sequence[ArrayLike], statistic: Callable[...
     ``scipy.stats.bootstrap``, each stratum resampled within itself (seeded: repeatable).
 
     ``statistic`` takes one 1-D array per stratum (``vectorized``: arrays of resamples along
-    their last axis, and an ``axis`` keyword, as scipy's). Strata that are all single values
-    give a collapsed interval.
+    their last axis, and an ``axis`` keyword, as scipy's), one that a stratum's values
+    repeated leave unchanged (a stratum of one value is resampled as two copies of it). Strata
+    that are all single values give a collapsed interval.
     """
     _check_confidence(confidence)
     if n_boot < 1:
@@ -220,6 +199,9 @@ def stratified_bootstrap_ci(strata: Sequence[ArrayLike], statistic: Callable[...
     point = float(statistic(*data))
     if all(d.size == 1 for d in data):
         return point, point, point
+    # scipy resamples only samples of two or more; a single run resamples to itself, and two
+    # copies of it do the same for every statistic here (means, IQMs, proportions of pairs).
+    data = tuple(np.repeat(d, 2) if d.size == 1 else d for d in data)
     with np.errstate(invalid="ignore"):  # a stratum of equal values: a degenerate, valid distribution
         res = _sps.bootstrap(data, statistic if vectorized else (lambda *s: float(statistic(*s))),
                              n_resamples=n_boot, vectorized=vectorized, paired=False, confidence_level=confidence,

@@ -537,11 +537,32 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
     except (ValueError, KeyError) as exc:
         doc.p(f"(could not read final.csv: {exc})")
         return
+    _improvement_table(doc, res, folder, ("group_x", "group_y", "score"),
+                       "Probability that a seed of the first group beats one of the second (ties half), "
+                       "rliable's probability of improvement, with its 95 % bootstrap interval; an interval "
+                       "that holds 0.5 does not tell the two apart:")
     seeds = res.file("final_seeds.csv")
     if seeds is not None:
         doc.p("Per seed:")
         _csv_table(doc, seeds, folder, ["group", "seed", "final_return", "final_distance_m", "final_success_rate",
                                         "first_walk_steps", "first_walk_wall_s", "final_steps", "run_state"])
+
+
+def _improvement_table(doc: Doc, res: SubResult, folder: Path, keys: tuple[str, ...], intro: str) -> None:
+    """improvement.csv (curves or transfer) as a table: the compared things, P [interval], seeds."""
+    path = res.file("improvement.csv")
+    if path is None:
+        return
+    try:
+        rows = _read(path)
+        table = [[*(r[k] for k in keys), f"{_f(r['probability']):.2f} [{_f(r['low']):.2f}, {_f(r['high']):.2f}]",
+                  f"{r['n_x']} / {r['n_y']}", "no" if _f(r["low"]) <= 0.5 <= _f(r["high"]) else "yes"]
+                 for r in rows[:MAX_ROWS]]
+    except (ValueError, KeyError) as exc:
+        doc.p(f"(could not read improvement.csv: {exc})")
+        return
+    doc.p(intro)
+    doc.table([*keys, "P(first beats second) [95 % CI]", "seeds", "settled"], table, _show(path, folder))
 
 
 def _transfer_section(doc: Doc, res: SubResult, folder: Path) -> bool:
@@ -571,6 +592,10 @@ def _transfer_section(doc: Doc, res: SubResult, folder: Path) -> bool:
                "success gap", "distance gap (m)"],
               [[r["train_backend"], r["eval_backend"], r["n_seeds"], r["episodes"], *(ci(r, *t) for t in pairs)]
                for r in rows[:MAX_ROWS]], _show(path, folder))
+    _improvement_table(doc, res, folder, ("comparison", "x", "y", "tasks"),
+                       "Probabilities of improvement on seed success rates (rliable's, ties half, 95 % bootstrap "
+                       "intervals, each cell's seeds resampled on their own): home against away cells of a row, "
+                       "averaged over its away engines; row against row in the same engines:")
     return True
 
 

@@ -96,6 +96,52 @@ def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: i
     return per_seed, matrix
 
 
+IMPROVEMENT_COLUMNS = ("comparison", "x", "y", "tasks", "n_x", "n_y", "probability", "low", "high", "confidence", "n_boot")
+
+
+def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0) -> list[dict]:
+    """Probabilities of improvement (rliable's, on seed success rates, ties half; 95 %
+    stratified-bootstrap intervals, each cell's seeds resampled on their own):
+
+    - ``home vs away``, per training row: that a seed evaluated at home (an engine it trained
+      in) beats a seed of the same row in an engine it never saw, averaged over those engines:
+      how much of the gap is transfer, with seeds that settle it or not (0.5 inside);
+    - ``row vs row``, per pair of training rows: that a seed of the first beats a seed of the
+      second in the same engine, averaged over every engine: which training engine's policies
+      do better everywhere.
+    """
+    from biped_bench.analysis.stats import probability_of_improvement
+
+    scores: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for r in per_seed:
+        scores[(r["train_backend"], r["eval_backend"])].append(float(r["success_rate"]))
+    engines = list(dict.fromkeys(r["eval_backend"] for r in per_seed))  # the order asked for
+    rows_of = set(r["train_backend"] for r in per_seed)
+    trained = [e for e in engines if e in rows_of] + sorted(rows_of - set(engines))  # as the matrix
+    rows = []
+
+    def add(comparison: str, x: str, y: str, tasks: list[str], xs: list, ys: list) -> None:
+        point, low, high = probability_of_improvement(xs, ys, n_boot=n_boot, seed=seed)
+        rows.append({"comparison": comparison, "x": x, "y": y, "tasks": " ".join(tasks),
+                     "n_x": min(len(v) for v in xs), "n_y": min(len(v) for v in ys), "probability": point,
+                     "low": low, "high": high, "confidence": 0.95, "n_boot": n_boot})
+
+    for t in trained:
+        home = [e for e in engines if cell_kind(t, e) == "home" and scores.get((t, e))]
+        away = [e for e in engines if cell_kind(t, e) == "away" and scores.get((t, e))]
+        if home and away:
+            # the home scores of a multi-engine row: each seed's mean over its training engines
+            home_scores = np.mean([scores[(t, e)] for e in home], axis=0)
+            add("home vs away", f"{t} at home", f"{t} away", away, [home_scores] * len(away),
+                [scores[(t, e)] for e in away])
+    for i, a in enumerate(trained):
+        for b in trained[i + 1:]:
+            shared = [e for e in engines if scores.get((a, e)) and scores.get((b, e))]
+            if shared:
+                add("row vs row", a, b, shared, [scores[(a, e)] for e in shared], [scores[(b, e)] for e in shared])
+    return rows
+
+
 def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episodes: int,
                   physics: dict | None = None) -> Path:
     import matplotlib.figure
