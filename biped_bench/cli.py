@@ -409,6 +409,42 @@ def transfer(
 
 
 @app.command()
+def power(
+    folder: Path = typer.Argument(..., metavar="TRANSFER_FOLDER", help="A finished 'biped-bench transfer' result."),
+    width: float = typer.Option(0.3, min=0.001, max=2.0, help="The widest 95 % interval wanted, as a fraction of success rate (0.3: 30 points)."),
+    out: Path = typer.Option(default_out("power"), help="Folder for power.csv."),
+    overwrite: bool = typer.Option(False, help="Replace a finished power result in --out."),
+) -> None:
+    """How many seeds each transfer cell needs for its interval to be --width wide.
+
+    A small power analysis from the seeds a transfer result has: n = (2 z s / width)^2, s the
+    standard deviation of the seeds' success rates in the cell (normal approximation; it
+    assumes the spread seen is the spread there is). Policies either walk or they do not, so
+    seeds vary a lot and intervals shrink only as 1/sqrt(n).
+    """
+    from biped_bench.experiments import transfer as tf
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.paths import relative_to
+
+    try:
+        rows = tf.power_rows(folder, width)
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    files = [write_csv(out / "power.csv", rows, tf.POWER_COLUMNS)]
+    finish_out_dir(out, command_line(), files, {"transfer": relative_to(Path(folder), out), "width": width})
+    table = Table(title=f"Seeds for a 95 % interval at most {width:.0%} wide (success rate)")
+    for col in ("trained on", "evaluated on", "seeds", "seed s.d.", "width now", "seeds needed"):
+        table.add_column(col, justify="left" if col in ("trained on", "evaluated on") else "right")
+    for r in rows:
+        table.add_row(r["train_backend"], r["eval_backend"], str(r["n_seeds"]),
+                      "-" if r["seed_sd"] != r["seed_sd"] else f"{r['seed_sd']:.2f}", f"{r['width_now']:.0%}",
+                      str(r["seeds_needed"]) if r["seeds_needed"] != "" else "any (no spread)")
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
+
+
+@app.command()
 def recipes(
     recipes_: list[str] = typer.Argument(..., metavar="NAME=TRANSFER_FOLDER...", help="A name for each training recipe and the folder of its finished 'biped-bench transfer' result, e.g. plain=out/transfer-plain all3=out/transfer-all3."),
     backends: str = typer.Option("all", help="Engines (columns), comma-separated, or 'all'."),

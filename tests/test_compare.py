@@ -185,3 +185,24 @@ def test_transfer_improvement_known_answers():
     # leave-one-out row: home is the mean over its two engines (0.5 each); away dart: 0.5 and 0.0
     loo = rows[("home vs away", "pybullet+mujoco at home", "pybullet+mujoco away")]
     assert loo["probability"] == pytest.approx((0.5 + 1.0 + 0.5 + 1.0) / 4) and loo["tasks"] == "dart"  # ties half
+
+
+def test_power_says_how_many_seeds_a_width_needs(tmp_path):
+    from biped_bench.experiments.transfer import POWER_COLUMNS, TRANSFER_COLUMNS
+    from biped_bench.io import write_csv
+
+    folder = tmp_path / "transfer"
+    seed_rows = [{"kind": "seed", "train_backend": "mujoco", "eval_backend": e, "seed": s, "success_rate": v}
+                 for e, values in (("mujoco", [0.0, 1.0, 0.0, 1.0]), ("dart", [0.0] * 4)) for s, v in enumerate(values)]
+    matrix = [{"kind": "matrix", "train_backend": "mujoco", "eval_backend": e, "success_rate": m,
+               "success_low": lo, "success_high": hi} for e, m, lo, hi in (("mujoco", 0.5, 0.0, 1.0), ("dart", 0.0, 0.0, 0.0))]
+    write_csv(folder / "transfer.csv", seed_rows + matrix, TRANSFER_COLUMNS)
+    res = run_cli("power", str(folder), "--width", "0.3", "--out", str(tmp_path / "power"))
+    assert res.returncode == 0, res.stderr
+    rows = {r["eval_backend"]: r for r in read(tmp_path / "power" / "power.csv")}
+    assert list(read(tmp_path / "power" / "power.csv")[0]) == list(POWER_COLUMNS)
+    # s = 0.577 (ddof 1): n = ceil((2 * 1.96 * 0.577 / 0.3)^2) = 57; no spread: any number
+    assert rows["mujoco"]["seeds_needed"] == "57" and float(rows["mujoco"]["width_now"]) == 1.0
+    assert rows["dart"]["seeds_needed"] == "" and "any (no spread)" in res.stdout
+    res = run_cli("power", str(tmp_path / "nowhere"), "--out", str(tmp_path / "p2"))
+    assert res.returncode == 2 and "transfer.csv" in res.stderr and not (tmp_path / "p2").exists()

@@ -142,6 +142,39 @@ def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0) ->
     return rows
 
 
+POWER_COLUMNS = ("train_backend", "eval_backend", "n_seeds", "seed_sd", "width_now", "width_asked", "seeds_needed",
+                 "confidence")
+
+
+def power_rows(folder: Path, width: float, confidence: float = 0.95) -> list[dict]:
+    """For each cell of a finished transfer result: how many seeds its success rate would need
+    for a ``confidence`` interval at most ``width`` wide (a fraction: 0.3 is 30 points), from
+    how much its seeds' success rates vary (:func:`~biped_bench.analysis.stats.seeds_for_width`);
+    next to the width its interval has now. Reads ``transfer.csv`` (data) only."""
+    from biped_bench.analysis.stats import seeds_for_width
+    from biped_bench.io import read_csv
+
+    path = Path(folder) / "transfer.csv"
+    rows = read_csv(path, ("kind", "train_backend", "eval_backend", "success_rate", "success_low", "success_high"))
+    seeds: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for r in rows:
+        if r["kind"] == "seed":
+            seeds[(r["train_backend"], r["eval_backend"])].append(float(r["success_rate"]))
+    out = []
+    for r in rows:
+        if r["kind"] != "matrix":
+            continue
+        values = seeds[(r["train_backend"], r["eval_backend"])]
+        sd = float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
+        needed = seeds_for_width(values, width, confidence) if len(values) > 1 and sd > 0 else ""
+        out.append({"train_backend": r["train_backend"], "eval_backend": r["eval_backend"], "n_seeds": len(values),
+                    "seed_sd": sd, "width_now": float(r["success_high"]) - float(r["success_low"]),
+                    "width_asked": width, "seeds_needed": needed, "confidence": confidence})
+    if not out:
+        raise ValueError(f"{path}: no matrix rows")
+    return out
+
+
 def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episodes: int,
                   physics: dict | None = None) -> Path:
     import matplotlib.figure
