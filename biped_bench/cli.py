@@ -682,6 +682,7 @@ def bench(
     backends: Optional[str] = typer.Option(None, help="Engines (default: all three)."),
     seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0-4 (default: the plan's)."),
     steps: Optional[int] = typer.Option(None, min=1, help="Training steps per run (default: the plan's)."),
+    preset: Optional[str] = typer.Option(None, help="The algorithm's preset (default: the plan's), e.g. --full --preset paper-jax: the paper's DDPG on JAX."),
     set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run."),
 ) -> None:
     """The whole pipeline in one command: train every engine x seed, then curves, speed,
@@ -695,7 +696,8 @@ def bench(
     import dataclasses
 
     plan = bn.PLANS["quick" if quick else "full"]
-    changes = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps)) if v is not None}
+    changes = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps), ("preset", preset))
+               if v is not None}
     if set_:
         changes["overrides"] = (*plan.overrides, *set_)
     plan = dataclasses.replace(plan, **changes)
@@ -703,6 +705,10 @@ def bench(
         _backends(backends)
     try:
         check_out_dir(out)
+        if preset:
+            from biped_bench import agents
+
+            agents.resolve(plan.algo, preset, agents.parse_overrides(list(plan.overrides)), check=False)
         if seeds:
             from biped_bench.experiments.sweep import parse_seeds
 

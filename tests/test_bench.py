@@ -31,3 +31,9 @@ def test_bench_runs_every_step_and_a_second_run_keeps_them(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     assert "already finished" in again.stderr
     assert (out / "transfer" / "transfer.csv").read_bytes() == before
+
+
+def test_bench_preset_is_checked_before_anything_runs(tmp_path):
+    res = run_cli("bench", "--full", "--preset", "nope", "--out", str(tmp_path / "b"))
+    assert res.returncode == 2 and "unknown preset 'nope'" in res.stderr and "paper-jax" in res.stderr
+    assert not (tmp_path / "b").exists()
