@@ -344,20 +344,23 @@ def plot_profiles(groups: dict[str, list[RunCurves]], seeds: dict[str, list[dict
     lo, hi = (0.0, 1.0) if metric == "success_rate" else (float(finals.min()), float(finals.max()))
     taus = np.linspace(lo, hi, 41) if hi > lo else np.array([lo])
     budget = max(float(r.total_steps) for rs in groups.values() for r in rs)
-    steps = np.linspace(0.0, budget, 61)
+    walks = [float(s["first_walk_steps"]) for rows in seeds.values() for s in rows if s["first_walk_steps"] is not None]
+    steps = np.unique(np.concatenate([np.linspace(0.0, budget, 61), walks]))  # each walk at its own step
     per_engine: dict[str, list[str]] = {}
     for label, rs in groups.items():
         per_engine.setdefault(rs[0].backend, []).append(label)
-    for label, rs in groups.items():
+    for k, (label, rs) in enumerate(groups.items()):
         color = engine_color(rs[0].backend)
         ls = LINE_STYLES[per_engine[rs[0].backend].index(label) % len(LINE_STYLES)]
+        lw = max(3.2 - 0.7 * k, 1.2)  # each group thinner than the one before: equal profiles stay visible
         walk = np.array([np.inf if s["first_walk_steps"] is None else float(s["first_walk_steps"]) for s in seeds[label]])
         for ax, x, prof in ((ax_final, taus, performance_profile([_scores(seeds[label], "final", metric)], taus,
                                                                   n_boot=n_boot, seed=seed, inclusive=True)),
                             # walked by s: -first_walk > -s - 1/2 (steps are integers)
                             (ax_walk, steps, performance_profile([-walk], -steps - 0.5, n_boot=n_boot, seed=seed))):
-            ax.plot(x, prof["fraction"], color=color, ls=ls, label=f"{label} (n={len(rs)})")
-            ax.fill_between(x, prof["low"], prof["high"], color=color, alpha=0.15, lw=0, step=None)
+            # fractions of seeds change in steps: drawn as steps, not slopes between grid points
+            ax.plot(x, prof["fraction"], color=color, ls=ls, lw=lw, drawstyle="steps-post", label=f"{label} (n={len(rs)})")
+            ax.fill_between(x, prof["low"], prof["high"], color=color, alpha=0.15, lw=0, step="post")
     ax_final.set(xlabel=f"final {METRICS[metric]}", ylabel="fraction of seeds at or above", ylim=(-0.03, 1.03),
                  title="Performance profile of the final evaluation")
     ax_walk.set(xlabel="environment steps", ylabel="fraction of seeds that had walked", ylim=(-0.03, 1.03),
