@@ -237,6 +237,36 @@ def test_killed_training_process_is_resumed_and_finishes(tmp_path):
     assert json.loads((run / "checkpoints" / ckpt / "state.json").read_text())["resumes"] == 1
 
 
+@pytest.mark.slow
+def test_background_sweep_stops_cleanly_on_sigterm(tmp_path):
+    """Started in the background (SIGINT ignored, as a shell's `&` leaves it) and sent SIGTERM:
+    the sweep stops its run (marked interrupted, resumable), writes sweep.csv and exits 130."""
+    out, name = tmp_path / "sweep", "mujoco-ddpg-fast-s4"
+    proc = subprocess.Popen(sweep_cmd("--backends", "mujoco", "--seeds", "4", "--steps", "100000", "--out", str(out), *TINY),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and not (out / name / "checkpoints" / "latest.json").exists():
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)  # ignored, as in the background
+        time.sleep(1.0)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr + stdout
+    assert "interrupted" in stderr and by_name(out)[name]["status"] == "interrupted"
+    assert status(out / name)["state"] == "interrupted"
+    deadline = time.time() + 30
+    while _train_pids(name) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not _train_pids(name)
+
+
 CRASHING_PYBULLET = '''\
 """Test double: the real pybullet, whose stepSimulation raises mid-run in the run named by $CRASH_RUN."""
 import os
