@@ -330,7 +330,7 @@ def test_failed_runs_are_recorded_and_the_others_finish(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--backends", "mujoco,ode"], "pybullet, mujoco, dart"),
     (["--algos", "ddpg,ppo"], "ddpg, td3, sac"),
-    (["--presets", "turbo"], "valid presets are paper, fast"),
+    (["--presets", "turbo"], "valid presets are paper, paper-jax, fast"),
     (["--seeds", "5-2"], "seeds look like 0-4"),
     (["--seeds", "one"], "seeds look like 0-4"),
     (["--set", "batchsize=3"], "unknown preset field 'batchsize'"),
