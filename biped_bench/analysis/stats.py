@@ -216,12 +216,18 @@ def iqm_of(*strata: np.ndarray) -> float:
     return iqm(np.concatenate(strata))
 
 
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) + P(X = Y) / 2 over the last axes of ``x`` (..., n) and ``y`` (..., m), batched
+    over the axes before (the bootstrap's resamples)."""
+    x, y = x[..., :, None], y[..., None, :]
+    return np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1))
+
+
 def improvement(x: ArrayLike, y: ArrayLike) -> float:
     """P(X > Y) + P(X = Y) / 2 for one draw from each sample: the Mann-Whitney U statistic of x
     over len(x) len(y) (rliable's probability of improvement for one task). Dimensionless, in
     [0, 1]; 0.5 when neither tends to be larger. Infinite values compare as numbers do."""
-    xa, ya = _as_1d(x, "x")[:, None], _as_1d(y, "y")[None, :]
-    return float(np.mean((xa > ya) + 0.5 * (xa == ya)))
+    return float(_improvement(_as_1d(x, "x"), _as_1d(y, "y")))
 
 
 def probability_of_improvement(xs: Sequence[ArrayLike], ys: Sequence[ArrayLike], n_boot: int = 2000,
@@ -234,12 +240,8 @@ def probability_of_improvement(xs: Sequence[ArrayLike], ys: Sequence[ArrayLike],
         raise ValueError(f"need the same number (>= 1) of tasks for X and Y, got {len(xs)} and {len(ys)}")
     k = len(xs)
 
-    def statistic(*s: np.ndarray, axis: int = -1) -> np.ndarray:
-        # resamples along the last axis: (..., n) against (..., m), pairs on the last two axes
-        def p(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-            x, y = x[..., :, None], y[..., None, :]
-            return np.mean((x > y) + 0.5 * (x == y), axis=(-2, -1))
-        return np.mean([p(s[t], s[k + t]) for t in range(k)], axis=0)
+    def statistic(*s: np.ndarray, axis: int = -1) -> np.ndarray:  # resamples along the last axis
+        return np.mean([_improvement(s[t], s[k + t]) for t in range(k)], axis=0)
 
     return stratified_bootstrap_ci([*xs, *ys], statistic, n_boot=n_boot, confidence=confidence, seed=seed,
                                    vectorized=True)

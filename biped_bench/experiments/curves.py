@@ -326,6 +326,15 @@ def improvement_rows(seeds: dict[str, list[dict]], metric: str, n_boot: int, see
     return rows
 
 
+def _line_styles(groups: dict[str, list[RunCurves]]) -> dict[str, str]:
+    """Group label -> line style: groups of one engine share its colour, so they differ by style."""
+    per_engine: dict[str, list[str]] = {}
+    for label, rs in groups.items():
+        per_engine.setdefault(rs[0].backend, []).append(label)
+    return {label: LINE_STYLES[per_engine[rs[0].backend].index(label) % len(LINE_STYLES)]
+            for label, rs in groups.items()}
+
+
 def plot_profiles(groups: dict[str, list[RunCurves]], seeds: dict[str, list[dict]], metric: str, n_boot: int,
                   seed: int, out_png: Path) -> Path:
     """rliable's performance profile of the final metric (fraction of seeds at or above each value), and
@@ -346,18 +355,15 @@ def plot_profiles(groups: dict[str, list[RunCurves]], seeds: dict[str, list[dict
     budget = max(float(r.total_steps) for rs in groups.values() for r in rs)
     walks = [float(s["first_walk_steps"]) for rows in seeds.values() for s in rows if s["first_walk_steps"] is not None]
     steps = np.unique(np.concatenate([np.linspace(0.0, budget, 61), walks]))  # each walk at its own step
-    per_engine: dict[str, list[str]] = {}
-    for label, rs in groups.items():
-        per_engine.setdefault(rs[0].backend, []).append(label)
+    styles = _line_styles(groups)
     for k, (label, rs) in enumerate(groups.items()):
-        color = engine_color(rs[0].backend)
-        ls = LINE_STYLES[per_engine[rs[0].backend].index(label) % len(LINE_STYLES)]
+        color, ls = engine_color(rs[0].backend), styles[label]
         lw = max(3.2 - 0.7 * k, 1.2)  # each group thinner than the one before: equal profiles stay visible
-        walk = np.array([np.inf if s["first_walk_steps"] is None else float(s["first_walk_steps"]) for s in seeds[label]])
         for ax, x, prof in ((ax_final, taus, performance_profile([_scores(seeds[label], "final", metric)], taus,
                                                                   n_boot=n_boot, seed=seed, inclusive=True)),
                             # walked by s: -first_walk > -s - 1/2 (steps are integers)
-                            (ax_walk, steps, performance_profile([-walk], -steps - 0.5, n_boot=n_boot, seed=seed))):
+                            (ax_walk, steps, performance_profile([_scores(seeds[label], "first_walk", metric)],
+                                                                 -steps - 0.5, n_boot=n_boot, seed=seed))):
             # fractions of seeds change in steps: drawn as steps, not slopes between grid points
             ax.plot(x, prof["fraction"], color=color, ls=ls, lw=lw, drawstyle="steps-post", label=f"{label} (n={len(rs)})")
             ax.fill_between(x, prof["low"], prof["high"], color=color, alpha=0.15, lw=0, step="post")
@@ -392,15 +398,13 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
 
     fig = matplotlib.figure.Figure(figsize=(12.5, 5.0))
     ax_steps, ax_wall = fig.subplots(1, 2, sharey=True)
-    per_engine: dict[str, list[str]] = {}
-    for label, rs in groups.items():
-        per_engine.setdefault(rs[0].backend, []).append(label)
+    styles = _line_styles(groups)
     # Minutes, as training runs go; seconds for runs shorter than two minutes (tests, smoke runs).
     longest = max(float(aggregated[label]["wall_s"]["x"][-1]) for label in groups)
     wall_scale, wall_unit = (1 / 60, "min") if longest >= 120 else (1.0, "s")
     for label, rs in groups.items():
         engine = rs[0].backend
-        ls = LINE_STYLES[per_engine[engine].index(label) % len(LINE_STYLES)]
+        ls = styles[label]
         color = engine_color(engine)
         for ax, axis, scale in ((ax_steps, "steps", 1.0), (ax_wall, "wall_s", wall_scale)):
             a = aggregated[label][axis]
