@@ -127,6 +127,107 @@ def check(
         raise typer.Exit(1)
 
 
+@app.command()
+def engines() -> None:
+    """List the engines biped-bench knows: the three reference engines, Drake, and any plugin.
+
+    An engine is a backend class registered in the ``biped_bench.backends`` entry-point group
+    (biped-bench registers its own the same way); a package that declares one adds an engine
+    without touching biped-bench. For each: who registers it, whether its engine is installed
+    and at which version, and how to install it if not. Exits with status 1 if a reference
+    engine cannot be imported.
+    """
+    import warnings
+
+    from rich.markup import escape
+
+    from biped_bench.backends import BACKEND_NAMES, backend_class, engine_version, registry
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        entries = registry()
+    table = Table(title="Engines (entry-point group biped_bench.backends)")
+    for col in ("engine", "role", "registered by", "version", "status"):
+        table.add_column(col)
+    broken_reference = []
+    for name, entry in entries.items():
+        role = "reference" if name in BACKEND_NAMES else ("optional" if entry.builtin else "plugin")
+        version = engine_version(name)
+        try:
+            cls = backend_class(name)
+            status = f"[green]ok[/] ({escape(cls.__module__)}.{escape(cls.__qualname__)})"
+        except (ImportError, TypeError) as exc:
+            # Not installed: how to install it. Installed but broken: why (the import's own error).
+            status = (f"[yellow]not installed[/]: {escape(entry.install_hint)}" if version is None and
+                      isinstance(exc, ImportError) else f"[bold red]fails to load[/]: {escape(str(exc.__cause__ or exc))}")
+            if name in BACKEND_NAMES:
+                broken_reference.append(name)
+        table.add_row(name, role, escape(entry.provider), version or "-", status)
+    console.print(table)
+    for w in caught:
+        err.print(f"[yellow]warning:[/] {escape(str(w.message))}")
+    console.print("Use one with --backend NAME (or --backends all,NAME); check a new one with "
+                  "'biped-bench conformance --backend NAME'.")
+    if broken_reference:
+        raise typer.Exit(1)
+
+
+@app.command()
+def conformance(
+    backend: str = typer.Option(..., help="The engine to check (see 'biped-bench engines'), e.g. a plugin's."),
+    out: Path = typer.Option(default_out("conformance"), help="Folder for conformance.csv and manifest.json."),
+    physics: list[str] = typer.Option([], "--physics", help="KEY=VALUE physics setting for every engine, e.g. friction=0.8."),
+    overwrite: bool = typer.Option(False, help="Replace a finished conformance result in --out."),
+) -> None:
+    """Check an engine against the reference engines: does it run the same walker?
+
+    Twelve checks, each with its measured number and tolerance: loaded masses, inertias and
+    COMs against the URDF; DOF and joint limits; mass matrix and bias forces against PyBullet,
+    MuJoCo and DART (relative 1e-9); 1 s of contact-free motion (to 1e-6); rest height after a
+    drop (within 3 mm of the references); joint limits in a drop and under full torque (no
+    worse than the references); foot contact sensors; determinism and snapshot replay (bit for
+    bit); gymnasium's and SB3's env checkers; bad inputs (NaN actions, NaN states). Writes
+    conformance.csv; exits with status 1 if any check fails. Takes about half a minute.
+    """
+    from biped_bench.backends import BACKEND_NAMES, backend_class, check_backend_name
+    from biped_bench.backends.base import PhysicsConfig
+    from biped_bench.experiments import conformance as cf
+    from biped_bench.experiments.evaluate import parse_physics
+    from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+
+    try:
+        engine = check_backend_name(backend)
+        settings = PhysicsConfig.from_dict(parse_physics(physics))
+        backend_class(engine)
+        for ref in BACKEND_NAMES:
+            backend_class(ref)
+    except (ValueError, ImportError, TypeError) as exc:
+        fail(str(exc))
+        raise  # unreachable
+    try:
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    with err.status("") as status:
+        results = cf.run_conformance(engine, settings, progress=lambda name: status.update(f"checking {name}"))
+    table = Table(title=f"Conformance of {engine} against the reference engines")
+    for col in ("check", "result", "measured", "tolerance", "unit", "detail"):
+        table.add_column(col, overflow="fold")
+    for r in results:
+        table.add_row(r.check, "[green]pass[/]" if r.passed else "[bold red]FAIL[/]", f"{r.measured:.3g}",
+                      f"{r.tolerance:.3g}", r.unit, r.detail)
+    console.print(table)
+    files = [write_csv(out / "conformance.csv", [r.as_row() for r in results], cf.CONFORMANCE_COLUMNS)]
+    failed = [r.check for r in results if not r.passed]
+    finish_out_dir(out, command_line(), files, {"engine": engine, "passed": not failed, "failed": failed,
+                                                "physics": settings.as_dict()})
+    console.print(f"wrote {files[0]}")
+    if failed:
+        err.print(f"[bold red]{engine} fails {len(failed)} of {len(results)} checks:[/] {', '.join(failed)}")
+        raise typer.Exit(1)
+    console.print(f"[green]{engine} passes all {len(results)} checks[/]")
+
+
 def _say_version_drift(paths: list[Path] | None = None) -> None:
     """Warn (on stderr) when this machine runs other versions than the runs under ``paths``
     were made with; with no paths, than the locked versions of this checkout."""

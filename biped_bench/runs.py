@@ -194,6 +194,14 @@ def versions() -> dict[str, str]:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             out[dist] = "not installed"
+    # Drake and plugin engines, where installed: the packages that provide them.
+    from biped_bench.backends import BACKEND_NAMES, engine_version, registry
+
+    for name, entry in registry().items():
+        if name not in BACKEND_NAMES:
+            version = engine_version(name)
+            if version is not None:
+                out[entry.engine_distribution or entry.provider] = version
     out["machine"] = f"{platform.machine()} {platform.system()} {platform.release()}, {os.cpu_count()} CPUs"
     return out
 

@@ -11,20 +11,9 @@ import pytest
 
 from biped_bench.backends import BACKEND_NAMES, make_backend
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.model.spec import DEFAULT_URDF, load_spec
+from biped_bench.experiments.conformance import airborne_spec, drop, random_configurations
+from biped_bench.model.spec import load_spec
 from tests.conftest import ENGINE_PAIRS
-
-
-def random_configurations(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
-    spec = load_spec()
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        q = np.concatenate([rng.uniform(-1, 1, 1), rng.uniform(-0.3, 0.3, 1),
-                            rng.uniform(spec.lower_limits, spec.upper_limits)])
-        qd = rng.uniform(-3, 3, 6)
-        out.append((q, qd))
-    return out
 
 
 @pytest.mark.parametrize("engine", BACKEND_NAMES)
@@ -45,7 +34,7 @@ def test_loaded_masses_equal_the_urdf(backends, engine):
 
 @pytest.mark.parametrize("a,b", ENGINE_PAIRS)
 def test_mass_matrix_and_bias_forces_agree(backends, a, b):
-    for q, qd in random_configurations(20):
+    for q, qd in random_configurations(load_spec(), 20):
         ma, mb = backends[a].mass_matrix(q), backends[b].mass_matrix(q)
         assert np.linalg.norm(ma - mb) <= 1e-9 * np.linalg.norm(ma), (q, ma - mb)
         ga, gb = backends[a].bias_forces(q, qd), backends[b].bias_forces(q, qd)
@@ -63,13 +52,7 @@ def test_mass_matrix_and_bias_forces_agree(backends, a, b):
 def airborne_backends(tmp_path_factory):
     """The walker with its boom raised 10 m and its vertical range widened: 1 s of free fall
     touches neither the ground nor a slider limit."""
-    path = tmp_path_factory.mktemp("urdf") / "airborne.urdf"
-    text = DEFAULT_URDF.read_text()
-    text = text.replace('<origin xyz="0 0 0.41" rpy="0 0 0"/>', '<origin xyz="0 0 10.0" rpy="0 0 0"/>')
-    text = text.replace('<limit lower="-0.5" upper="0.5" effort="0" velocity="100"/>',
-                        '<limit lower="-20" upper="20" effort="0" velocity="100"/>')
-    path.write_text(text)
-    spec = load_spec(path)
+    spec = airborne_spec(tmp_path_factory.mktemp("urdf"))
     assert spec.waist_origin_m[1] == 10.0
     made = {name: make_backend(name, spec, PhysicsConfig()) for name in BACKEND_NAMES}
     yield made
@@ -103,30 +86,15 @@ def test_contact_free_motion_agrees_to_1e6_rad(airborne_backends):
         assert diff < 1e-6, f"{a} vs {b}: {diff:.3g}"
 
 
-def drop(backend, steps: int = 100) -> tuple[np.ndarray, float]:
-    """Zero torque from a slightly bent pose just above the ground: the trajectory, and the
-    worst excursion past a joint limit (rad)."""
-    spec = load_spec()
-    q0 = np.array([0.0, spec.standing_height_m - spec.waist_origin_m[1] + 0.01, 0.05, -0.05, 0.1, 0.12])
-    backend.set_state(q0, np.zeros(6))
-    traj, worst = [], 0.0
-    for _ in range(steps):
-        backend.step(np.zeros(4))
-        q, _, _ = backend.read()
-        traj.append(q)
-        worst = max(worst, float(np.max(spec.lower_limits - q[2:])), float(np.max(q[2:] - spec.upper_limits)))
-    return np.array(traj), worst
-
-
 def test_drop_rest_height_agrees_within_3mm_and_limits_hold(backends):
     spec = load_spec()
     rest = {}
     for name, backend in backends.items():
-        traj, worst = drop(backend)
+        heights, worst = drop(backend, spec)
         assert worst < 0.01, f"{name}: a joint went {worst:.4f} rad past its limit"
         # At rest: the last 0.2 s moved less than 0.5 mm.
-        assert np.ptp(traj[-10:, 1]) < 5e-4, name
-        rest[name] = spec.waist_origin_m[1] + traj[-1, 1]
+        assert np.ptp(heights[-10:]) < 5e-4, name
+        rest[name] = heights[-1]
     for a, b in ENGINE_PAIRS:
         assert abs(rest[a] - rest[b]) < 0.003, f"{a} {rest[a]:.4f} m vs {b} {rest[b]:.4f} m"
 
@@ -140,8 +108,8 @@ def test_stiffer_mujoco_contacts_sink_less_and_rest_nearer_the_rigid_engines(bac
         assert np.allclose(backends["mujoco"].model.geom_solref[:, 0], 0.02)  # MuJoCo's default
         rest = {}
         for name, backend in (("soft", backends["mujoco"]), ("stiff", stiff), ("pybullet", backends["pybullet"])):
-            traj, _ = drop(backend)
-            rest[name] = traj[-1, 1]
+            heights, _ = drop(backend, spec)
+            rest[name] = heights[-1]
         assert abs(rest["stiff"] - rest["pybullet"]) < abs(rest["soft"] - rest["pybullet"])
         assert rest["stiff"] > rest["soft"]  # sinks less into the floor
     finally:

@@ -72,7 +72,10 @@ class UnknownBackendError(ValueError):
 
 
 def _entry_points() -> list[metadata.EntryPoint]:
-    return list(metadata.entry_points(group=ENTRY_POINT_GROUP))
+    """Every distribution's engines, the shadowed ones too: ``metadata.entry_points()`` keeps one
+    distribution per name, and a stale ``biped_bench.egg-info`` in a checkout (from an old
+    ``pip install -e``) would hide the installed one's entry points."""
+    return [ep for dist in metadata.distributions() for ep in dist.entry_points if ep.group == ENTRY_POINT_GROUP]
 
 
 @lru_cache(maxsize=1)
@@ -95,6 +98,8 @@ def registry() -> dict[str, EngineEntry]:
             warnings.warn(f"engine plugin {ep.name!r} from package {provider!r} left out: an engine name is a "
                           "lower-case word of letters, digits, '-' and '_' (and not 'all')", RuntimeWarning)
             continue
+        if ep.name in plugins and (plugins[ep.name].provider, plugins[ep.name].target) == (provider, ep.value):
+            continue  # the same package found twice on the path
         if ep.name in _BUILTIN or ep.name in plugins:
             holder = "biped-bench" if ep.name in _BUILTIN else plugins[ep.name].provider
             warnings.warn(f"engine plugin {ep.name!r} from package {provider!r} left out: {holder} already "

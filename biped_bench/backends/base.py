@@ -11,14 +11,37 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
+import sys
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
 
 from biped_bench.model.spec import WalkerSpec
+
+
+@contextmanager
+def quiet_c_output() -> Iterator[None]:
+    """Send what an engine writes from C to stdout and stderr to /dev/null (Bullet prints its
+    build time and URDF warnings, DART its warnings about non-finite states).
+    (Python exceptions still propagate; only the C-level writes are lost.)"""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
 
 
 class PhysicsDivergedError(RuntimeError):

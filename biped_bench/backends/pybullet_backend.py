@@ -15,36 +15,13 @@ Quirks handled (see shared ENGINE-NOTES.md):
 
 from __future__ import annotations
 
-import contextlib
-import os
-import sys
-
 import numpy as np
 
 
-@contextlib.contextmanager
-def _quiet_c_stdout():
-    """Bullet prints its build time and URDF warnings from C: send them to /dev/null.
-    (Python exceptions still propagate; only the C-level writes are lost.)"""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
+from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig, quiet_c_output
 
-
-with _quiet_c_stdout():
+with quiet_c_output():
     import pybullet as pb
-
-from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig
 from biped_bench.model.spec import WalkerSpec
 
 
@@ -65,7 +42,7 @@ class PybulletBackend(Backend):
                                                physicsClientId=cid)
         self._ground = pb.createMultiBody(0, ground_shape, basePosition=[0, 0, -0.5],
                                           physicsClientId=cid)
-        with _quiet_c_stdout():
+        with quiet_c_output():
             self._robot = pb.loadURDF(str(spec.urdf_path), useFixedBase=True,
                                       flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
         robot = self._robot
