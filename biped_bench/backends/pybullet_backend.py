@@ -78,7 +78,7 @@ class PybulletBackend(Backend):
             # A spring and damper per kilogram of robot equal to MuJoCo's solref (timeconst,
             # dampratio 1): k / m = 1 / tc^2, b / m = 2 / tc (Bullet's contacts are rigid otherwise).
             m = spec.robot_mass_kg * physics.mass_scale
-            for name in spec.foot_links:
+            for name in spec.colliding_links:
                 pb.changeDynamics(robot, self._link_index[name], contactStiffness=m / timeconst ** 2,
                                   contactDamping=2.0 * m / timeconst, physicsClientId=cid)
         pb.setJointMotorControlArray(robot, self._dof, pb.VELOCITY_CONTROL,

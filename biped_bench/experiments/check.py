@@ -97,12 +97,16 @@ def compare_model(engine: str, spec: WalkerSpec | None = None) -> list[ModelRow]
     add("n_dof", "robot", 6, loaded.n_dof)
     for name, desc in loaded.contact_geometry.items():
         rows.append(ModelRow(engine, "contact_geometry", name, "", desc, 0.0, True))
-    for foot in spec.foot_links:
-        (centre, radius), = spec.links[foot].spheres
-        found = [d for d in loaded.contact_geometry.values() if d.endswith(f"on {foot}")]
-        ok = len(found) == 1 and "sphere" in found[0] and f"{radius:g}" in found[0]
-        rows.append(ModelRow(engine, "foot_sphere", foot, f"sphere r={radius:g} at {list(centre)}",
-                             found[0] if found else "missing", 0.0 if ok else float("inf"), ok))
+    for link in spec.colliding_links:
+        # Each engine lists its shapes as "<kind> size=... pos=... on <link>"; the URDF's spheres
+        # of this link must all be there, with their radii.
+        spheres = spec.links[link].spheres
+        found = [d for d in loaded.contact_geometry.values() if d.endswith(f"on {link}")]
+        ok = len(found) == len(spheres) and all("sphere" in d for d in found) and \
+            all(any(f"{r:g}" in d for d in found) for _, r in spheres)
+        want = "; ".join(f"sphere r={r:g} at {list(c)}" for c, r in spheres)
+        rows.append(ModelRow(engine, "collision_spheres", link, want, "; ".join(found) if found else "missing",
+                             0.0 if ok else float("inf"), ok))
     return rows
 
 

@@ -12,6 +12,7 @@ and the feet the links that carry collision geometry.
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import lru_cache
@@ -20,6 +21,19 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_URDF = Path(__file__).with_name("walker.urdf")
+_LEG_SPHERE = re.compile(r'\s*<collision name="(hip|knee)[RL]_collision">.*?</collision>', re.S)
+
+
+def feet_only_urdf(folder: Path, urdf: Path = DEFAULT_URDF) -> Path:
+    """The walker without its hip and knee collision spheres (only the feet collide, as
+    biped-bench's walker did before they were added), written into ``folder``: for comparisons
+    (benchmarks/link_collisions.py) and to replay results made before."""
+    text, n = _LEG_SPHERE.subn("", Path(urdf).read_text())
+    if n != 4:
+        raise SpecError(f"{urdf}: expected 4 hip and knee collision spheres, found {n}")
+    path = Path(folder) / "walker_feet_only.urdf"
+    path.write_text(text)
+    return path
 
 
 class SpecError(ValueError):
@@ -82,6 +96,11 @@ class WalkerSpec:
     def moving_links(self) -> tuple[str, ...]:
         """Links that some joint moves: everything below the forward slider."""
         return tuple(self.subtree(self.joints[self.dof_joints[0]].child))
+
+    @property
+    def colliding_links(self) -> tuple[str, ...]:
+        """Links with collision spheres (the feet, thighs and shanks), in the URDF's order."""
+        return tuple(name for name, link in self.links.items() if link.spheres)
 
     @property
     def total_mass_kg(self) -> float:

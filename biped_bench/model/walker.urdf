@@ -14,8 +14,14 @@
   Departures from the original, and why:
   - Collision shapes are primitives (the original uses STL meshes): each foot is a
     sphere of radius 0.01 m whose bottom is 0.02 m below the foot frame, where the
-    original sole is. Only the feet collide: with the fall threshold (waist 0.10 m below
-    standing height) no other link can reach the ground before an episode ends.
+    original sole is. Thighs and shanks are capsules 22 mm thick, each given as the two
+    spheres at its ends (radius 0.011 m at the hip and the knee; the foot's sphere at the
+    ankle): against a flat ground a capsule touches first where one of its end spheres does,
+    so the spheres are the capsule there, and every engine handles spheres the same way. With
+    the fall threshold (waist 0.10 m below standing height) no link but a foot can reach the
+    ground before an episode ends; they are there so that falls, drops and films after
+    a fall stay physical (the knees land on the ground instead of sinking through it).
+    Links never collide with each other, only with the ground.
   - Stump, slider and boom: the paper calls their masses negligible and leaves them out;
     engines need a positive mass on a link moved by a joint, so the slider and the boom
     carry 1 g each (0.2 % of the robot), as does the stump, welded to the ground, identically in every engine.
@@ -98,6 +104,12 @@
       <mass value="0.045155"/>
       <inertia ixx="1.6103e-4" ixy="0" ixz="0" iyy="1.6030e-4" iyz="0" izz="5.917e-6"/>
     </inertial>
+    <collision name="hipR_collision">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry>
+        <sphere radius="0.011"/>
+      </geometry>
+    </collision>
   </link>
   <joint name="waist_thighR" type="revolute">
     <parent link="waist"/>
@@ -113,6 +125,12 @@
       <mass value="0.069508"/>
       <inertia ixx="2.4715e-4" ixy="0" ixz="0" iyy="2.4699e-4" iyz="0" izz="4.584e-6"/>
     </inertial>
+    <collision name="kneeR_collision">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry>
+        <sphere radius="0.011"/>
+      </geometry>
+    </collision>
   </link>
   <joint name="thighR_shankR" type="revolute">
     <parent link="thighR"/>
@@ -148,6 +166,12 @@
       <mass value="0.045155"/>
       <inertia ixx="1.6103e-4" ixy="0" ixz="0" iyy="1.6030e-4" iyz="0" izz="5.917e-6"/>
     </inertial>
+    <collision name="hipL_collision">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry>
+        <sphere radius="0.011"/>
+      </geometry>
+    </collision>
   </link>
   <joint name="waist_thighL" type="revolute">
     <parent link="waist"/>
@@ -163,6 +187,12 @@
       <mass value="0.069508"/>
       <inertia ixx="2.4715e-4" ixy="0" ixz="0" iyy="2.4699e-4" iyz="0" izz="4.584e-6"/>
     </inertial>
+    <collision name="kneeL_collision">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry>
+        <sphere radius="0.011"/>
+      </geometry>
+    </collision>
   </link>
   <joint name="thighL_shankL" type="revolute">
     <parent link="thighL"/>
