@@ -1,0 +1,315 @@
+"""Drake backend (pydrake 1.51): the URDF parsed into a discrete MultibodyPlant, on a welded ground box.
+
+Quirks handled:
+- The URDF has no transmissions, so Drake's parser makes no actuators: one JointActuator per
+  leg joint is added, in canonical leg order (so the actuation input is the torque vector as
+  given) and with no effort limit, as PyBullet's torque control and MuJoCo's unlimited motors.
+- Drake orders its coordinates along the tree (slide_x, slide_z, hipR, kneeR, hipL, kneeL):
+  reads and writes go through a permutation to the canonical order.
+- No Simulator: ``ExecuteForcedEvents`` runs exactly one plant step (the update its periodic
+  event runs), so a control step is exactly ``substeps`` plant steps, whatever a float sum of
+  event times would round to. The context's clock is not advanced: nothing here depends on it.
+- The default contact model, hydroelastic with point fallback, is set to point contact
+  explicitly: the URDF's spheres carry no hydroelastic properties, and a pressure-field model
+  would be another reference, not this one.
+- Drake estimates its point-contact stiffness at Finalize from the heaviest body and the
+  plant's gravity (per geometry 2 m_max g / 1 mm, Hunt-Crossley dissipation sqrt(1 mm / g) / 1 mm):
+  left alone, a gravity experiment would silently change the contact too. The same numbers are
+  set on every contact geometry at g = 9.81 m/s^2 (with the masses as scaled): Drake's own
+  contact at Earth gravity, bit for bit (tests/test_drake.py), whatever the configured gravity.
+  SAP's dissipation time constant stays Drake's default, 0.1 s per geometry.
+- ``contact_timeconst_s`` is honoured with the "sap" solver only, whose contact is a linear
+  spring-damper f = k (x + tau_d xdot): per geometry k' = 2 m / tc^2 and relaxation_time tc, so
+  the pair (stiffnesses in series, time constants summed) has k = m / tc^2 and k tau_d = 2 m / tc,
+  PyBullet's mapping exactly (m the robot's mass, boom excluded). The other solvers' contact is
+  Hunt-Crossley, f = k x (1 + d xdot), whose damping grows with the penetration: no critically
+  damped spring-damper to map onto, so they refuse it with a ValueError, as DART's backend does.
+- Drake combines two frictions as 2ab/(a+b): feet and ground all get the configured value, so
+  the pair has it. Static and dynamic coefficients are equal (SAP uses the dynamic one only).
+- The ground is a box of half extent ``ground_half_extent_m`` and 1 m thick, top at z = 0, as in
+  PyBullet and DART: a half-space would have no extent to configure.
+- Only the two foot spheres carry collision geometry (the URDF's); collisions between the
+  robot's own geometries are filtered out, so the feet meet the ground only.
+- Joint limits: the SAP-based solvers ("sap", "lagged", "similar") enforce them as constraints;
+  TAMSI as a penalty, through which a joint sinks further (tests/test_drake.py measures both).
+- With Drake's sampled output ports, contact results are those of the last step (computed at
+  its start, as the other engines report theirs); after ``set_state`` they would be stale, so
+  until the next step the contacts are SceneGraph's point pairs at the new state.
+- SAP keeps no warm start between steps (each solve starts from the state's velocities); a
+  snapshot is the whole context: the discrete state, the last step's sampled results (an
+  abstract state), the torque input and the parameters.
+- Drake has no setter for a body's default mass: ``mass_scale`` sets the scaled masses and
+  inertias as parameters of the one context, once.
+- A NaN state or torque makes SAP throw (or leaves a non-finite state): both raise
+  PhysicsDivergedError. TAMSI's deprecation notice comes through Python's logging ("drake").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from importlib import metadata
+from typing import Any, ClassVar
+
+import numpy as np
+from pydrake.geometry import (AddContactMaterial, Box, CollisionFilterDeclaration, GeometrySet,
+                              ProximityProperties, Role, RoleAssign, Sphere)
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+from pydrake.multibody.tree import BodyIndex, SpatialInertia
+from pydrake.systems.framework import DiagramBuilder
+
+from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig, PhysicsDivergedError
+from biped_bench.model.spec import WalkerSpec
+
+GROUND_NAME = "ground"
+GROUND_THICKNESS_M = 1.0
+# Drake's default penetration allowance (MultibodyPlantConfig), which sets its default contact.
+PENETRATION_ALLOWANCE_M = 1e-3
+EARTH_GRAVITY_MPS2 = 9.81
+
+
+class DrakeBackend(Backend):
+    name = "drake"
+
+    # Drake's discrete contact approximations (MultibodyPlantConfig.discrete_contact_approximation).
+    SOLVERS: ClassVar[dict[str, str]] = {
+        "sap": "SAP convex solver, linear spring-damper contact; joint limits as constraints (default)",
+        "lagged": "SAP solver, Hunt-Crossley contact with the previous step's normal force; limits as constraints",
+        "similar": "SAP solver, Hunt-Crossley contact in a similar convex form; limits as constraints",
+        "tamsi": "TAMSI (deprecated in Drake), Hunt-Crossley contact; faster, joint limits as a penalty that yields",
+    }
+    DEFAULT_SOLVER: ClassVar[str] = "sap"
+
+    def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
+        super().__init__(spec, physics)
+        self.solver = self._solver_of(physics)  # refused before anything is built
+        if physics.contact_timeconst_s is not None and self.solver != "sap":
+            raise ValueError(
+                f"drake: contact_timeconst_s needs solver 'sap' (got {self.solver!r}): only SAP's contact is a "
+                "linear spring-damper; the others' Hunt-Crossley contact has no time constant to set")
+        builder = DiagramBuilder()
+        config = MultibodyPlantConfig(time_step=physics.dt_s, contact_model="point",
+                                      discrete_contact_approximation=self.solver,
+                                      penetration_allowance=PENETRATION_ALLOWANCE_M)
+        plant, scene_graph = AddMultibodyPlant(config, builder)
+        Parser(plant).AddModels(str(spec.urdf_path))
+        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -physics.gravity_mps2])
+        for joint in spec.leg_joints:
+            plant.AddJointActuator(joint, plant.GetJointByName(joint), math.inf)
+        self._set_contact_properties(plant, scene_graph)
+        plant.Finalize()
+        if plant.num_positions() != len(spec.dof_joints):
+            raise RuntimeError(f"drake loaded {plant.num_positions()} coordinates from {spec.urdf_path}, "
+                               f"expected {len(spec.dof_joints)}")
+        self._diagram = builder.Build()
+        self._root = self._diagram.CreateDefaultContext()
+        self.plant = plant
+        self.context = plant.GetMyMutableContextFromRoot(self._root)
+        if physics.mass_scale != 1.0:
+            for name in spec.moving_links:
+                body = plant.GetBodyByName(name)
+                inertia = body.CalcSpatialInertiaInBodyFrame(self.context)
+                body.SetSpatialInertiaInBodyFrame(self.context, SpatialInertia(
+                    inertia.get_mass() * physics.mass_scale, inertia.get_com(), inertia.get_unit_inertia()))
+        self._qidx = np.array([plant.GetJointByName(j).position_start() for j in spec.dof_joints])
+        self._vidx = np.array([plant.GetJointByName(j).velocity_start() for j in spec.dof_joints])
+        self._torque = plant.get_actuation_input_port().FixValue(self.context, np.zeros(len(spec.leg_joints)))
+        self._contact_port = plant.get_contact_results_output_port()
+        self._query_port = plant.get_geometry_query_input_port()
+        self._feet = tuple(plant.GetBodyByName(f).index() for f in spec.foot_links)
+        self._foot_geometry = {gid: k for k, body in enumerate(self._feet)
+                               for gid in plant.GetCollisionGeometriesForBody(plant.get_body(body))}
+        self._nstep = physics.substeps
+        # Contacts at a state that set_state made, until the next step (see the module notes).
+        self._reset_contacts: np.ndarray | None = None
+
+    @classmethod
+    def _solver_of(cls, physics: PhysicsConfig) -> str:
+        """The solver option named by ``physics.solver`` (None: the default), or a ValueError."""
+        solver = getattr(physics, "solver", None)
+        if solver is None:
+            return cls.DEFAULT_SOLVER
+        if not isinstance(solver, str) or solver.strip().lower() not in cls.SOLVERS:
+            raise ValueError(f"drake: unknown solver {solver!r}: valid solvers are {', '.join(cls.SOLVERS)} "
+                             f"(default {cls.DEFAULT_SOLVER})")
+        return solver.strip().lower()
+
+    def _set_contact_properties(self, plant: Any, scene_graph: Any) -> None:
+        """Ground box, friction, stiffness and dissipation on every contact geometry; self-collisions off."""
+        physics, spec = self.physics, self.spec
+        mu = physics.friction
+        tc = physics.contact_timeconst_s
+        if tc is None:
+            # Drake's own estimate (MultibodyPlant::EstimatePointContactParameters), at Earth gravity.
+            m_max = max(link.mass_kg * (physics.mass_scale if name in spec.moving_links else 1.0)
+                        for name, link in spec.links.items())
+            stiffness = 2.0 * m_max * EARTH_GRAVITY_MPS2 / PENETRATION_ALLOWANCE_M
+            hunt_crossley = math.sqrt(PENETRATION_ALLOWANCE_M / EARTH_GRAVITY_MPS2) / PENETRATION_ALLOWANCE_M
+            relaxation = None  # SAP's default, 0.1 s per geometry
+        else:
+            m = spec.robot_mass_kg * physics.mass_scale
+            stiffness = 2.0 * m / tc ** 2  # two in series: m / tc^2
+            hunt_crossley = None  # SAP ignores it, and only SAP takes contact_timeconst_s
+            relaxation = tc  # summed over the pair: tau_d = 2 tc = (2 m / tc) / k
+
+        def properties(base: ProximityProperties | None = None) -> ProximityProperties:
+            props = ProximityProperties(base) if base is not None else ProximityProperties()
+            for key in ("coulomb_friction", "point_contact_stiffness", "hunt_crossley_dissipation",
+                        "relaxation_time"):
+                if props.HasProperty("material", key):
+                    props.RemoveProperty("material", key)
+            AddContactMaterial(dissipation=hunt_crossley, point_stiffness=stiffness,
+                               friction=CoulombFriction(mu, mu), properties=props)
+            if relaxation is not None:
+                props.AddProperty("material", "relaxation_time", relaxation)
+            return props
+
+        robot = []
+        for name in spec.foot_links:
+            for gid in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(name)):
+                inspector = scene_graph.model_inspector()
+                scene_graph.AssignRole(plant.get_source_id(), gid,
+                                       properties(inspector.GetProximityProperties(gid)), RoleAssign.kReplace)
+                robot.append(gid)
+        half = physics.ground_half_extent_m
+        plant.RegisterCollisionGeometry(
+            plant.world_body(), RigidTransform([0.0, 0.0, -GROUND_THICKNESS_M / 2]),
+            Box(2 * half, 2 * half, GROUND_THICKNESS_M), GROUND_NAME, properties())
+        scene_graph.collision_filter_manager().Apply(
+            CollisionFilterDeclaration().ExcludeWithin(GeometrySet(robot)))
+
+    # -- state ---------------------------------------------------------------------------
+    def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
+        pos, vel = np.empty(6), np.empty(6)
+        pos[self._qidx], vel[self._vidx] = q, qd
+        self.plant.SetPositions(self.context, pos)
+        self.plant.SetVelocities(self.context, vel)
+        self._reset_contacts = self._geometric_contacts()
+
+    def _geometric_contacts(self) -> np.ndarray:
+        """Feet (R, L) that touch the ground at the current state, from SceneGraph's point pairs."""
+        out = np.zeros(2)
+        for pair in self._query_port.Eval(self.context).ComputePointPairPenetration():
+            for gid in (pair.id_A, pair.id_B):
+                if gid in self._foot_geometry:
+                    out[self._foot_geometry[gid]] = 1.0
+        return out
+
+    def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
+        self._torque.GetMutableData().get_mutable_value().SetFromVector(np.asarray(torque_nm, dtype=float))
+        run = self.plant.ExecuteForcedEvents
+        try:
+            for _ in range(self._nstep):
+                run(self.context, False)
+        except RuntimeError as exc:  # SAP throws on a NaN state or a solve that fails
+            raise PhysicsDivergedError(f"drake: non-finite state or a failed {self.solver} solve ({exc})") from exc
+        finally:
+            self._reset_contacts = None
+        if not np.isfinite(self.plant.GetPositionsAndVelocities(self.context)).all():
+            raise PhysicsDivergedError(f"drake: non-finite state after a {self.solver} step")
+
+    def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        plant, context = self.plant, self.context
+        q = plant.GetPositions(context)[self._qidx]  # fancy indexing copies
+        qd = plant.GetVelocities(context)[self._vidx]
+        if self._reset_contacts is not None:
+            return q, qd, self._reset_contacts.copy()
+        results = self._contact_port.Eval(context)
+        contacts = np.zeros(2)
+        right, left = self._feet
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            a, b = info.bodyA_index(), info.bodyB_index()
+            if a == right or b == right:
+                contacts[0] = 1.0
+            if a == left or b == left:
+                contacts[1] = 1.0
+        return q, qd, contacts
+
+    def snapshot(self) -> tuple[Any, np.ndarray | None]:
+        # The whole context: discrete state, the last step's sampled results, input, parameters.
+        reset = None if self._reset_contacts is None else self._reset_contacts.copy()
+        return self._root.Clone(), reset
+
+    def restore(self, snapshot: tuple[Any, np.ndarray | None]) -> None:
+        root, reset = snapshot
+        self._root.SetTimeStateAndParametersFrom(root)
+        # The torque is a fixed input, not state: set it back too.
+        saved = self.plant.get_actuation_input_port().Eval(self.plant.GetMyContextFromRoot(root))
+        self._torque.GetMutableData().get_mutable_value().SetFromVector(saved)
+        self._reset_contacts = None if reset is None else reset.copy()
+
+    # -- dynamics ------------------------------------------------------------------------
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        self.set_state(q, np.zeros(6))
+        return self.plant.CalcMassMatrix(self.context)[np.ix_(self._vidx, self._vidx)]
+
+    def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        self.set_state(q, qd)
+        # Drake's bias term is C(q, v) v alone and its gravity term is a force on the right-hand
+        # side: the others' bias (left-hand side, M qdd + bias = tau) is their difference.
+        plant, context = self.plant, self.context
+        bias = plant.CalcBiasTerm(context) - plant.CalcGravityGeneralizedForces(context)
+        return bias[self._vidx]
+
+    def raw_loop(self) -> Callable[[np.ndarray], None]:
+        plant, context, fixed, n = self.plant, self.context, self._torque, self._nstep
+        run, port, right, left = plant.ExecuteForcedEvents, self._contact_port, *self._feet
+
+        def step(tau: np.ndarray) -> None:
+            fixed.GetMutableData().get_mutable_value().SetFromVector(tau)
+            for _ in range(n):
+                run(context, False)
+            plant.GetPositions(context), plant.GetVelocities(context)
+            results = port.Eval(context)
+            for i in range(results.num_point_pair_contacts()):
+                info = results.point_pair_contact_info(i)
+                info.bodyA_index() in (right, left) or info.bodyB_index() in (right, left)
+        return step
+
+    def loaded_model(self) -> LoadedModel:
+        plant, context = self.plant, self.context
+        masses, inertias, coms, geoms = {}, {}, {}, {}
+        for i in range(1, plant.num_bodies()):  # 0 is Drake's world (the URDF's "world" link)
+            body = plant.get_body(BodyIndex(i))
+            spatial = body.CalcSpatialInertiaInBodyFrame(context)
+            com = spatial.get_com()
+            about_com = spatial.Shift(com).CalcRotationalInertia().CopyToFullMatrix3()
+            masses[body.name()] = float(spatial.get_mass())
+            coms[body.name()] = tuple(float(v) for v in com)
+            inertias[body.name()] = tuple(float(v) for v in np.diag(about_com))
+        inspector = self._query_port.Eval(context).inspector()
+        for gid in inspector.GetAllGeometryIds(Role.kProximity):
+            shape = inspector.GetShape(gid)
+            pos = np.round(inspector.GetPoseInFrame(gid).translation(), 6).tolist()
+            frame = inspector.GetName(inspector.GetFrameId(gid))
+            if isinstance(shape, Sphere):
+                desc = f"sphere size=[{shape.radius():g}]"
+            elif isinstance(shape, Box):
+                desc = f"box size={np.round(shape.size(), 6).tolist()}"
+            else:
+                desc = type(shape).__name__
+            props = inspector.GetProximityProperties(gid)
+            k = props.GetProperty("material", "point_contact_stiffness")
+            name = inspector.GetName(gid).split("::")[-1]
+            geoms[name] = f"{desc} pos={pos} on {frame}, point stiffness {k:.6g} N/m"
+        limits = {j: (float(plant.GetJointByName(j).position_lower_limits()[0]),
+                      float(plant.GetJointByName(j).position_upper_limits()[0])) for j in self.spec.dof_joints}
+        tc = self.physics.contact_timeconst_s
+        contact = ("Drake's own point contact at 9.81 m/s^2 (penetration allowance 1 mm)" if tc is None
+                   else f"point contact, critically damped spring-damper of time constant {tc} s per kg of robot")
+        limit_note = ("joint limits: Drake's penalty (TAMSI)" if self.solver == "tamsi"
+                      else "joint limits: SAP limit constraints")
+        return LoadedModel(
+            engine=self.name, version=metadata.version("drake"), n_dof=int(plant.num_velocities()),
+            link_mass_kg=masses, link_inertia_diag=inertias, link_com_m=coms, joint_limits=limits,
+            contact_geometry=geoms,
+            notes=[f"solver: {self.solver} ({self.SOLVERS[self.solver]})", f"contacts: {contact}", limit_note])
+
+    def close(self) -> None:
+        # Drop the references (the context before the diagram that owns its systems).
+        for attr in ("_torque", "context", "_root", "plant", "_diagram"):
+            if hasattr(self, attr):
+                setattr(self, attr, None)
