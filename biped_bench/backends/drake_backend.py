@@ -12,12 +12,12 @@ Quirks handled:
 - The default contact model, hydroelastic with point fallback, is set to point contact
   explicitly: the URDF's spheres carry no hydroelastic properties, and a pressure-field model
   would be another reference, not this one.
-- Drake estimates its point-contact stiffness at Finalize from the heaviest body and the
-  plant's gravity (per geometry 2 m_max g / 1 mm, Hunt-Crossley dissipation sqrt(1 mm / g) / 1 mm):
-  left alone, a gravity experiment would silently change the contact too. The same numbers are
-  set on every contact geometry at g = 9.81 m/s^2 (with the masses as scaled): Drake's own
-  contact at Earth gravity, bit for bit (tests/test_drake.py), whatever the configured gravity.
-  SAP's dissipation time constant stays Drake's default, 0.1 s per geometry.
+- ``contact_timeconst_s`` None keeps Drake's own point contact: at Finalize Drake gives every
+  contact geometry a stiffness of 1e6 N/m (a pair, in series, 5e5 N/m), whatever the gravity
+  and the penetration allowance (measured in discrete mode at g = 9.81 and 20 m/s^2, allowances
+  1 and 10 mm). SAP's near-rigid regularisation makes it softer in practice, 1.07e4 N/m here
+  (0.28 mm under each foot standing on straight legs; 6 um with "lagged"), and SAP's dissipation
+  time constant is its default, 0.1 s per geometry.
 - ``contact_timeconst_s`` is honoured with the "sap" solver only, whose contact is a linear
   spring-damper f = k (x + tau_d xdot): per geometry k' = 2 m / tc^2 and relaxation_time tc, so
   the pair (stiffnesses in series, time constants summed) has k = m / tc^2 and k tau_d = 2 m / tc,
@@ -65,9 +65,6 @@ from biped_bench.model.spec import WalkerSpec
 
 GROUND_NAME = "ground"
 GROUND_THICKNESS_M = 1.0
-# Drake's default penetration allowance (MultibodyPlantConfig), which sets its default contact.
-PENETRATION_ALLOWANCE_M = 1e-3
-EARTH_GRAVITY_MPS2 = 9.81
 
 
 class DrakeBackend(Backend):
@@ -91,8 +88,7 @@ class DrakeBackend(Backend):
                 "linear spring-damper; the others' Hunt-Crossley contact has no time constant to set")
         builder = DiagramBuilder()
         config = MultibodyPlantConfig(time_step=physics.dt_s, contact_model="point",
-                                      discrete_contact_approximation=self.solver,
-                                      penetration_allowance=PENETRATION_ALLOWANCE_M)
+                                      discrete_contact_approximation=self.solver)
         plant, scene_graph = AddMultibodyPlant(config, builder)
         Parser(plant).AddModels(str(spec.urdf_path))
         plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -physics.gravity_mps2])
@@ -141,13 +137,8 @@ class DrakeBackend(Backend):
         physics, spec = self.physics, self.spec
         mu = physics.friction
         tc = physics.contact_timeconst_s
-        if tc is None:
-            # Drake's own estimate (MultibodyPlant::EstimatePointContactParameters), at Earth gravity.
-            m_max = max(link.mass_kg * (physics.mass_scale if name in spec.moving_links else 1.0)
-                        for name, link in spec.links.items())
-            stiffness = 2.0 * m_max * EARTH_GRAVITY_MPS2 / PENETRATION_ALLOWANCE_M
-            hunt_crossley = math.sqrt(PENETRATION_ALLOWANCE_M / EARTH_GRAVITY_MPS2) / PENETRATION_ALLOWANCE_M
-            relaxation = None  # SAP's default, 0.1 s per geometry
+        if tc is None:  # Drake's own contact: friction only
+            stiffness = hunt_crossley = relaxation = None
         else:
             m = spec.robot_mass_kg * physics.mass_scale
             stiffness = 2.0 * m / tc ** 2  # two in series: m / tc^2
@@ -292,13 +283,15 @@ class DrakeBackend(Backend):
             else:
                 desc = type(shape).__name__
             props = inspector.GetProximityProperties(gid)
-            k = props.GetProperty("material", "point_contact_stiffness")
+            k = (f"{props.GetProperty('material', 'point_contact_stiffness'):.6g} N/m"
+                 if props.HasProperty("material", "point_contact_stiffness") else "Drake's default")
+            mu = props.GetProperty("material", "coulomb_friction").dynamic_friction()
             name = inspector.GetName(gid).split("::")[-1]
-            geoms[name] = f"{desc} pos={pos} on {frame}, point stiffness {k:.6g} N/m"
+            geoms[name] = f"{desc} pos={pos} on {frame}, friction {mu:g}, point stiffness {k}"
         limits = {j: (float(plant.GetJointByName(j).position_lower_limits()[0]),
                       float(plant.GetJointByName(j).position_upper_limits()[0])) for j in self.spec.dof_joints}
         tc = self.physics.contact_timeconst_s
-        contact = ("Drake's own point contact at 9.81 m/s^2 (penetration allowance 1 mm)" if tc is None
+        contact = ("Drake's own point contact" if tc is None
                    else f"point contact, critically damped spring-damper of time constant {tc} s per kg of robot")
         limit_note = ("joint limits: Drake's penalty (TAMSI)" if self.solver == "tamsi"
                       else "joint limits: SAP limit constraints")
