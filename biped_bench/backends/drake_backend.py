@@ -40,8 +40,10 @@ Quirks handled:
   abstract state), the torque input and the parameters.
 - Drake has no setter for a body's default mass: ``mass_scale`` sets the scaled masses and
   inertias as parameters of the one context, once.
-- A NaN state or torque makes SAP throw (or leaves a non-finite state): both raise
-  PhysicsDivergedError. TAMSI's deprecation notice comes through Python's logging ("drake").
+- A NaN torque or a state that blows up makes the solver throw (or leaves a non-finite state):
+  PhysicsDivergedError. Drake refuses a NaN or infinite state outright, with a failed assertion
+  that pydrake turns into SystemExit: set_state keeps such a state aside instead, read() returns
+  it, and the next step raises PhysicsDivergedError, as MuJoCo's backend does. TAMSI's deprecation notice comes through Python's logging ("drake").
 """
 
 from __future__ import annotations
@@ -120,6 +122,8 @@ class DrakeBackend(Backend):
         self._nstep = physics.substeps
         # Contacts at a state that set_state made, until the next step (see the module notes).
         self._reset_contacts: np.ndarray | None = None
+        # A non-finite (positions, velocities) that set_state was given, in Drake's order.
+        self._bad_state: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def _solver_of(cls, physics: PhysicsConfig) -> str:
@@ -175,9 +179,21 @@ class DrakeBackend(Backend):
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
         pos, vel = np.empty(6), np.empty(6)
         pos[self._qidx], vel[self._vidx] = q, qd
+        if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
+            # Drake refuses a non-finite state with a failed DRAKE_DEMAND, which pydrake turns into
+            # SystemExit: keep it here instead, and let the next step raise, as the other engines do.
+            self._bad_state = (pos, vel)
+            self._reset_contacts = np.zeros(2)
+            return
+        self._bad_state = None
         self.plant.SetPositions(self.context, pos)
         self.plant.SetVelocities(self.context, vel)
         self._reset_contacts = self._geometric_contacts()
+
+    def _refuse_bad_state(self) -> None:
+        if self._bad_state is not None:
+            raise PhysicsDivergedError("drake: non-finite state (NaN or inf given to set_state); "
+                                       "set a finite state to go on")
 
     def _geometric_contacts(self) -> np.ndarray:
         """Feet (R, L) that touch the ground at the current state, from SceneGraph's point pairs."""
@@ -189,12 +205,13 @@ class DrakeBackend(Backend):
         return out
 
     def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
+        self._refuse_bad_state()
         self._torque.GetMutableData().get_mutable_value().SetFromVector(np.asarray(torque_nm, dtype=float))
         run = self.plant.ExecuteForcedEvents
         try:
             for _ in range(self._nstep):
                 run(self.context, False)
-        except RuntimeError as exc:  # SAP throws on a NaN state or a solve that fails
+        except RuntimeError as exc:  # on a NaN torque, or a state that blew up (a NaN inside the solve)
             raise PhysicsDivergedError(f"drake: non-finite state or a failed {self.solver} solve ({exc})") from exc
         finally:
             self._reset_contacts = None
@@ -203,6 +220,8 @@ class DrakeBackend(Backend):
 
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         plant, context = self.plant, self.context
+        if self._bad_state is not None:
+            return self._bad_state[0][self._qidx], self._bad_state[1][self._vidx], np.zeros(2)
         q = plant.GetPositions(context)[self._qidx]  # fancy indexing copies
         qd = plant.GetVelocities(context)[self._vidx]
         if self._reset_contacts is not None:
@@ -219,13 +238,13 @@ class DrakeBackend(Backend):
                 contacts[1] = 1.0
         return q, qd, contacts
 
-    def snapshot(self) -> tuple[Any, np.ndarray | None]:
+    def snapshot(self) -> tuple[Any, np.ndarray | None, tuple[np.ndarray, np.ndarray] | None]:
         # The whole context: discrete state, the last step's sampled results, input, parameters.
         reset = None if self._reset_contacts is None else self._reset_contacts.copy()
-        return self._root.Clone(), reset
+        return self._root.Clone(), reset, self._bad_state
 
-    def restore(self, snapshot: tuple[Any, np.ndarray | None]) -> None:
-        root, reset = snapshot
+    def restore(self, snapshot: tuple[Any, np.ndarray | None, tuple[np.ndarray, np.ndarray] | None]) -> None:
+        root, reset, self._bad_state = snapshot
         self._root.SetTimeStateAndParametersFrom(root)
         # The torque is a fixed input, not state: set it back too.
         saved = self.plant.get_actuation_input_port().Eval(self.plant.GetMyContextFromRoot(root))
@@ -235,10 +254,12 @@ class DrakeBackend(Backend):
     # -- dynamics ------------------------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         self.set_state(q, np.zeros(6))
+        self._refuse_bad_state()
         return self.plant.CalcMassMatrix(self.context)[np.ix_(self._vidx, self._vidx)]
 
     def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         self.set_state(q, qd)
+        self._refuse_bad_state()
         # Drake's bias term is C(q, v) v alone and its gravity term is a force on the right-hand
         # side: the others' bias (left-hand side, M qdd + bias = tau) is their difference.
         plant, context = self.plant, self.context
