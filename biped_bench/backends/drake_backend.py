@@ -327,3 +327,58 @@ class DrakeBackend(Backend):
         for attr in ("_torque", "context", "_root", "plant", "_diagram"):
             if hasattr(self, attr):
                 setattr(self, attr, None)
+
+
+def measure_solver_speeds(n_steps: int = 250, rounds: int = 5, seed: int = 0) -> dict[str, float]:
+    """Control steps per second of :meth:`DrakeBackend.raw_loop` for every solver option, in one
+    run: the episodes of ``biped_bench.experiments.speed.measure_env_vs_raw`` (its gait-like
+    torques, reset where the env resets after a fall), CPU time, the best of ``rounds``
+    rounds that alternate the solvers (so that a busy machine slows all of them alike)."""
+    import dataclasses
+    import time
+
+    import gymnasium as gym
+
+    from biped_bench.experiments.check import open_loop_torques
+
+    if "solver" in PhysicsConfig.field_names():
+        physics_class = PhysicsConfig
+    else:  # until PhysicsConfig has its solver field (the backend reads it with getattr)
+        physics_class = dataclasses.make_dataclass("Physics", [("solver", "str | None", None)],
+                                                   bases=(PhysicsConfig,), frozen=True)
+    gait = open_loop_torques(n_steps, seed).astype(np.float32)
+    loops = {}
+    for solver in DrakeBackend.SOLVERS:
+        env = gym.make("BipedBench-v0", backend="drake", physics=physics_class(solver=solver))
+        resets, actions, t_episode = {0: None}, np.empty_like(gait), 0
+        env.reset(seed=seed)
+        resets[0] = env.unwrapped.joint_state
+        for k in range(n_steps):
+            actions[k] = gait[t_episode]
+            _, _, term, trunc, _ = env.step(actions[k])
+            t_episode += 1
+            if term or trunc:
+                env.reset()
+                resets[k + 1], t_episode = env.unwrapped.joint_state, 0
+        loops[solver] = (env, env.unwrapped.backend, resets, actions.astype(np.float64))
+    best = {solver: math.inf for solver in loops}
+    for _ in range(rounds):
+        for solver, (_, backend, resets, actions) in loops.items():
+            step, t0 = backend.raw_loop(), time.process_time()
+            for k in range(n_steps):
+                if k in resets:
+                    backend.set_state(*resets[k])
+                step(actions[k])
+            best[solver] = min(best[solver], time.process_time() - t0)
+    for env, *_ in loops.values():
+        env.close()
+    return {solver: n_steps / seconds for solver, seconds in best.items()}
+
+
+if __name__ == "__main__":  # python -m biped_bench.backends.drake_backend
+    from biped_bench.experiments.speed import pin_to_one_core
+
+    core = pin_to_one_core()
+    print(f"drake {metadata.version('drake')} raw loop on one core ({core}), control steps/s:")
+    for solver, rate in measure_solver_speeds().items():
+        print(f"  {solver:8s} {rate:8,.0f}")
