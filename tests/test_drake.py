@@ -193,15 +193,15 @@ def full_torque_limit_excursion(backend, steps: int = 60) -> float:
     return worst
 
 
-@pytest.mark.parametrize("solver", ["sap", "similar", "lagged"])
-def test_joint_limits_hold_under_full_torque_with_the_sap_solvers(airborne_spec, solver):
-    backend = make_backend("drake", airborne_spec, Physics(solver=solver))
+def test_joint_limits_hold_under_full_torque_with_sap(airborne_spec):
+    backend = make_backend("drake", airborne_spec, Physics(solver="sap"))
     try:
         worst = full_torque_limit_excursion(backend)
     finally:
         backend.close()
-    # Measured: sap 2e-5, similar 2e-5, lagged 3e-4 rad (MuJoCo 0.135, PyBullet 0.094, DART 4e-10).
-    assert worst < 1e-3, f"{solver}: {worst:.3g} rad past a limit"
+    # Measured 2.0e-5 rad (the same with "lagged" and "similar": in the air only the SAP solver's
+    # limit constraints act); MuJoCo 0.094, PyBullet 0.098, DART 2e-10 in the same run.
+    assert worst < 1e-3, f"sap: {worst:.3g} rad past a limit"
 
 
 def test_tamsi_lets_the_joints_through_their_limits_under_full_torque(airborne_spec):

@@ -30,8 +30,9 @@ Quirks handled:
   PyBullet and DART: a half-space would have no extent to configure.
 - Only the two foot spheres carry collision geometry (the URDF's); collisions between the
   robot's own geometries are filtered out, so the feet meet the ground only.
-- Joint limits: the SAP-based solvers ("sap", "lagged", "similar") enforce them as constraints;
-  TAMSI as a penalty, through which a joint sinks further (tests/test_drake.py measures both).
+- Joint limits: the SAP-based solvers ("sap", "lagged", "similar") enforce them as constraints
+  (30 N m on every leg joint, in the air: 2e-5 rad past a limit, MuJoCo 0.09, DART 2e-10); TAMSI
+  as a penalty that the same torque pushes 9.5 rad through (tests/test_drake.py).
 - With Drake's sampled output ports, contact results are those of the last step (computed at
   its start, as the other engines report theirs); after ``set_state`` they would be stale, so
   until the next step the contacts are SceneGraph's point pairs at the new state.
@@ -43,7 +44,8 @@ Quirks handled:
 - A NaN torque or a state that blows up makes the solver throw (or leaves a non-finite state):
   PhysicsDivergedError. Drake refuses a NaN or infinite state outright, with a failed assertion
   that pydrake turns into SystemExit: set_state keeps such a state aside instead, read() returns
-  it, and the next step raises PhysicsDivergedError, as MuJoCo's backend does. TAMSI's deprecation notice comes through Python's logging ("drake").
+  it, and the next step raises PhysicsDivergedError, as MuJoCo's backend does.
+- TAMSI's deprecation notice comes through Python's logging (logger "drake"), once a process.
 """
 
 from __future__ import annotations
@@ -73,11 +75,14 @@ class DrakeBackend(Backend):
     name = "drake"
 
     # Drake's discrete contact approximations (MultibodyPlantConfig.discrete_contact_approximation).
+    # Relative speeds: raw-loop control steps/s, every solver in one run (measure_solver_speeds).
     SOLVERS: ClassVar[dict[str, str]] = {
-        "sap": "SAP convex solver, linear spring-damper contact; joint limits as constraints (default)",
-        "lagged": "SAP solver, Hunt-Crossley contact with the previous step's normal force; limits as constraints",
-        "similar": "SAP solver, Hunt-Crossley contact in a similar convex form; limits as constraints",
-        "tamsi": "TAMSI (deprecated in Drake), Hunt-Crossley contact; faster, joint limits as a penalty that yields",
+        "sap": "SAP convex solver, linear spring-damper contact, joint limits as constraints (the default)",
+        "lagged": "SAP solver, Hunt-Crossley contact with the last step's normal force (Drake's own default); "
+                  "as fast as sap",
+        "similar": "SAP solver, Hunt-Crossley contact in a convex approximation; as fast as sap",
+        "tamsi": "TAMSI, deprecated in Drake: about 5x faster than sap, but its joint limits are a penalty "
+                 "that 30 N m pushes 9 rad through",
     }
     DEFAULT_SOLVER: ClassVar[str] = "sap"
 
