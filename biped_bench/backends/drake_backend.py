@@ -29,7 +29,8 @@ Quirks handled:
 - The ground is a box of half extent ``ground_half_extent_m`` and 1 m thick, top at z = 0, as in
   PyBullet and DART: a half-space would have no extent to configure.
 - Only the two foot spheres carry collision geometry (the URDF's); collisions between the
-  robot's own geometries are filtered out, so the feet meet the ground only.
+  robot's own geometries are filtered out (as MuJoCo's and DART's backends do), so the feet
+  meet the ground only. Friction and contact settings go on every collision shape the URDF has.
 - Joint limits: the SAP-based solvers ("sap", "lagged", "similar") enforce them as constraints
   (30 N m on every leg joint, in the air: 2e-5 rad past a limit, MuJoCo 0.09, DART 2e-10); TAMSI
   as a penalty that the same torque pushes 9.5 rad through (tests/test_drake.py).
@@ -97,11 +98,11 @@ class DrakeBackend(Backend):
         config = MultibodyPlantConfig(time_step=physics.dt_s, contact_model="point",
                                       discrete_contact_approximation=self.solver)
         plant, scene_graph = AddMultibodyPlant(config, builder)
-        Parser(plant).AddModels(str(spec.urdf_path))
+        (model,) = Parser(plant).AddModels(str(spec.urdf_path))
         plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -physics.gravity_mps2])
         for joint in spec.leg_joints:
             plant.AddJointActuator(joint, plant.GetJointByName(joint), math.inf)
-        self._set_contact_properties(plant, scene_graph)
+        self._set_contact_properties(plant, scene_graph, model)
         plant.Finalize()
         if plant.num_positions() != len(spec.dof_joints):
             raise RuntimeError(f"drake loaded {plant.num_positions()} coordinates from {spec.urdf_path}, "
@@ -141,8 +142,9 @@ class DrakeBackend(Backend):
                              f"(default {cls.DEFAULT_SOLVER})")
         return solver.strip().lower()
 
-    def _set_contact_properties(self, plant: Any, scene_graph: Any) -> None:
-        """Ground box, friction, stiffness and dissipation on every contact geometry; self-collisions off."""
+    def _set_contact_properties(self, plant: Any, scene_graph: Any, model: Any) -> None:
+        """Ground box, friction, stiffness and dissipation on every contact geometry (the robot's
+        are those of model instance ``model``); collisions within the robot off."""
         physics, spec = self.physics, self.spec
         mu = physics.friction
         tc = physics.contact_timeconst_s
@@ -166,10 +168,10 @@ class DrakeBackend(Backend):
                 props.AddProperty("material", "relaxation_time", relaxation)
             return props
 
-        robot = []
-        for name in spec.foot_links:
-            for gid in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(name)):
-                inspector = scene_graph.model_inspector()
+        robot = []  # every collision shape the URDF gives (today the two foot spheres)
+        inspector = scene_graph.model_inspector()
+        for index in plant.GetBodyIndices(model):
+            for gid in plant.GetCollisionGeometriesForBody(plant.get_body(index)):
                 scene_graph.AssignRole(plant.get_source_id(), gid,
                                        properties(inspector.GetProximityProperties(gid)), RoleAssign.kReplace)
                 robot.append(gid)
