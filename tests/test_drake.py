@@ -264,6 +264,9 @@ def test_contact_timeconst_is_a_critically_damped_spring_of_m_over_tc2_per_foot(
     expected = 9.81 * tc ** 2 / 2  # 1.96 mm at 0.02 s, 0.12 mm at 0.005 s
     assert depth["drake"][-1] == pytest.approx(expected, rel=0.01)
     assert np.ptp(depth["drake"][-10:]) < 1e-3 * expected  # at rest
+    # Released touching the ground at rest, a critically damped foot sinks without overshoot
+    # (an undamped spring would swing to twice the static depth).
+    assert depth["drake"].max() <= 1.01 * depth["drake"][-1]
     assert abs(depth["drake"][-1] - depth["pybullet"][-1]) < 2e-5
 
 
