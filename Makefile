@@ -8,7 +8,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= out/demo
 LOCK ?= requirements.lock
-EXTRAS := test,ray,sbx,tensorboard,recordvideo
+EXTRAS := test,ray,sbx,tensorboard,recordvideo,drake
 # CPU builds of torch, for where the lock's torch (a +cpu build) is not on PyPI or a local wheel.
 TORCH_CPU_INDEX ?= https://download.pytorch.org/whl/cpu
 

@@ -18,6 +18,7 @@ ENGINE_ENV_IDS = {
     "pybullet": "BipedBench-PyBullet-v0",
     "mujoco": "BipedBench-MuJoCo-v0",
     "dart": "BipedBench-DART-v0",
+    "drake": "BipedBench-Drake-v0",  # registered always; made only where drake is installed
 }
 
 

@@ -144,7 +144,7 @@ class BipedBenchEnv(gym.Env):
 
     | argument | default | meaning |
     |---|---|---|
-    | backend | "mujoco" | "pybullet", "mujoco" or "dart" |
+    | backend | "mujoco" | "pybullet", "mujoco" or "dart"; "drake" where installed, or a plugin's engine |
     | torque_scale_nm | 1.0 | torque for action 1 (N m); the original policy used about +-1 N m |
     | reward | "original" | reward preset: "original" or "shaped" |
     | reward weights | preset | any RewardConfig field as a keyword, e.g. ``velocity_weight=2.0`` |

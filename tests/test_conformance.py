@@ -77,7 +77,15 @@ def test_every_reference_engine_passes_conformance(engine):
     assert by["mass matrix"].measured < 1e-12 and by["mass matrix"].tolerance == 1e-9
     assert by["contact-free motion, 1 s"].measured < 1e-9
     assert by["determinism and state replay"].measured == 0.0
-    assert 0.02 < by["rest height after a drop"].measured < 0.05  # the collapsed walker's waist (m)
+    assert 0.12 < by["rest height after a drop"].measured < 0.17  # the waist of the walker fallen on its knees (m)
+
+
+def test_drake_passes_conformance():
+    pytest.importorskip("pydrake")
+    results = run_conformance("drake")
+    assert not [(r.check, r.measured, r.tolerance, r.detail) for r in results if not r.passed]
+    by = {r.check: r for r in results}
+    assert by["joint limits under full torque"].measured < 1e-3  # SAP holds the limits
 
 
 def test_a_plugin_package_adds_engines_without_touching_biped_bench(plugin_path):

@@ -18,10 +18,10 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env  # n
 from biped_bench.backends import BACKEND_NAMES, make_backend  # noqa: E402
 from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError  # noqa: E402
 from biped_bench.backends.drake_backend import DrakeBackend  # noqa: E402
-from biped_bench.model.spec import DEFAULT_URDF, load_spec  # noqa: E402
+from biped_bench.experiments.conformance import airborne_spec as lift, drop, random_configurations  # noqa: E402
+from biped_bench.model.spec import load_spec  # noqa: E402
 from tests.conftest import assert_replays_from_saved_state  # noqa: E402
 from tests.test_env import rollout, walking_like_actions  # noqa: E402
-from tests.test_parity import drop, random_configurations  # noqa: E402
 
 SPEC = load_spec()
 # The vertical slider's value that puts straight legs' feet exactly on the ground.
@@ -53,17 +53,8 @@ def mujoco():
 
 @pytest.fixture(scope="module")
 def airborne_spec(tmp_path_factory):
-    """The walker with its boom raised 10 m and its vertical range widened (as tests/test_parity.py
-    lifts it): 1.2 s of free fall touches neither the ground nor a slider limit."""
-    path = tmp_path_factory.mktemp("urdf") / "airborne.urdf"
-    text = DEFAULT_URDF.read_text()
-    text = text.replace('<origin xyz="0 0 0.41" rpy="0 0 0"/>', '<origin xyz="0 0 10.0" rpy="0 0 0"/>')
-    text = text.replace('<limit lower="-0.5" upper="0.5" effort="0" velocity="100"/>',
-                        '<limit lower="-20" upper="20" effort="0" velocity="100"/>')
-    path.write_text(text)
-    spec = load_spec(path)
-    assert spec.waist_origin_m[1] == 10.0
-    return spec
+    """The walker lifted 10 m (conformance's): 1.2 s of free fall touches neither the ground nor a slider limit."""
+    return lift(tmp_path_factory.mktemp("urdf"))
 
 
 def settle_straight(backend, steps: int = 50) -> np.ndarray:
@@ -90,9 +81,11 @@ def test_loaded_masses_inertias_and_coms_equal_the_urdf_and_mass_scale_doubles_t
     assert sum(loaded.link_mass_kg[link] for link in SPEC.moving_links) == pytest.approx(0.615121, rel=1e-12)
     for joint in SPEC.dof_joints:
         assert loaded.joint_limits[joint] == pytest.approx((SPEC.joints[joint].lower, SPEC.joints[joint].upper))
-    # Only the two foot spheres and the ground collide.
-    assert sorted(loaded.contact_geometry) == ["footL_collision", "footR_collision", "ground"]
+    # The foot, hip and knee spheres and the ground collide.
+    assert sorted(loaded.contact_geometry) == sorted(["ground", *(f"{part}{side}_collision" for part in
+                                                                  ("foot", "hip", "knee") for side in "RL")])
     assert loaded.contact_geometry["footR_collision"].startswith("sphere size=[0.01]")
+    assert loaded.contact_geometry["kneeL_collision"].startswith("sphere size=[0.011]")
     assert loaded.contact_geometry["ground"].startswith("box size=[400.0, 400.0, 1.0]")
     heavy = make_backend("drake", physics=PhysicsConfig(mass_scale=2.0))
     try:
@@ -103,14 +96,14 @@ def test_loaded_masses_inertias_and_coms_equal_the_urdf_and_mass_scale_doubles_t
                                        rtol=1e-9, err_msg=link)
             np.testing.assert_allclose(doubled.link_com_m[link], SPEC.links[link].com_m, atol=1e-12, err_msg=link)
         assert doubled.link_mass_kg["stump"] == pytest.approx(0.001)  # welded to the ground: not scaled
-        q = random_configurations(1, seed=5)[0][0]
+        q = random_configurations(SPEC, 1, seed=5)[0][0]
         np.testing.assert_allclose(heavy.mass_matrix(q), 2 * drake.mass_matrix(q), rtol=1e-12)
     finally:
         heavy.close()
 
 
 def test_mass_matrix_and_bias_forces_equal_mujocos(drake, mujoco):
-    for q, qd in random_configurations(20):
+    for q, qd in random_configurations(SPEC, 20):
         md, mm = drake.mass_matrix(q), mujoco.mass_matrix(q)
         assert np.linalg.norm(md - mm) <= 1e-9 * np.linalg.norm(mm), (q, md - mm)
         gd, gm = drake.bias_forces(q, qd), mujoco.bias_forces(q, qd)
@@ -165,10 +158,10 @@ def test_drop_rest_height_lies_within_the_reference_engines_and_limits_hold(drak
     for name in (*BACKEND_NAMES, "drake"):
         backend = drake if name == "drake" else make_backend(name)
         try:
-            traj, worst = drop(backend)
+            heights, worst = drop(backend, SPEC)
             assert worst < 0.01, f"{name}: a joint went {worst:.4f} rad past its limit"
-            assert np.ptp(traj[-10:, 1]) < 5e-4, name  # at rest
-            rest[name] = SPEC.waist_origin_m[1] + traj[-1, 1]
+            assert np.ptp(heights[-10:]) < 5e-4, name  # at rest
+            rest[name] = heights[-1]
         finally:
             if name != "drake":
                 backend.close()

@@ -98,9 +98,11 @@ class PhysicsConfig:
     # The time constant (s) of a soft, critically damped foot-ground contact, in the engines that
     # have one (see CONTACT_TIMECONST_ENGINES); None keeps each engine's own contact. MuJoCo: its
     # solref (timeconst, dampratio 1), by default 0.02 s. PyBullet: contactStiffness k = m / tc^2
-    # and contactDamping b = 2 m / tc on the feet, m the robot's mass, boom excluded (the same spring and
-    # damper per kilogram as MuJoCo's), by default rigid. DART's contacts are rigid constraints with
-    # no such setting: a DART backend refuses it rather than fake it.
+    # and contactDamping b = 2 m / tc on every colliding link, m the robot's mass, boom excluded (the
+    # same spring and damper per kilogram as MuJoCo's), by default rigid. Drake, with its SAP solver
+    # only: per geometry stiffness 2 m / tc^2 and relaxation time tc, which in series give the pair
+    # PyBullet's k and b (its other solvers' Hunt-Crossley contact refuses it). DART's contacts are
+    # rigid constraints with no such setting: a DART backend refuses it rather than fake it.
     contact_timeconst_s: float | None = None
     # MuJoCo only, kept for the runs made with it: contact_timeconst_s for MuJoCo alone (where
     # both are set, contact_timeconst_s wins: it is the one an experiment changes).
@@ -191,7 +193,7 @@ class PhysicsConfig:
 
 
 # The engines that have a contact softness to set (PhysicsConfig.contact_timeconst_s).
-CONTACT_TIMECONST_ENGINES = ("pybullet", "mujoco")
+CONTACT_TIMECONST_ENGINES = ("pybullet", "mujoco", "drake")
 
 
 def check_physics(values: Mapping[str, Any] | None) -> dict[str, Any]:
