@@ -17,7 +17,9 @@ with the hip and knee spheres taken out (feet only, as biped-bench had it before
 from __future__ import annotations
 
 import argparse
+import shlex
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -30,7 +32,6 @@ from biped_bench.experiments.check import bent_start, open_loop_torques
 from biped_bench.experiments.speed import pin_to_one_core
 from biped_bench.io import write_csv, write_json
 from biped_bench.model.spec import DEFAULT_URDF, feet_only_urdf, load_spec
-from biped_bench.paths import command_line
 
 def step_cost(engine: str, urdfs: dict[str, Path], steps: int, rounds: int) -> dict[str, float]:
     """Median CPU seconds per control step of each walker's raw loop, rounds alternating."""
@@ -111,7 +112,7 @@ def main() -> None:
         rows = episodes_compared(runs, urdfs, args.episodes)
     write_csv(args.out / "episodes.csv", rows, list(rows[0]))
     same = sum(r["identical"] for r in rows)
-    summary = {"command": command_line(), "core": core, "episodes": len(rows), "identical": same,
+    summary = {"command": shlex.join(["python", "benchmarks/link_collisions.py", *sys.argv[1:]]), "core": core, "episodes": len(rows), "identical": same,
                "success_feet_only": sum(r["success_feet_only"] for r in rows),
                "success_legs_collide": sum(r["success_legs_collide"] for r in rows),
                "cost_ratio": {c["engine"]: round(c["cost_ratio"], 4) for c in cost}}

@@ -28,9 +28,9 @@ Quirks handled:
   the pair has it. Static and dynamic coefficients are equal (SAP uses the dynamic one only).
 - The ground is a box of half extent ``ground_half_extent_m`` and 1 m thick, top at z = 0, as in
   PyBullet and DART: a half-space would have no extent to configure.
-- Only the two foot spheres carry collision geometry (the URDF's); collisions between the
-  robot's own geometries are filtered out (as MuJoCo's and DART's backends do), so the feet
-  meet the ground only. Friction and contact settings go on every collision shape the URDF has.
+- The URDF's collision spheres (feet, hips, knees) are the robot's collision geometry;
+  collisions between the robot's own geometries are filtered out (as MuJoCo's and DART's
+  backends do), so they meet the ground only. Friction and contact settings go on every one.
 - Joint limits: the SAP-based solvers ("sap", "lagged", "similar") enforce them as constraints
   (30 N m on every leg joint, in the air: 2e-5 rad past a limit, MuJoCo 0.09, DART 2e-10); TAMSI
   as a penalty that the same torque pushes 9.5 rad through (tests/test_drake.py).
