@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from biped_bench.backends import BACKEND_NAMES, make_backend
+from biped_bench.backends import BACKEND_NAMES, make_backend, parse_backends
 from biped_bench.backends.base import PhysicsConfig
 from biped_bench.experiments.check import bent_start, open_loop_torques
 from biped_bench.experiments.speed import pin_to_one_core
@@ -60,7 +60,8 @@ def step_cost(engine: str, urdfs: dict[str, Path], steps: int, rounds: int) -> d
     return {name: statistics.median(t) for name, t in times.items()}
 
 
-def episodes_compared(runs: list[Path], urdfs: dict[str, Path], episodes: int) -> list[dict]:
+def episodes_compared(runs: list[Path], urdfs: dict[str, Path], episodes: int,
+                      engines: list[str] = list(BACKEND_NAMES)) -> list[dict]:
     """Each reference policy in each engine, the same seeded episodes with each walker."""
     import gymnasium as gym
 
@@ -72,7 +73,7 @@ def episodes_compared(runs: list[Path], urdfs: dict[str, Path], episodes: int) -
     for run in runs:
         config = runs_mod.read_config(run)
         act = policy_actor(run, config)
-        for engine in BACKEND_NAMES:
+        for engine in engines:
             result = {}
             for name, urdf in urdfs.items():
                 env = gym.make("BipedBench-v0", backend=engine, **{**config.env_kwargs(), "urdf_path": str(urdf)})
@@ -94,13 +95,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=11)
     parser.add_argument("--episodes", type=int, default=3, help="episodes per policy and engine")
     parser.add_argument("--runs", type=Path, default=Path("results/reference/runs"))
+    parser.add_argument("--engines", default="all", help="engines, comma-separated (default: the three)")
     args = parser.parse_args()
     core = pin_to_one_core()
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         urdfs = {"feet_only": feet_only_urdf(Path(tmp)), "legs_collide": DEFAULT_URDF}
         cost = []
-        for engine in BACKEND_NAMES:
+        engines = parse_backends(args.engines)
+        for engine in engines:
             t = step_cost(engine, urdfs, args.steps, args.rounds)
             cost.append({"engine": engine, "us_per_step_feet_only": 1e6 * t["feet_only"],
                          "us_per_step_legs_collide": 1e6 * t["legs_collide"],
@@ -109,7 +112,7 @@ def main() -> None:
             print(f"{engine}: {cost[-1]['cost_ratio']:.3f}x per control step")
         write_csv(args.out / "cost.csv", cost, list(cost[0]))
         runs = sorted(p for p in args.runs.iterdir() if (p / "policy.json").exists())
-        rows = episodes_compared(runs, urdfs, args.episodes)
+        rows = episodes_compared(runs, urdfs, args.episodes, engines)
     write_csv(args.out / "episodes.csv", rows, list(rows[0]))
     same = sum(r["identical"] for r in rows)
     summary = {"command": shlex.join(["python", "benchmarks/link_collisions.py", *sys.argv[1:]]), "core": core, "episodes": len(rows), "identical": same,

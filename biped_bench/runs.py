@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -62,6 +63,9 @@ KEEP_CHECKPOINTS = 2
 # Packages whose versions a run records, and whose differences eval, report and check point out.
 VERSIONED = ("biped-bench", "pybullet", "mujoco", "dartpy", "stable-baselines3", "torch", "gymnasium",
              "numpy", "jax", "jaxlib", "flax", "sbx-rl")
+
+
+WALKER_KEY = "walker.urdf sha256"  # in versions(): the first 16 hex digits of the URDF's hash
 
 
 class RunError(ValueError):
@@ -194,6 +198,11 @@ def versions() -> dict[str, str]:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             out[dist] = "not installed"
+    # The walker itself: a URDF edited since (e.g. the hip and knee spheres of issue 14) is a
+    # different task, which a replay should say.
+    from biped_bench.model.spec import DEFAULT_URDF
+
+    out[WALKER_KEY] = hashlib.sha256(DEFAULT_URDF.read_bytes()).hexdigest()[:16]
     # Drake and plugin engines, where installed: the packages that provide them.
     from biped_bench.backends import BACKEND_NAMES, engine_version, registry
 
@@ -210,7 +219,7 @@ def version_drift(recorded: dict[str, Any], keys: Sequence[str] | None = None) -
     """``"mujoco 4.0.1 (now 4.1.0)"`` for each package whose running version differs from the
     recorded one. Packages the record does not name are skipped (older runs name fewer)."""
     now = versions()
-    keys = keys or ("python", *VERSIONED)
+    keys = keys or ("python", *VERSIONED, WALKER_KEY)
     return [f"{k} {recorded[k]} (now {now[k]})" for k in keys
             if k in recorded and k in now and str(recorded[k]) != str(now[k]) and k != "biped-bench"]
 

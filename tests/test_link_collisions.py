@@ -58,3 +58,15 @@ def test_a_fall_lands_on_the_knees_instead_of_sinking_through_the_ground(engine,
     assert 0.12 < waist < 0.17, f"{engine}: the fallen waist rests at {waist:.3f} m"  # on its knees
     sunk, _, sunk_waist = lowest_sphere_bottom(feet_only_urdf(tmp_path), engine)
     assert sunk < -0.05 and sunk_waist < 0.06, (engine, sunk, sunk_waist)  # through the floor
+
+
+def test_runs_record_the_walker_so_a_replay_on_an_edited_urdf_says_so():
+    import hashlib
+
+    from biped_bench import runs
+
+    recorded = runs.versions()
+    assert recorded[runs.WALKER_KEY] == hashlib.sha256(DEFAULT_URDF.read_bytes()).hexdigest()[:16]
+    assert runs.version_drift(recorded) == []
+    feet_only = {**recorded, runs.WALKER_KEY: "0123456789abcdef"}  # made with another walker
+    assert runs.version_drift(feet_only) == [f"{runs.WALKER_KEY} 0123456789abcdef (now {recorded[runs.WALKER_KEY]})"]

@@ -9,7 +9,9 @@ Quirks handled (see shared ENGINE-NOTES.md):
 - ``World.step()`` clears applied forces: torques are set once per control step and the
   substeps run with ``step(False)``, which keeps them.
 - Resting skeletons fall asleep after 0.5 s and then report no contacts: deactivation is off.
-- The ground is a welded skeleton with a box shape; FCL (the default detector) is kept.
+- The ground is a welded skeleton with a box shape; FCL (the default detector) is kept, made
+  anew at every set_state, restore and control step: its broad phase's history changes the
+  order of the contacts, and so the LCP's answer (see ``_fresh_collision_detector``).
 """
 
 from __future__ import annotations
@@ -94,14 +96,28 @@ class DartBackend(Backend):
         self.robot.resetAccelerations()
         self.robot.clearConstraintImpulses()
         self.world.setTime(0.0)
+        self._fresh_collision_detector()
         # The last step's contacts are stale now: check collisions at the new state, as the
         # other engines do on reset.
         self._reset_contacts = dart.collision.CollisionResult()
         self.world.checkCollision(self._collision_option, self._reset_contacts)
 
+    def _fresh_collision_detector(self) -> None:
+        """A new FCL detector (and collision group) for the world, at every set_state, restore
+        and control step, so that what follows depends only on the state: FCL's broad phase
+        keeps a tree of the shapes' bounding boxes that changes as they move, the order in which
+        it reports contacts depends on that history, and DART's LCP solves them in that order.
+        With the hips and knees colliding as well as the feet, a backend that had been set to
+        other states (a mass matrix at a random pose, a fall) ran the same torques from the same
+        state 1e-3 rad apart from a fresh one within 0.5 s, and a restored snapshot did not
+        replay. It costs about 14 % of a control step (benchmarks/link_collisions.py has the
+        cost of the spheres with it)."""
+        self.world.getConstraintSolver().setCollisionDetector(dart.collision.FCLCollisionDetector())
+
     def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
         self._forces[self._legs] = torque_nm
         self.robot.setForces(self._forces)
+        self._fresh_collision_detector()  # each control step from the same start: exact replay
         step = self.world.step
         for _ in range(self._nstep):
             step(False)  # keep the applied forces for every substep
@@ -126,6 +142,7 @@ class DartBackend(Backend):
         self.robot.resetAccelerations()
         self.robot.clearConstraintImpulses()
         self.world.setTime(time_s)
+        self._fresh_collision_detector()
         self._reset_contacts = dart.collision.CollisionResult()
         self.world.checkCollision(self._collision_option, self._reset_contacts)
 
@@ -140,10 +157,12 @@ class DartBackend(Backend):
     def raw_loop(self):
         world, robot, feet, legs, n = self.world, self.robot, self._feet, self._legs, self._nstep
         forces = np.zeros(robot.getNumDofs())
+        solver, detector = world.getConstraintSolver(), dart.collision.FCLCollisionDetector
 
         def step(tau: np.ndarray) -> None:
             forces[legs] = tau
             robot.setForces(forces)
+            solver.setCollisionDetector(detector())  # as the backend does: the same motion
             for _ in range(n):
                 world.step(False)
             robot.getPositions(), robot.getVelocities()
