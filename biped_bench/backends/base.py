@@ -85,6 +85,11 @@ class PhysicsConfig:
     # gravity_mps2 = 0 (weightless) or < 0 (pulling up, along +z) is a deliberate experiment,
     # never a default: it is accepted only with this set (then |gravity_mps2| <= 100).
     allow_upward_gravity: bool = False
+    # The engine's solver or integrator option, by name (Backend.SOLVERS of each engine lists
+    # its options: MuJoCo's integrators, PyBullet's solver iterations, DART's LCP solvers).
+    # None keeps each engine's default, exactly as before this setting existed. Which names an
+    # engine accepts is checked by its backend (check_solver), since they differ per engine.
+    solver: str | None = None
 
     def __post_init__(self) -> None:
         given = {name: getattr(self, name) for name in PHYSICS_RANGES}  # as typed, for the messages
@@ -115,6 +120,9 @@ class PhysicsConfig:
                 raise ValueError(f"{name} must be at least 2 physics steps ({2 * self.dt_s} s; stiffer is unstable) "
                                  f"and at most 1 s, got {tc}")
             object.__setattr__(self, name, float(tc))
+        if self.solver is not None and not (isinstance(self.solver, str) and self.solver.strip()):
+            raise ValueError(f"solver={self.solver!r}: expected an option name (see each engine's SOLVERS) "
+                             "or null for the engine's default")
 
     def _in_range(self, name: str, value: float) -> bool:
         low, high = PHYSICS_RANGES[name]
@@ -186,6 +194,20 @@ def check_physics(values: Mapping[str, Any] | None) -> dict[str, Any]:
     return dict(values or {})
 
 
+def check_solver(backend_cls: type["Backend"], solver: str | None) -> str | None:
+    """The solver option ``solver`` resolved for an engine: its name, or the engine's default
+    (``DEFAULT_SOLVER``) for None. ValueError, listing the engine's options, for one it lacks.
+
+    Call it on what a user typed, before anything is written or an engine is built.
+    """
+    if solver is None:
+        return backend_cls.DEFAULT_SOLVER
+    if solver not in backend_cls.SOLVERS:
+        valid = ", ".join(backend_cls.SOLVERS) or "none (only the default, solver=null)"
+        raise ValueError(f"{backend_cls.name}: unknown solver {solver!r}: valid solvers are {valid}")
+    return solver
+
+
 @dataclass
 class LoadedModel:
     """What an engine actually loaded, for ``biped-bench check``."""
@@ -205,10 +227,21 @@ class Backend(ABC):
     """One physics engine running the walker. Subclasses live one per module here."""
 
     name: ClassVar[str]
+    # The engine's solver/integrator options (PhysicsConfig.solver): name -> one-line
+    # description. Empty: the engine offers none, and only solver=None is accepted.
+    SOLVERS: ClassVar[dict[str, str]] = {}
+    # The option that solver=None means (the engine's behaviour before the option existed).
+    DEFAULT_SOLVER: ClassVar[str | None] = None
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
+        check_solver(type(self), physics.solver)  # before the engine builds anything
         self.spec = spec
         self.physics = physics
+
+    @property
+    def solver(self) -> str | None:
+        """The solver option this backend runs with (the default's name where none was asked)."""
+        return self.physics.solver if self.physics.solver is not None else self.DEFAULT_SOLVER
 
     @abstractmethod
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:

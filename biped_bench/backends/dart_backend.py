@@ -10,6 +10,8 @@ Quirks handled (see shared ENGINE-NOTES.md):
   substeps run with ``step(False)``, which keeps them.
 - Resting skeletons fall asleep after 0.5 s and then report no contacts: deactivation is off.
 - The ground is a welded skeleton with a box shape; FCL (the default detector) is kept.
+- Solver options (``PhysicsConfig.solver``): the boxed-LCP solver of contacts and limits.
+  DART's default, kept for None, is Dantzig's pivoting solver with PGS as its fallback.
 """
 
 from __future__ import annotations
@@ -23,6 +25,11 @@ from biped_bench.model.spec import WalkerSpec
 
 class DartBackend(Backend):
     name = "dart"
+    SOLVERS = {
+        "dantzig": "Dantzig's pivoting boxed-LCP solver, PGS as fallback (DART's default)",
+        "pgs": "projected Gauss-Seidel boxed-LCP solver alone (iterative; DART's default options)",
+    }
+    DEFAULT_SOLVER = "dantzig"
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
@@ -32,6 +39,13 @@ class DartBackend(Backend):
         world = dart.simulation.World()
         world.setGravity([0.0, 0.0, -physics.gravity_mps2])
         world.setTimeStep(physics.dt_s)
+        if physics.solver == "pgs":  # None and "dantzig" keep DART's default solver pair untouched
+            # dartpy cannot construct a PGS solver: take the world's own (its fallback), and
+            # drop the fallback first (DART ignores a primary equal to the secondary).
+            solver = world.getConstraintSolver()
+            pgs = solver.getSecondaryBoxedLcpSolver()
+            solver.setSecondaryBoxedLcpSolver(None)
+            solver.setBoxedLcpSolver(pgs)
         sleep = world.getDeactivationOptions()
         sleep.mEnabled = False
         world.setDeactivationOptions(sleep)

@@ -15,6 +15,8 @@ Quirks handled (see shared ENGINE-NOTES.md):
   their time constant (solref), for experiments on that difference.
 - MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working directory:
   they are Python warnings here instead (unless the process set a handler of its own).
+- Solver options (``PhysicsConfig.solver``): MuJoCo's integrators; the default stays the
+  semi-implicit Euler this backend always used.
 """
 
 from __future__ import annotations
@@ -42,8 +44,23 @@ if mujoco.get_mju_user_warning() is None:
     mujoco.set_mju_user_warning(_warn)
 
 
+_INTEGRATORS: dict[str, "mujoco.mjtIntegrator"] = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+
+
 class MujocoBackend(Backend):
     name = "mujoco"
+    SOLVERS = {
+        "euler": "semi-implicit Euler, first order (MuJoCo's default, and this backend's)",
+        "implicitfast": "implicit in velocity, no Coriolis derivatives (first order; damping-stable)",
+        "implicit": "implicit in velocity, full derivatives (first order; damping-stable)",
+        "rk4": "fourth-order Runge-Kutta (four evaluations a step)",
+    }
+    DEFAULT_SOLVER = "euler"
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
@@ -51,7 +68,7 @@ class MujocoBackend(Backend):
         mj.compiler.fusestatic = False
         mj.option.timestep = physics.dt_s
         mj.option.gravity = [0.0, 0.0, -physics.gravity_mps2]
-        mj.option.integrator = mujoco.mjtIntegrator.mjINT_EULER  # semi-implicit, as the others
+        mj.option.integrator = _INTEGRATORS[self.solver]  # default euler: semi-implicit, as the others
         # Far-reaching contact margin off; MuJoCo combines frictions with max(), so setting
         # both sides to the configured value gives that value.
         floor = mj.worldbody.add_geom(

@@ -11,6 +11,8 @@ Quirks handled (see shared ENGINE-NOTES.md):
   bodies' frictions multiply), link damping (0.04).
 - Contact points with a positive distance (gaps) are not contacts.
 - Every call names its physics client, so several backends can live in one process.
+- Solver options (``PhysicsConfig.solver``): the iterations of Bullet's constraint solver
+  (``numSolverIterations``, which this backend never set before: Bullet's default, 50).
 """
 
 from __future__ import annotations
@@ -48,8 +50,18 @@ from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig
 from biped_bench.model.spec import WalkerSpec
 
 
+# Solver option -> numSolverIterations of Bullet's sequential-impulse (PGS) constraint solver.
+_SOLVER_ITERATIONS: dict[str, int] = {"iterations-50": 50, "iterations-10": 10, "iterations-200": 200}
+
+
 class PybulletBackend(Backend):
     name = "pybullet"
+    SOLVERS = {
+        "iterations-50": "constraint solver with 50 iterations per step (Bullet's default)",
+        "iterations-10": "constraint solver with 10 iterations per step (faster, looser contacts and limits)",
+        "iterations-200": "constraint solver with 200 iterations per step (slower, closer to converged)",
+    }
+    DEFAULT_SOLVER = "iterations-50"
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
@@ -60,6 +72,9 @@ class PybulletBackend(Backend):
         pb.setPhysicsEngineParameter(
             fixedTimeStep=physics.control_dt_s, numSubSteps=physics.substeps,
             deterministicOverlappingPairs=1, physicsClientId=cid)
+        if physics.solver is not None:  # None leaves Bullet's own default untouched, as before
+            pb.setPhysicsEngineParameter(numSolverIterations=_SOLVER_ITERATIONS[physics.solver],
+                                         physicsClientId=cid)
         half = physics.ground_half_extent_m
         ground_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[half, half, 0.5],
                                                physicsClientId=cid)
