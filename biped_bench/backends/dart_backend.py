@@ -27,7 +27,7 @@ class DartBackend(Backend):
     name = "dart"
     SOLVERS = {
         "dantzig": "Dantzig's pivoting boxed-LCP solver, PGS as fallback (DART's default)",
-        "pgs": "projected Gauss-Seidel boxed-LCP solver alone (iterative; DART's default options)",
+        "pgs": "projected Gauss-Seidel boxed-LCP solver first (DART's default options), Dantzig where it fails",
     }
     DEFAULT_SOLVER = "dantzig"
 
@@ -40,12 +40,15 @@ class DartBackend(Backend):
         world.setGravity([0.0, 0.0, -physics.gravity_mps2])
         world.setTimeStep(physics.dt_s)
         if physics.solver == "pgs":  # None and "dantzig" keep DART's default solver pair untouched
-            # dartpy cannot construct a PGS solver: take the world's own (its fallback), and
-            # drop the fallback first (DART ignores a primary equal to the secondary).
+            # PGS first, Dantzig where PGS has not converged (PGS alone zeroes the impulses of
+            # every step it fails, and it fails often here: the walker fell through the floor).
+            # dartpy cannot construct either solver: the world's own pair is swapped (the
+            # fallback dropped first: DART ignores a primary equal to its secondary).
             solver = world.getConstraintSolver()
-            pgs = solver.getSecondaryBoxedLcpSolver()
+            dantzig, pgs = solver.getBoxedLcpSolver(), solver.getSecondaryBoxedLcpSolver()
             solver.setSecondaryBoxedLcpSolver(None)
             solver.setBoxedLcpSolver(pgs)
+            solver.setSecondaryBoxedLcpSolver(dantzig)
         sleep = world.getDeactivationOptions()
         sleep.mEnabled = False
         world.setDeactivationOptions(sleep)
