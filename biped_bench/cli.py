@@ -675,6 +675,92 @@ def speed(
 
 
 @app.command()
+def accuracy(
+    backends: str = typer.Option("all", help="Engines, comma-separated, or 'all'."),
+    dt: Optional[str] = typer.Option(None, help="Physics steps (s), comma-separated; each must divide the 20 ms control "
+                                                "step (0.008 does not). Default 0.00025,0.0005,0.001,0.002,0.004,0.01 "
+                                                "(--quick: 0.001,0.004)."),
+    solvers: str = typer.Option("all", help="Solver options per engine: 'default', 'all' (every option each engine "
+                                            "offers: MuJoCo's integrators, PyBullet's solver iterations, DART's LCP "
+                                            "solvers), or option names, comma-separated."),
+    quick: bool = typer.Option(False, help="A small grid for a check that runs in well under a minute: dt 1 and 4 ms, "
+                                           "2 speed rounds of 50 steps."),
+    speed_steps: Optional[int] = typer.Option(None, min=10, help="Control steps per speed round (default 100; --quick 50)."),
+    speed_rounds: Optional[int] = typer.Option(None, min=1, help="Alternating speed rounds (default 5; --quick 2)."),
+    out: Path = typer.Option(default_out("accuracy"), help="Folder for accuracy.csv, the figures and accuracy.md."),
+    overwrite: bool = typer.Option(False, help="Replace a finished accuracy result in --out."),
+    progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Which engine to believe, and at what cost: each engine, time step and solver option against
+    analytic answers and a converged reference, with the control rate held at 50 Hz.
+
+    Contact-free motion under fixed torques (against the equations of motion integrated by DOP853
+    at rtol 1e-10), energy drift over 10 s of free swinging (gravity off; and in free fall, against
+    what the integrator's order predicts), penetration, rebound and settling after a drop, a joint
+    limit under full torque, sliding against v0^2/(2 mu g) and a slope's stick/slip threshold, and
+    the raw loop's control steps per second on one core. Writes accuracy.csv (one row per engine,
+    solver, dt and test), tradeoff.png (error against speed, log-log), energy.png, contacts.png,
+    friction.png and accuracy.md. The module biped_bench/experiments/accuracy.py says how each test
+    is built and why.
+    """
+    from biped_bench.experiments import accuracy as acc
+    from biped_bench.experiments import speed as sp
+    from biped_bench.io import ResultExistsError, atomic_write_text, finish_out_dir, prepare_out_dir, write_csv
+
+    engines = _backends(backends)
+    try:
+        dts = acc.parse_dts(dt) if dt is not None else list(acc.QUICK_DTS if quick else acc.FULL_DTS)
+        grid = acc.solver_grid(engines, solvers)
+        prepare_out_dir(out, overwrite)
+    except (ValueError, ResultExistsError) as exc:
+        fail(str(exc))
+    steps = speed_steps or (50 if quick else 100)
+    rounds = speed_rounds or (2 if quick else 5)
+    core = sp.pin_to_one_core()
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
+                        disable=not (progress_bar and err.is_terminal))
+    task = progress.add_task("accuracy", total=None)
+    with progress:
+        rows, reference = acc.run_accuracy(
+            engines, dts, grid, steps, rounds,
+            progress=lambda what, done, total: progress.update(task, description=what, completed=done, total=total))
+    command = command_line()
+    files = [write_csv(out / "accuracy.csv", rows, acc.ACCURACY_COLUMNS),
+             acc.plot_tradeoff(rows, out / "tradeoff.png"), acc.plot_energy(rows, out / "energy.png"),
+             acc.plot_contacts(rows, out / "contacts.png"), acc.plot_friction(rows, out / "friction.png"),
+             atomic_write_text(out / "accuracy.md", acc.summary_markdown(rows, reference, command))]
+    finish_out_dir(out, command, files, {"cpu_core": core, "backends": engines, "dt_s": dts, "solvers": grid,
+                                         "speed_steps": steps, "speed_rounds": rounds, **reference})
+    table = Table(title=f"Accuracy and speed (core {core}); accuracy.csv has every test")
+    for col in ("engine", "solver", "dt (ms)", "motion RMS (rad)", "energy drift g off", "penetration (mm)",
+                "stop dist. error", "steps/s"):
+        table.add_column(col, justify="left" if col in ("engine", "solver") else "right")
+    index = {(r["engine"], r["solver"], r["dt_s"], r["test"]): r for r in rows}
+
+    def cell(key: tuple, col: str, spec: str, scale: float = 1.0) -> str:
+        r = index.get(key)
+        if r is None:
+            return "-"
+        if r.get("diverged"):
+            return "diverged"
+        v = r.get(col, "")
+        return "-" if v in ("", None) else format(float(v) * scale, spec)
+
+    for e, s in dict.fromkeys((r["engine"], r["solver"]) for r in rows):
+        for d in dts:
+            table.add_row(e, s, f"{d * 1000:g}", cell((e, s, d, "motion"), "rms_error_rad", ".2e"),
+                          cell((e, s, d, "energy_gravity_off"), "energy_drift_rel", ".2e"),
+                          cell((e, s, d, "contact_drop"), "penetration_m", ".3g", 1000),
+                          cell((e, s, d, "friction_slide"), "stop_distance_error_rel", "+.2%"),
+                          cell((e, s, d, "speed"), "steps_per_s", ",.0f"))
+    console.print(table)
+    console.print(f"wrote {', '.join(str(f) for f in files)}")
+
+
+@app.command()
 def bench(
     quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): three seeds per engine, TD3 with the sprint-small preset (needs SBX), each stopped once it walks, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG with 5 seeds per engine."),
     out: Path = typer.Option(default_out("bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
