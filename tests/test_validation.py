@@ -74,7 +74,7 @@ def test_check_physics_refuses_unknown_keys_and_bad_values():
         check_physics({"fricton": 0.5})
     assert str(err.value) == ("unknown physics setting 'fricton': valid settings are dt_s, substeps, gravity_mps2, "
                               "friction, ground_half_extent_m, mass_scale, contact_timeconst_s, mujoco_contact_timeconst_s, "
-                              "allow_upward_gravity")
+                              "allow_upward_gravity, solver")
     with pytest.raises(ValueError, match=r"friction=-0.5: out of range"):
         check_physics({"friction": -0.5})
     with pytest.raises(ValueError, match="must be a JSON object"):
