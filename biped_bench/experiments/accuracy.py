@@ -640,7 +640,14 @@ def run_accuracy(engines: Sequence[str], dts: Sequence[float], solvers: dict[str
         ref_q, _ = reference_motion(dyn, MOTION_Q0, np.zeros(6), torques)
         loose_q, _ = reference_motion(dyn, MOTION_Q0, np.zeros(6), torques, rtol=1e-8, atol=1e-10)
         dyn.close()
+        others = {}
+        for other in ("pybullet", "dart"):
+            if other in engines:  # the same reference from another engine's M and h
+                d = _make(other, variants.airborne, PhysicsConfig())
+                others[other] = float(np.abs(reference_motion(d, MOTION_Q0, np.zeros(6), torques)[0] - ref_q).max())
+                d.close()
         reference_info = {"reference_engine": "mujoco", "reference_rtol": 1e-10,
+                          "reference_from_other_engines_max_diff_rad": others,
                           "reference_change_rtol_1e-8_rad": float(np.abs(loose_q - ref_q)[:, 2:].max()),
                           "motion_leg_range_rad": [float(v) for v in np.ptp(ref_q[:, 2:], axis=0)],
                           "motion_limit_margin_rad": limit_margin(variants.airborne, ref_q)}
@@ -717,7 +724,8 @@ def _value(r: dict, key: str) -> float:
 
 def plot_tradeoff(rows: Sequence[dict], out_png: Path) -> Path:
     """Error of contact-free motion against control steps per second, log-log: a line per engine
-    and solver option through its time steps, each dt its own marker (Erez, Tassa & Todorov 2015)."""
+    and solver option through its time steps, each dt its own marker (Erez, Tassa & Todorov 2015).
+    Left every setting; right a close-up of the first-order integrators, which crowd together."""
     import matplotlib.figure
     from matplotlib.lines import Line2D
 
@@ -729,36 +737,47 @@ def plot_tradeoff(rows: Sequence[dict], out_png: Path) -> Path:
     styles = _style(rows)
     dts = sorted({r["dt_s"] for r in rows})
     dt_marker = {dt: DT_MARKERS[i % len(DT_MARKERS)] for i, dt in enumerate(dts)}
-    fig = matplotlib.figure.Figure(figsize=(10.5, 6.2))
-    ax = fig.subplots()
+    curves = {}
     for key, mrows in motion.items():
         rate = {r["dt_s"]: _value(r, "steps_per_s") for r in speed.get(key, [])}
         pts = [(rate.get(r["dt_s"], float("nan")), max(_value(r, "rms_error_rad"), FLOOR), r["dt_s"]) for r in mrows]
         pts = [p for p in pts if np.isfinite(p[0]) and np.isfinite(p[1])]
-        if not pts:
-            continue
-        st = styles[key]
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], color=st["color"], linestyle=st["linestyle"],
-                linewidth=1.5, alpha=0.9)
-        for x, y, dt in pts:
-            ax.plot(x, y, marker=dt_marker[dt], color=st["color"], markersize=7, markeredgecolor="black",
-                    markeredgewidth=0.5, linestyle="none")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("control steps per second (50 Hz control, raw engine loop, one core; log)")
-    ax.set_ylabel("RMS leg-angle error against the reference (rad; log)")
-    ax.set_title("Speed against accuracy: 1 s of contact-free motion, every engine, time step and solver")
+        if pts:
+            curves[key] = pts
+    fig = matplotlib.figure.Figure(figsize=(16, 6.4))
+    full, zoom = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.0]})
+    first_order = [y for key, pts in curves.items() if key[1] != "rk4" for _, y, _ in pts]
+    for ax in (full, zoom):
+        for key, pts in curves.items():
+            if ax is zoom and key[1] == "rk4":
+                continue
+            st = styles[key]
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], color=st["color"], linestyle=st["linestyle"],
+                    linewidth=1.5, alpha=0.9)
+            for x, y, dt in pts:
+                ax.plot(x, y, marker=dt_marker[dt], color=st["color"], markersize=7, markeredgecolor="black",
+                        markeredgewidth=0.5, linestyle="none")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("control steps per second (50 Hz control, raw engine loop, one core; log)")
+    full.set_ylabel("RMS leg-angle error against the reference (rad; log)")
+    full.set_title("Speed against accuracy: 1 s of contact-free motion")
+    zoom.set_title("Close-up: the first-order integrators")
+    if first_order:
+        zoom.set_ylim(min(first_order) / 1.4, max(first_order) * 1.4)
+    full.text(0.99, 0.62, "Lower right is better: accurate and fast.\nBelow about 1e-12 rad (RK4) the reference's own\n"
+              "error and round-off are what is left.", transform=full.transAxes, fontsize=8.5, color="#444444",
+              ha="right", va="bottom")
+    zoom.text(0.01, 0.99, "PyBullet, DART and MuJoCo's euler and implicitfast step the same semi-implicit\nEuler: "
+              "at one dt their errors agree; they differ in cost.", transform=zoom.transAxes, fontsize=8.5,
+              color="#444444", va="top")
     lines = [Line2D([], [], color=st["color"], linestyle=st["linestyle"], linewidth=1.8, label=st["label"])
              for st in styles.values()]
     marks = [Line2D([], [], marker=dt_marker[dt], color="#555555", markeredgecolor="black", linestyle="none",
                     markersize=7, label=f"dt {dt * 1000:g} ms") for dt in dts]
-    first = ax.legend(handles=lines, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="engine, solver",
-                      title_fontsize=9)
-    ax.add_artist(first)
-    ax.legend(handles=marks, loc="lower left", bbox_to_anchor=(1.01, 0.0), title="physics step", title_fontsize=9)
-    ax.text(0.01, 0.01, "Lower right is better: accurate and fast. Below about 1e-12 rad (RK4) the reference's own "
-            "error and round-off are what is left.",
-            transform=ax.transAxes, fontsize=8.5, color="#444444")
+    # One legend per axes (a second one added to an axes is cut off by the tight bounding box).
+    zoom.legend(handles=lines, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="engine, solver", title_fontsize=9)
+    full.legend(handles=marks, loc="upper left", bbox_to_anchor=(0.0, 0.8), title="physics step", title_fontsize=9)
     fig.tight_layout()
     return save_figure(fig, out_png)
 
@@ -823,8 +842,10 @@ def plot_energy(rows: Sequence[dict], out_png: Path) -> Path:
     for ax in (a, b):
         _dt_ticks(ax, rows)
     b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.text(0.5, -0.02, "Zero torque, no damping, legs swinging from 3-5 rad/s. RK4 (MuJoCo) is exact for the "
-             "parabola: what is left is its O(dt^4) error and round-off.", ha="center", fontsize=9, color="#444444")
+    fig.text(0.5, -0.04, "Zero torque, no damping, legs swinging from 3-5 rad/s. PyBullet, DART and MuJoCo's euler and "
+             "implicitfast step the same semi-implicit Euler: their lines lie on one another.\nRK4 (MuJoCo) is exact "
+             "for the parabola: what is left is its O(dt^4) error and round-off.", ha="center", fontsize=9,
+             color="#444444")
     fig.tight_layout()
     return save_figure(fig, out_png)
 
