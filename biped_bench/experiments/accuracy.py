@@ -932,8 +932,8 @@ def summary_markdown(rows: Sequence[dict], reference: dict, command: str) -> str
         return "-" if v in ("", None) else format(float(v), spec)
 
     index = {(r["engine"], r["solver"], r["dt_s"], r["test"]): r for r in rows}
-    keys = sorted({(r["engine"], r["solver"], r["dt_s"]) for r in rows},
-                  key=lambda k: (k[0], k[1], k[2]))
+    order = list(dict.fromkeys((r["engine"], r["solver"]) for r in rows))  # engines and options as run
+    keys = sorted({(r["engine"], r["solver"], r["dt_s"]) for r in rows}, key=lambda k: (order.index(k[:2]), k[2]))
     lines = [
         "# Physics accuracy", "",
         f"Made by `{command}` (every figure and number here; accuracy.csv has every column).", "",
@@ -941,7 +941,7 @@ def summary_markdown(rows: Sequence[dict], reference: dict, command: str) -> str
         f"{reference['reference_engine']}; it moves by {reference['reference_change_rtol_1e-8_rad']:.1e} rad "
         f"at rtol 1e-8. The legs swing {', '.join(f'{v:.2f}' for v in reference['motion_leg_range_rad'])} rad "
         f"and stay {reference['motion_limit_margin_rad']:.2f} rad from every limit.", "",
-        "| engine | solver | dt (ms) | motion RMS (rad) | energy drift, g off (rel.) | |dE| g on (J) (pred.) | "
+        "| engine | solver | dt (ms) | motion RMS (rad) | energy drift, g off (rel.) | energy drift, g on (J; predicted) | "
         "penetration (mm) | rebound (mm) | settling (s) | limit excursion (rad) | stop dist. error | "
         "creep below (mm) | steps/s | time vs default 1 ms |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -950,7 +950,7 @@ def summary_markdown(rows: Sequence[dict], reference: dict, command: str) -> str
         g = lambda t: index.get((e, s, dt, t))  # noqa: E731
         on = g("energy_gravity_on")
         on_text = "-" if on is None or on.get("diverged") else \
-            f"{abs(float(on['energy_drift_J'])):.3g} ({abs(float(on['energy_pred_J'])):.3g})"
+            f"{float(on['energy_drift_J']):+.3g} ({float(on['energy_pred_J']):+.3g})"
         drop, slide, slope = g("contact_drop"), g("friction_slide"), g("friction_slope")
         lines.append(
             f"| {e} | {s} | {dt * 1000:g} | {fmt(g('motion'), 'rms_error_rad')} | "
