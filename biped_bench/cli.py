@@ -678,13 +678,13 @@ def speed(
 def accuracy(
     backends: str = typer.Option("all", help="Engines, comma-separated, or 'all'."),
     dt: Optional[str] = typer.Option(None, help="Physics steps (s), comma-separated; each must divide the 20 ms control "
-                                                "step (0.008 does not). Default 0.00025,0.0005,0.001,0.002,0.004,0.01 "
-                                                "(--quick: 0.001,0.004)."),
+                                                "step (0.008 does not). Default 0.00025,0.0005,0.001,0.002,0.004,0.005,0.01 "
+                                                "(--quick: 0.002,0.004)."),
     solvers: str = typer.Option("all", help="Solver options per engine: 'default', 'all' (every option each engine "
                                             "offers: MuJoCo's integrators, PyBullet's solver iterations, DART's LCP "
                                             "solvers), or option names, comma-separated."),
-    quick: bool = typer.Option(False, help="A small grid for a check that runs in well under a minute: dt 1 and 4 ms, "
-                                           "2 speed rounds of 50 steps."),
+    quick: bool = typer.Option(False, help="A small grid for a check that runs in well under a minute of CPU: dt 2 and "
+                                           "4 ms, 2 speed rounds of 50 steps."),
     speed_steps: Optional[int] = typer.Option(None, min=10, help="Control steps per speed round (default 100; --quick 50)."),
     speed_rounds: Optional[int] = typer.Option(None, min=1, help="Alternating speed rounds (default 5; --quick 2)."),
     out: Path = typer.Option(default_out("accuracy"), help="Folder for accuracy.csv, the figures and accuracy.md."),
