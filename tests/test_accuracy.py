@@ -7,7 +7,6 @@ Euler's first-order error where the engines use it, a converged reference elsewh
 from __future__ import annotations
 
 import csv
-import math
 import tempfile
 from pathlib import Path
 
