@@ -502,7 +502,8 @@ def tilt_gravity(backend: Backend, angle_rad: float, g: float = 9.81) -> None:
     elif backend.name == "dart":
         backend.world.setGravity([gx, 0.0, gz])
     else:
-        raise ValueError(f"{backend.name}: no way to tilt its gravity here")
+        raise NotImplementedError(f"{backend.name}: no way to tilt its gravity here (tilt_gravity knows "
+                                  "pybullet, mujoco and dart)")
 
 
 def locked_start(spec: WalkerSpec) -> np.ndarray:
@@ -551,8 +552,11 @@ def measure_slope(engine: str, solver: str, dt_s: float, variants: Variants) -> 
     spec = variants.locked
     threshold = slip_threshold_tan(spec, FRICTION)
     below, above = math.atan(0.8 * threshold), math.atan(1.25 * threshold)
-    q_below, div_below = _slope_run(engine, solver, dt_s, spec, below)
-    q_above, div_above = _slope_run(engine, solver, dt_s, spec, above)
+    try:
+        q_below, div_below = _slope_run(engine, solver, dt_s, spec, below)
+        q_above, div_above = _slope_run(engine, solver, dt_s, spec, above)
+    except NotImplementedError as exc:  # an engine tilt_gravity does not know: no slope, said so
+        return {"test": "friction_slope", "diverged": False, "note": str(exc)}
     row: dict = {"test": "friction_slope", "diverged": div_below or div_above}
     if row["diverged"]:
         return row
@@ -713,7 +717,8 @@ def _style(rows: Sequence[dict]) -> dict[tuple[str, str], dict]:
         i = seen.setdefault(r["engine"], 0)
         seen[r["engine"]] = i + 1
         styles[key] = {"color": engine_color(r["engine"]), "linestyle": LINESTYLES[i % len(LINESTYLES)],
-                       "marker": SOLVER_MARKERS[i % len(SOLVER_MARKERS)], "label": f"{r['engine']} {r['solver']}"}
+                       "marker": SOLVER_MARKERS[i % len(SOLVER_MARKERS)],
+                       "label": f"{r['engine']} {r['solver'] or 'default'}"}  # None: an engine with no options
     return styles
 
 
