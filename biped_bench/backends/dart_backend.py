@@ -12,6 +12,8 @@ Quirks handled (see shared ENGINE-NOTES.md):
 - The ground is a welded skeleton with a box shape; FCL (the default detector) is kept, made
   anew at every set_state, restore and control step: its broad phase's history changes the
   order of the contacts, and so the LCP's answer (see ``_fresh_collision_detector``).
+- Solver options (``PhysicsConfig.solver``): the boxed-LCP solver of contacts and limits.
+  DART's default, kept for None, is Dantzig's pivoting solver with PGS as its fallback.
 """
 
 from __future__ import annotations
@@ -25,6 +27,11 @@ from biped_bench.model.spec import WalkerSpec
 
 class DartBackend(Backend):
     name = "dart"
+    SOLVERS = {
+        "dantzig": "Dantzig's pivoting boxed-LCP solver, PGS as fallback (DART's default)",
+        "pgs": "projected Gauss-Seidel boxed-LCP solver first (DART's default options), Dantzig where it fails",
+    }
+    DEFAULT_SOLVER = "dantzig"
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
@@ -34,6 +41,16 @@ class DartBackend(Backend):
         world = dart.simulation.World()
         world.setGravity([0.0, 0.0, -physics.gravity_mps2])
         world.setTimeStep(physics.dt_s)
+        if physics.solver == "pgs":  # None and "dantzig" keep DART's default solver pair untouched
+            # PGS first, Dantzig where PGS has not converged (PGS alone zeroes the impulses of
+            # every step it fails, and it fails often here: the walker fell through the floor).
+            # dartpy cannot construct either solver: the world's own pair is swapped (the
+            # fallback dropped first: DART ignores a primary equal to its secondary).
+            solver = world.getConstraintSolver()
+            dantzig, pgs = solver.getBoxedLcpSolver(), solver.getSecondaryBoxedLcpSolver()
+            solver.setSecondaryBoxedLcpSolver(None)
+            solver.setBoxedLcpSolver(pgs)
+            solver.setSecondaryBoxedLcpSolver(dantzig)
         sleep = world.getDeactivationOptions()
         sleep.mEnabled = False
         world.setDeactivationOptions(sleep)
