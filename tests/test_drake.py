@@ -4,8 +4,6 @@ every physics setting honoured or refused."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -16,7 +14,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env  # noqa: E402
 from stable_baselines3.common.env_checker import check_env as sb3_check_env  # noqa: E402
 
 from biped_bench.backends import BACKEND_NAMES, make_backend  # noqa: E402
-from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError  # noqa: E402
+from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError, check_solver  # noqa: E402
 from biped_bench.backends.drake_backend import DrakeBackend  # noqa: E402
 from biped_bench.experiments.conformance import airborne_spec as lift, drop, random_configurations  # noqa: E402
 from biped_bench.model.spec import load_spec  # noqa: E402
@@ -27,14 +25,7 @@ SPEC = load_spec()
 # The vertical slider's value that puts straight legs' feet exactly on the ground.
 Z_STAND = SPEC.standing_height_m - SPEC.waist_origin_m[1]
 
-if "solver" in PhysicsConfig.field_names():
-    Physics = PhysicsConfig
-else:
-    @dataclasses.dataclass(frozen=True)
-    class Physics(PhysicsConfig):  # type: ignore[no-redef]
-        """PhysicsConfig with the ``solver`` field being added to it (the backend reads it with getattr)."""
-
-        solver: str | None = None
+Physics = PhysicsConfig
 
 
 @pytest.fixture(scope="module")
@@ -317,10 +308,10 @@ def test_solver_options_are_declared_and_unknown_ones_refused_before_building():
     assert all(isinstance(text, str) and text for text in DrakeBackend.SOLVERS.values())
     for bad in ("pgs", 3, ""):
         with pytest.raises(ValueError, match=r"drake: unknown solver .*valid solvers are sap, lagged, similar, tamsi"):
-            DrakeBackend._solver_of(Physics(solver=bad))
-        with pytest.raises(ValueError, match="unknown solver"):
+            check_solver(DrakeBackend, bad)
+        with pytest.raises(ValueError, match="unknown solver|expected an option name"):  # 3 and "": PhysicsConfig's
             make_backend("drake", physics=Physics(solver=bad))
-    assert DrakeBackend._solver_of(PhysicsConfig()) == "sap"  # no solver field: the default
+    assert check_solver(DrakeBackend, None) == "sap"  # None: the default
     backend = make_backend("drake", physics=Physics(solver="similar"))
     try:
         assert backend.solver == "similar" and backend.loaded_model().notes[0].startswith("solver: similar")

@@ -76,7 +76,7 @@ class DrakeBackend(Backend):
     name = "drake"
 
     # Drake's discrete contact approximations (MultibodyPlantConfig.discrete_contact_approximation).
-    # Relative speeds: raw-loop control steps/s, every solver in one run (measure_solver_speeds).
+    # Their speeds: biped-bench accuracy --backends drake --solvers all (steps_per_s).
     SOLVERS: ClassVar[dict[str, str]] = {
         "sap": "SAP convex solver, linear spring-damper contact, joint limits as constraints (the default)",
         "lagged": "SAP solver, Hunt-Crossley contact with the last step's normal force (Drake's own default); "
@@ -89,7 +89,6 @@ class DrakeBackend(Backend):
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
-        self.solver = self._solver_of(physics)  # refused before anything is built
         if physics.contact_timeconst_s is not None and self.solver != "sap":
             raise ValueError(
                 f"drake: contact_timeconst_s needs solver 'sap' (got {self.solver!r}): only SAP's contact is a "
@@ -130,17 +129,6 @@ class DrakeBackend(Backend):
         self._reset_contacts: np.ndarray | None = None
         # A non-finite (positions, velocities) that set_state was given, in Drake's order.
         self._bad_state: tuple[np.ndarray, np.ndarray] | None = None
-
-    @classmethod
-    def _solver_of(cls, physics: PhysicsConfig) -> str:
-        """The solver option named by ``physics.solver`` (None: the default), or a ValueError."""
-        solver = getattr(physics, "solver", None)
-        if solver is None:
-            return cls.DEFAULT_SOLVER
-        if not isinstance(solver, str) or solver.strip().lower() not in cls.SOLVERS:
-            raise ValueError(f"drake: unknown solver {solver!r}: valid solvers are {', '.join(cls.SOLVERS)} "
-                             f"(default {cls.DEFAULT_SOLVER})")
-        return solver.strip().lower()
 
     def _set_contact_properties(self, plant: Any, scene_graph: Any, model: Any) -> None:
         """Ground box, friction, stiffness and dissipation on every contact geometry (the robot's
@@ -334,58 +322,3 @@ class DrakeBackend(Backend):
         for attr in ("_torque", "context", "_root", "plant", "_diagram"):
             if hasattr(self, attr):
                 setattr(self, attr, None)
-
-
-def measure_solver_speeds(n_steps: int = 250, rounds: int = 5, seed: int = 0) -> dict[str, float]:
-    """Control steps per second of :meth:`DrakeBackend.raw_loop` for every solver option, in one
-    run: the episodes of ``biped_bench.experiments.speed.measure_env_vs_raw`` (its gait-like
-    torques, reset where the env resets after a fall), CPU time, the best of ``rounds``
-    rounds that alternate the solvers (so that a busy machine slows all of them alike)."""
-    import dataclasses
-    import time
-
-    import gymnasium as gym
-
-    from biped_bench.experiments.check import open_loop_torques
-
-    if "solver" in PhysicsConfig.field_names():
-        physics_class = PhysicsConfig
-    else:  # until PhysicsConfig has its solver field (the backend reads it with getattr)
-        physics_class = dataclasses.make_dataclass("Physics", [("solver", "str | None", None)],
-                                                   bases=(PhysicsConfig,), frozen=True)
-    gait = open_loop_torques(n_steps, seed).astype(np.float32)
-    loops = {}
-    for solver in DrakeBackend.SOLVERS:
-        env = gym.make("BipedBench-v0", backend="drake", physics=physics_class(solver=solver))
-        resets, actions, t_episode = {0: None}, np.empty_like(gait), 0
-        env.reset(seed=seed)
-        resets[0] = env.unwrapped.joint_state
-        for k in range(n_steps):
-            actions[k] = gait[t_episode]
-            _, _, term, trunc, _ = env.step(actions[k])
-            t_episode += 1
-            if term or trunc:
-                env.reset()
-                resets[k + 1], t_episode = env.unwrapped.joint_state, 0
-        loops[solver] = (env, env.unwrapped.backend, resets, actions.astype(np.float64))
-    best = {solver: math.inf for solver in loops}
-    for _ in range(rounds):
-        for solver, (_, backend, resets, actions) in loops.items():
-            step, t0 = backend.raw_loop(), time.process_time()
-            for k in range(n_steps):
-                if k in resets:
-                    backend.set_state(*resets[k])
-                step(actions[k])
-            best[solver] = min(best[solver], time.process_time() - t0)
-    for env, *_ in loops.values():
-        env.close()
-    return {solver: n_steps / seconds for solver, seconds in best.items()}
-
-
-if __name__ == "__main__":  # python -m biped_bench.backends.drake_backend
-    from biped_bench.experiments.speed import pin_to_one_core
-
-    core = pin_to_one_core()
-    print(f"drake {metadata.version('drake')} raw loop on one core ({core}), control steps/s:")
-    for solver, rate in measure_solver_speeds().items():
-        print(f"  {solver:8s} {rate:8,.0f}")
