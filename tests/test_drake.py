@@ -16,7 +16,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env  # n
 from biped_bench.backends import BACKEND_NAMES, make_backend  # noqa: E402
 from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError, check_solver  # noqa: E402
 from biped_bench.backends.drake_backend import DrakeBackend  # noqa: E402
-from biped_bench.experiments.conformance import airborne_spec as lift, drop, random_configurations  # noqa: E402
+from biped_bench.experiments.conformance import airborne_spec as lift, drop, free_motion, random_configurations  # noqa: E402
 from biped_bench.model.spec import load_spec  # noqa: E402
 from tests.conftest import assert_replays_from_saved_state  # noqa: E402
 from tests.test_env import rollout, walking_like_actions  # noqa: E402
@@ -117,21 +117,11 @@ def test_gravity_is_the_configured_one_and_may_pull_up():
 
 # -- motion ---------------------------------------------------------------------------------
 def test_contact_free_motion_equals_mujocos_to_1e6_rad(airborne_spec):
-    rng = np.random.default_rng(1)
-    q0 = np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7])
-    torques = 0.002 * rng.standard_normal((50, 4))  # N m; 50 control steps = 1 s (tests/test_parity.py's)
     runs = {}
     for name in ("drake", "mujoco"):
         backend = make_backend(name, airborne_spec, PhysicsConfig())
         try:
-            backend.set_state(q0, np.zeros(6))
-            traj = []
-            for tau in torques:
-                backend.step(tau)
-                q, _, contacts = backend.read()
-                assert contacts.sum() == 0, f"{name}: a contact in the air"
-                traj.append(q)
-            runs[name] = np.array(traj)
+            runs[name] = free_motion(backend)  # tests/test_parity.py's motion; raises on a contact
         finally:
             backend.close()
     some = runs["drake"]

@@ -11,7 +11,7 @@ import pytest
 
 from biped_bench.backends import BACKEND_NAMES, make_backend
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.experiments.conformance import airborne_spec, drop, random_configurations
+from biped_bench.experiments.conformance import airborne_spec, drop, free_motion, random_configurations
 from biped_bench.model.spec import load_spec
 from tests.conftest import ENGINE_PAIRS
 
@@ -62,19 +62,8 @@ def airborne_backends(tmp_path_factory):
 
 def test_contact_free_motion_agrees_to_1e6_rad(airborne_backends):
     spec = load_spec()
-    rng = np.random.default_rng(1)
-    q0 = np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7])
-    torques = 0.002 * rng.standard_normal((50, 4))  # N m; 50 control steps = 1 s
-    runs = {}
-    for name, backend in airborne_backends.items():
-        backend.set_state(q0, np.zeros(6))
-        traj = []
-        for tau in torques:
-            backend.step(tau)
-            q, qd, contacts = backend.read()
-            assert contacts.sum() == 0, f"{name}: a contact in the air"
-            traj.append(q)
-        runs[name] = np.array(traj)
+    # conformance's: 1 s of small seeded torques from a bent pose; it raises on any contact.
+    runs = {name: free_motion(backend) for name, backend in airborne_backends.items()}
     some = runs[BACKEND_NAMES[0]]
     margin = 0.05
     assert np.all(some[:, 2:] > spec.lower_limits + margin) and np.all(some[:, 2:] < spec.upper_limits - margin), \
