@@ -10,7 +10,7 @@ Quirks handled (see shared ENGINE-NOTES.md):
   substeps run with ``step(False)``, which keeps them.
 - Resting skeletons fall asleep after 0.5 s and then report no contacts: deactivation is off.
 - The ground is a welded skeleton with a box shape; FCL (the default detector) is kept, made
-  anew at every set_state, restore and control step: its broad phase's history changes the
+  anew at every set_state and control step: its broad phase's history changes the
   order of the contacts, and so the LCP's answer (see ``_fresh_collision_detector``).
 - Solver options (``PhysicsConfig.solver``): the boxed-LCP solver of contacts and limits.
   DART's default, kept for None, is Dantzig's pivoting solver with PGS as its fallback.
@@ -103,6 +103,7 @@ class DartBackend(Backend):
         self._nstep = physics.substeps
         self._collision_option = dart.collision.CollisionOption()
         self._reset_contacts: dart.collision.CollisionResult | None = None
+        self._held_contacts: np.ndarray | None = None  # a restored snapshot's, until the next step
 
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
         n = self.robot.getNumDofs()
@@ -114,14 +115,15 @@ class DartBackend(Backend):
         self.robot.clearConstraintImpulses()
         self.world.setTime(0.0)
         self._fresh_collision_detector()
+        self._held_contacts = None
         # The last step's contacts are stale now: check collisions at the new state, as the
         # other engines do on reset.
         self._reset_contacts = dart.collision.CollisionResult()
         self.world.checkCollision(self._collision_option, self._reset_contacts)
 
     def _fresh_collision_detector(self) -> None:
-        """A new FCL detector (and collision group) for the world, at every set_state, restore
-        and control step, so that what follows depends only on the state: FCL's broad phase
+        """A new FCL detector (and collision group) for the world, at every set_state and control
+        step, so that what follows depends only on the state: FCL's broad phase
         keeps a tree of the shapes' bounding boxes that changes as they move, the order in which
         it reports contacts depends on that history, and DART's LCP solves them in that order.
         With the hips and knees colliding as well as the feet, a backend that had been set to
@@ -138,30 +140,33 @@ class DartBackend(Backend):
         step = self.world.step
         for _ in range(self._nstep):
             step(False)  # keep the applied forces for every substep
-        self._reset_contacts = None
+        self._reset_contacts = self._held_contacts = None
 
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q = self.robot.getPositions()[self._dof]
         qd = self.robot.getVelocities()[self._dof]
+        if self._held_contacts is not None:
+            return q, qd, self._held_contacts.copy()
         result = self._reset_contacts or self.world.getLastCollisionResult()
         contacts = np.array([float(result.inCollision(self._feet[0])),
                              float(result.inCollision(self._feet[1]))])
         return q, qd, contacts
 
-    def snapshot(self) -> tuple[np.ndarray, np.ndarray, float, "dart.collision.CollisionResult | None"]:
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        # The foot contacts as read now (the world's last collision result moves on with it).
         return (self.robot.getPositions().copy(), self.robot.getVelocities().copy(),
-                self.world.getTime(), self._reset_contacts)
+                self.world.getTime(), self.read()[2])
 
     def restore(self, snapshot: tuple) -> None:
-        pos, vel, time_s, reset_contacts = snapshot
+        pos, vel, time_s, contacts = snapshot
         self.robot.setPositions(pos)
         self.robot.setVelocities(vel)
         self.robot.resetAccelerations()
         self.robot.clearConstraintImpulses()
         self.world.setTime(time_s)
-        self._fresh_collision_detector()
-        self._reset_contacts = dart.collision.CollisionResult()
-        self.world.checkCollision(self._collision_option, self._reset_contacts)
+        # The saved contacts until the next step. No collision check here: one at the restored
+        # state moved the replay's first step by 1e-7 (the next step makes a fresh detector anyway).
+        self._held_contacts = np.array(contacts, dtype=float)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         self.set_state(q, np.zeros(6))
