@@ -1,7 +1,8 @@
 """Engines as plugins, and the conformance kit that checks one against the reference engines.
 
-A toy package (tests/plugins/toy_engines) is really installed, with pip, into a folder of its
-own; the real CLI runs with that folder on its path, as it would after ``pip install``.
+A toy package (tests/plugins/toy_engines) is installed into a folder of its own, as a wheel
+lays itself out (module and .dist-info); the real CLI runs with that folder on its path, as it
+would after ``pip install``.
 """
 
 from __future__ import annotations
@@ -9,8 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
-import sys
+import shutil
 import tomllib
 from importlib import metadata
 from pathlib import Path
@@ -29,17 +29,22 @@ TOY = ROOT / "tests" / "plugins" / "toy_engines"
 
 @pytest.fixture(scope="module")
 def plugin_path(tmp_path_factory) -> dict[str, str]:
-    """The toy engines package installed with pip into its own folder; the environment that
-    puts it on the path (as a site-packages would)."""
+    """The toy engines package installed into a folder of its own, as a wheel installs it (its
+    module and a ``.dist-info`` with the entry points of its pyproject.toml); the environment
+    that puts that folder on the path, as a site-packages would. Written here rather than by pip:
+    building it offline would need the venv's setuptools to build wheels by itself, which older
+    ones (as a fresh Python 3.11 venv has) cannot without the ``wheel`` package."""
     target = tmp_path_factory.mktemp("site")
-    build = tmp_path_factory.mktemp("build")
-    # Built out of the checkout: setuptools writes its build/ and egg-info next to the sources.
-    res = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-index",
-                          "--no-build-isolation", "--target", str(target), str(TOY)],
-                         capture_output=True, text=True, timeout=300, cwd=build,
-                         env={**os.environ, "PIP_NO_CACHE_DIR": "1", "TMPDIR": str(build)})
-    assert res.returncode == 0, res.stderr
-    assert (target / "biped_bench_toy_engines-0.1.0.dist-info" / "entry_points.txt").exists()
+    project = tomllib.loads((TOY / "pyproject.toml").read_text())["project"]
+    shutil.copytree(TOY / "biped_bench_toy", target / "biped_bench_toy")
+    info = target / f"{project['name'].replace('-', '_')}-{project['version']}.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {project['name']}\nVersion: {project['version']}\n")
+    groups = project["entry-points"]
+    (info / "entry_points.txt").write_text("".join(
+        f"[{group}]\n" + "".join(f"{name} = {value}\n" for name, value in eps.items()) + "\n"
+        for group, eps in groups.items()))
+    (info / "RECORD").write_text("")
     return {"PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
 
 
