@@ -309,6 +309,12 @@ class Backend(ABC):
     def loaded_model(self) -> LoadedModel:
         """Masses, inertias, limits, DOF and contact geometry as the engine holds them."""
 
+    def set_gravity_vector(self, g_mps2: tuple[float, float, float]) -> None:
+        """Set gravity to the world vector ``g_mps2`` (m/s^2), e.g. tilted to turn the flat ground
+        into a slope (``biped-bench accuracy``'s friction test). PhysicsConfig holds a vertical
+        gravity only: this changes the built engine, until the next change. Optional for an engine."""
+        raise NotImplementedError(f"{self.name}: no way to set a gravity vector")
+
     def close(self) -> None:
         """Free engine resources. Safe to call twice."""
 

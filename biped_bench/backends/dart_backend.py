@@ -176,6 +176,9 @@ class DartBackend(Backend):
         self.set_state(q, qd)
         return np.asarray(self.robot.getCoriolisAndGravityForces())[self._dof]
 
+    def set_gravity_vector(self, g_mps2: tuple[float, float, float]) -> None:
+        self.world.setGravity([float(v) for v in g_mps2])
+
     def raw_loop(self):
         world, robot, feet, legs, n = self.world, self.robot, self._feet, self._legs, self._nstep
         forces = np.zeros(robot.getNumDofs())

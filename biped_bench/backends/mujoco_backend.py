@@ -164,6 +164,9 @@ class MujocoBackend(Backend):
         self.set_state(q, qd)
         return self.data.qfrc_bias[self._vadr].copy()
 
+    def set_gravity_vector(self, g_mps2: tuple[float, float, float]) -> None:
+        self.model.opt.gravity[:] = g_mps2
+
     def raw_loop(self):
         m, d, n = self.model, self.data, self._nstep
         qadr, vadr, sadr = self._qadr, self._vadr, self._sensor_adr

@@ -151,6 +151,9 @@ class PybulletBackend(Backend):
             physicsClientId=self._cid))
         return tau[self._perm]
 
+    def set_gravity_vector(self, g_mps2: tuple[float, float, float]) -> None:
+        pb.setGravity(*map(float, g_mps2), physicsClientId=self._cid)
+
     def raw_loop(self):
         cid, robot, ground, legs, dof = self._cid, self._robot, self._ground, self._legs, self._dof
 

@@ -490,20 +490,9 @@ def slip_accel_mps2(spec: WalkerSpec, angle_rad: float, mu: float, g: float = 9.
 
 def tilt_gravity(backend: Backend, angle_rad: float, g: float = 9.81) -> None:
     """Tilt the engine's gravity by ``angle_rad`` about -y, so that it pulls along +x and -z:
-    the flat ground becomes a slope descending towards +x. PhysicsConfig has a vertical
-    gravity only; this reaches into the three engines' own calls, for this test alone."""
-    gx, gz = g * math.sin(angle_rad), -g * math.cos(angle_rad)
-    if backend.name == "pybullet":
-        import pybullet as pb
-
-        pb.setGravity(gx, 0.0, gz, physicsClientId=backend._cid)
-    elif backend.name == "mujoco":
-        backend.model.opt.gravity[:] = (gx, 0.0, gz)
-    elif backend.name == "dart":
-        backend.world.setGravity([gx, 0.0, gz])
-    else:
-        raise NotImplementedError(f"{backend.name}: no way to tilt its gravity here (tilt_gravity knows "
-                                  "pybullet, mujoco and dart)")
+    the flat ground becomes a slope descending towards +x (``Backend.set_gravity_vector``;
+    NotImplementedError for an engine that offers none)."""
+    backend.set_gravity_vector((g * math.sin(angle_rad), 0.0, -g * math.cos(angle_rad)))
 
 
 def locked_start(spec: WalkerSpec) -> np.ndarray:
