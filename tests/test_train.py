@@ -122,6 +122,27 @@ def test_eval_with_changed_physics_gets_its_own_folder_and_bad_physics_is_refuse
     assert tree_digest(run) == before  # nothing written
 
 
+def test_a_run_trained_with_one_engines_solver_is_evaluated_on_another_with_that_engines_default(tmp_path):
+    """Solver names are per engine: MuJoCo's rk4 means nothing to PyBullet, so a cross-engine
+    evaluation runs PyBullet's default and says what it left out; asked for explicitly, the
+    option is refused by the engine that lacks it, with its valid ones."""
+    res = run_cli("train", "--backend", "mujoco", "--steps", "150", "--seed", "1", "--out", str(tmp_path), *TINY,
+                  "--set", 'env={"physics": {"solver": "rk4"}}')
+    assert res.returncode == 0, res.stderr
+    run = only_run(tmp_path)
+    res = run_cli("eval", str(run), "--backend", "pybullet", "--episodes", "1")
+    assert res.returncode == 0, res.stderr
+    manifest = json.loads((default_eval_dir(run, "pybullet", 0, 1) / "manifest.json").read_text())
+    assert manifest["solver_left_out"] == "rk4" and manifest["trained_on"] == "mujoco"
+    res = run_cli("eval", str(run), "--backend", "pybullet", "--episodes", "1", "--physics", "solver=rk4")
+    assert res.returncode == 2 and "unknown solver 'rk4': valid solvers are iterations-50" in res.stderr, res.stderr
+    res = run_cli("eval", str(run), "--episodes", "1", "--physics", "solver=implicit")  # a name, on its own engine
+    assert res.returncode == 0, res.stderr
+    folder = default_eval_dir(run, "mujoco", 0, 1, {"solver": "implicit"})
+    assert folder.name == "mujoco-seed0-n1-solver=implicit"
+    assert json.loads((folder / "manifest.json").read_text())["physics"] == {"solver": "implicit"}
+
+
 def test_same_seed_twice_same_learning_curve(tmp_path):
     curves = []
     for k in range(2):

@@ -149,7 +149,8 @@ def eval_out_dir(run: Path, backend: str, seed: int, episodes: int, physics: dic
 
 def physics_tag(physics: dict[str, Any] | None, sep: str = ", ") -> str:
     """The physics changes as text, each after ``sep``: ``", friction=0.5"`` ("" for none)."""
-    return "".join(f"{sep}{k}={json.dumps(v)}" for k, v in sorted((physics or {}).items()))
+    # names (a solver option) bare, so that a folder's name has no quotes in it
+    return "".join(f"{sep}{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in sorted((physics or {}).items()))
 
 
 def parse_physics(items: Sequence[str]) -> dict[str, Any]:
@@ -166,6 +167,10 @@ def parse_physics(items: Sequence[str]) -> dict[str, Any]:
     for key, value in out.items():
         if key not in valid:
             raise ValueError(f"--physics {key}: expected KEY=VALUE with KEY one of {', '.join(valid)}")
+        if key == "solver":  # an option's name (each engine checks it against its own list)
+            if value is not None and not isinstance(value, str):
+                raise ValueError(f"--physics solver={value!r}: expected an option name or null")
+            continue
         if isinstance(value, bool) != (key == "allow_upward_gravity") or isinstance(value, (str, list, dict)):
             raise ValueError(f"--physics {key}={value!r}: the value is not a number or null")
     try:
@@ -212,6 +217,24 @@ def with_physics(env_kwargs: dict[str, Any], physics: dict[str, Any] | None) -> 
             merged = {**env_kwargs.get(key, {}), **change}
             out[key] = {k: v for k, v in merged.items() if v is not None}
     return out
+
+
+def solver_for_engine(env_kwargs: dict[str, Any], engine: str,
+                      asked: dict[str, Any] | None = None) -> tuple[dict[str, Any], str | None]:
+    """``env_kwargs`` for evaluating on ``engine``, and the solver option left out, if any.
+
+    A run trained with one engine's solver option (say MuJoCo's ``rk4``) is evaluated on another
+    engine with that engine's default solver: solver names are per engine, and the option is part
+    of the training engine, not of the task. A solver asked for in ``asked`` (``--physics
+    solver=X``) is kept, and the engine refuses it if it does not offer it.
+    """
+    from biped_bench.backends import backend_class
+
+    solver = (env_kwargs.get("physics") or {}).get("solver")
+    if solver is None or "solver" in (asked or {}) or solver in backend_class(engine).SOLVERS:
+        return env_kwargs, None
+    physics = {k: v for k, v in env_kwargs["physics"].items() if k != "solver"}
+    return {**env_kwargs, "physics": physics}, solver
 
 
 def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.ndarray], np.ndarray]:
@@ -274,8 +297,9 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     config = runs.read_config(run)
     engine = backend or config.backends[0]
     _require_finished(run)
-    env_kwargs = with_physics(config.env_kwargs(), physics)
     physics_changes = split_changes(physics)[0]
+    env_kwargs, solver_left_out = solver_for_engine(with_physics(config.env_kwargs(), physics), engine,
+                                                    physics_changes)
     runs.check_env_kwargs(env_kwargs)  # before anything is written: bad physics fails here
     out = Path(out) if out else default_eval_dir(run, engine, seed, episodes, physics)
     act = policy_actor(run, config, trust)
@@ -291,6 +315,8 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
                                                  "--seed", str(seed)]),
                    files, {"run": relative_to(run, out), "policy_sha256": policy_sha256(run), "backend": engine,
                            "trained_on": config.backend, **({"physics": physics_changes} if physics_changes else {}),
+                           # the training engine's solver option, which this engine does not offer
+                           **({"solver_left_out": solver_left_out} if solver_left_out else {}),
                            **({"perturb": env_kwargs["perturb"]} if env_kwargs.get("perturb") else {})})
     return out, eps
 

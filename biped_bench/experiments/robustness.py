@@ -48,10 +48,10 @@ def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: in
     """One policy in one engine at one value: its episodes' successes, distances and falls."""
     from biped_bench import runs
     from biped_bench.agents.policy import one_torch_thread
-    from biped_bench.experiments.evaluate import make_env, policy_actor, run_episodes, with_physics
+    from biped_bench.experiments.evaluate import make_env, policy_actor, run_episodes, solver_for_engine, with_physics
 
     config = runs.read_config(Path(run))
-    env = make_env(engine, with_physics(config.env_kwargs(), change_of(name, value)))
+    env = make_env(engine, solver_for_engine(with_physics(config.env_kwargs(), change_of(name, value)), engine)[0])
     try:
         with one_torch_thread():
             eps = run_episodes(policy_actor(Path(run), config, trust), env, episodes, seed)
