@@ -415,3 +415,19 @@ def test_a_non_finite_state_or_torque_raises_physics_diverged():
                 exploding.close()
     finally:
         env.close()
+
+
+def test_friction_against_the_analytic_answers_within_saps_regularised_friction(tmp_path):
+    """The accuracy benchmark's friction tests on Drake (its slope through set_gravity_vector):
+    SAP's friction is regularised (it lets a sticking contact creep), so the stop from 2 m/s on
+    mu 0.5 runs long by 4.5 % at 1 ms (measured; the rigid engines are within 1 %), and the slide
+    above the stick threshold is 1.3 % slower than the analytic acceleration. Below the threshold
+    it stays put (1e-5 m measured)."""
+    from biped_bench.experiments import accuracy as acc
+
+    variants = acc.Variants.build(tmp_path)
+    slide = acc.measure_slide("drake", "sap", 0.001, variants)
+    assert 0.0 < slide["stop_distance_error_rel"] < 0.06, slide
+    slope = acc.measure_slope("drake", "sap", 0.001, variants)
+    assert slope["slip_accel_mps2"] == pytest.approx(slope["slip_accel_ref_mps2"], rel=0.02)
+    assert slope["creep_below_m"] < 1e-3, slope

@@ -261,6 +261,12 @@ class DrakeBackend(Backend):
         bias = plant.CalcBiasTerm(context) - plant.CalcGravityGeneralizedForces(context)
         return bias[self._vidx]
 
+    def set_gravity_vector(self, g_mps2: tuple[float, float, float]) -> None:
+        # Drake 1.51's gravity is the plant's element, not a context parameter: setting it after
+        # Finalize takes effect at the next step (measured: free fall with a tilted g moves x by
+        # g_x t^2 / 2).
+        self.plant.mutable_gravity_field().set_gravity_vector(np.asarray(g_mps2, dtype=float))
+
     def raw_loop(self) -> Callable[[np.ndarray], None]:
         plant, context, fixed, n = self.plant, self.context, self._torque, self._nstep
         run, port, right, left = plant.ExecuteForcedEvents, self._contact_port, *self._feet
