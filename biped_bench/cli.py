@@ -664,22 +664,26 @@ def gait(
     seed: int = typer.Option(0, help="Seed of the evaluation episode analysed."),
     out: Path = typer.Option(default_out("gait"), help="Folder for gait.csv and gait.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished gait result in --out."),
+    physics: list[str] = typer.Option([], "--physics", help="Change a physics setting of the episode, e.g. --physics friction=0.6 (as in 'biped-bench eval')."),
+    perturb: list[str] = typer.Option([], "--perturb", help="Disturb the episode, e.g. --perturb push_ns=0.2 --perturb push_at_s=2 (as in 'biped-bench eval'): how the gait recovers."),
     trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
 ) -> None:
     """The learned gait against the paper's: hip and knee angles over time, gait cycles and features.
 
     From one deterministic evaluation episode of each run on its own engine (made now if the run
     has none): left/right hip phase difference (the paper: about 180 deg), knee-to-hip frequency
-    ratio (the paper: 2), stride length, cadence, duty factor and average speed.
+    ratio (the paper: 2), stride length, cadence, duty factor and average speed. With --physics or
+    --perturb the episode runs with those changes (recorded in the manifest).
     """
     from biped_bench.analysis import gait as ga
-    from biped_bench.experiments.evaluate import evaluation_dir
+    from biped_bench.experiments import evaluate as ev
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
     from biped_bench.runs import find_runs, read_config
 
     try:
         found = find_runs(runs)
         configs = {run: read_config(run) for run in found}
+        changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
         ref = ga.read_reference(reference) if reference else None
         _say_version_drift(found)
         prepare_out_dir(out, overwrite)
@@ -690,7 +694,7 @@ def gait(
         config = configs[run]
         try:
             with err.status(f"evaluating {run.name}"):
-                folder = evaluation_dir(run, config.backend, 1, seed, trust=trust)
+                folder = ev.evaluation_dir(run, config.backend, 1, seed, changes, trust=trust)
             traj = ga.read_trajectory(folder / "trajectory.csv")
         except ValueError as exc:  # an unfinished run, an untrusted pickle, a broken trajectory
             fail(f"{exc} (nothing written to {out})")
@@ -700,8 +704,11 @@ def gait(
         rows.append({"label": label, "backend": config.backend, "run": run.name, **ga.gait_features(traj).as_row()})
     columns = ["label", "backend", "run", *[k for k in rows[0] if k not in ("label", "backend", "run")]]
     files = [write_csv(out / "gait.csv", rows, columns), ga.plot_gait(trajectories, out / "gait.png", reference=ref)]
-    finish_out_dir(out, command_line(), files)
-    table = Table(title="Learned gait vs the paper's (hips about 180 deg apart, knees at 2x the hip frequency)")
+    physics_changes, perturb_changes = ev.split_changes(changes)
+    finish_out_dir(out, command_line(), files, {**({"physics": physics_changes} if physics_changes else {}),
+                                                **({"perturb": perturb_changes} if perturb_changes else {})})
+    table = Table(title="Learned gait vs the paper's (hips about 180 deg apart, knees at 2x the hip frequency)"
+                        + ev.physics_tag(changes))
     for col in ("", "hip phase (deg)", "knee/hip freq", "stride (m)", "cadence (steps/min)", "duty factor",
                 "speed (m/s)", "paper-like"):
         table.add_column(col, justify="right")

@@ -119,6 +119,22 @@ def test_gait_command_on_a_real_run(runs):
     traj = read(default_eval_dir(made["mujoco"], "mujoco", 0, 1) / "trajectory.csv")
     assert traj and (out / "gait" / "gait.png").stat().st_size > 10_000
     assert json.loads((out / "gait" / "manifest.json").read_text())["files"] == ["gait.csv", "gait.png"]
+    # Pushed forward 0.05 N s at 0.04 s (the end of control step 2): the same episode until then,
+    # then the waist faster by about the impulse over the walker's 0.6 kg; the manifest says so.
+    res = run_cli("gait", str(made["mujoco"]), "--perturb", "push_ns=0.05", "--perturb", "push_at_s=0.04",
+                  "--out", str(out / "gait-pushed"))
+    assert res.returncode == 0, res.stderr
+    manifest = json.loads((out / "gait-pushed" / "manifest.json").read_text())
+    assert manifest["perturb"] == {"push_ns": 0.05, "push_at_s": 0.04}
+    pushed = read(default_eval_dir(made["mujoco"], "mujoco", 0, 1, {"perturb.push_ns": 0.05, "perturb.push_at_s": 0.04})
+                  / "trajectory.csv")
+    before = [r for r in traj if float(r["t_s"]) < 0.035]
+    assert before and pushed[:len(before)] == before
+    k = len(before) + 1  # the first step that starts after the push
+    gain = float(pushed[k]["vx_mps"]) - float(traj[k]["vx_mps"])
+    assert 0.03 < gain < 0.12, gain  # 0.05 N s / 0.6 kg = 0.083 m/s, less what the legs take
+    res = run_cli("gait", str(made["mujoco"]), "--perturb", "push_ns=99", "--out", str(out / "gait-bad"))
+    assert res.returncode == 2 and "push_ns" in res.stderr and not (out / "gait-bad").exists()
 
 
 def test_speed_command(tmp_path):
