@@ -271,7 +271,8 @@ def _progress(total: int, label: str, enabled: bool):
 RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every training episode, uniform on "
                   "[LO, HI], from the run's seed (repeatable, and a resume goes on with the same sequence); "
                   "evaluations stay on the nominal settings. Repeat it for several. Settings: friction, "
-                  "mass_scale, contact_timeconst_s (s; pybullet and mujoco only, left out in dart), "
+                  "mass_scale, waist_mass_scale, thigh_mass_scale, shank_mass_scale (each body part's on top), "
+                  "contact_timeconst_s (s; pybullet, mujoco and drake only, left out in dart), "
                   "gravity_mps2, action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s.")
 
 
@@ -598,7 +599,7 @@ def recipes(
 @app.command()
 def robustness(
     paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding run folders (searched recursively)."),
-    param: list[str] = typer.Option(..., "--param", metavar="NAME=LO:HI:N", help="A setting and its grid: N values from LO to HI, e.g. --param friction=0.4:1.6:7; repeat for several. Settings: friction, mass_scale, contact_timeconst_s (s; pybullet and mujoco only), gravity_mps2, action_delay_steps, torque_noise_nm (N m), obs_noise, push_ns (N s, at push_at_s), push_at_s."),
+    param: list[str] = typer.Option(..., "--param", metavar="NAME=LO:HI:N", help="A setting and its grid: N values from LO to HI, e.g. --param friction=0.4:1.6:7; repeat for several. Settings: friction, mass_scale, waist_mass_scale, thigh_mass_scale, shank_mass_scale, contact_timeconst_s (s; pybullet, mujoco and drake only), gravity_mps2, action_delay_steps, torque_noise_nm (N m), obs_noise, push_ns (N s, at push_at_s), push_at_s."),
     backends: str = typer.Option("all", help="Engines to evaluate on, comma-separated, or 'all'."),
     episodes: int = typer.Option(10, min=1, help="Fresh seeded episodes per policy, engine and grid point."),
     seed: int = typer.Option(0, help="Base seed: point j of a grid starts its episodes at seed + 1000 (j + 1)."),

@@ -6,6 +6,7 @@ rebuilt with it, :class:`~biped_bench.backends.base.PhysicsConfig`) or a disturb
 adds (:class:`~biped_bench.perturb.Perturbations`), each with the units of its field:
 
 - ``friction`` (Coulomb coefficient), ``mass_scale`` (times every moving link's mass),
+  ``waist_mass_scale``, ``thigh_mass_scale``, ``shank_mass_scale`` (times one body part's, on top),
   ``contact_timeconst_s`` (s; PyBullet and MuJoCo only, see ``PhysicsConfig``), ``gravity_mps2``;
 - ``action_delay_steps`` (control steps), ``torque_noise_nm`` (N m), ``obs_noise``,
   ``push_ns`` (N s), ``push_at_s`` (s).
@@ -30,18 +31,21 @@ from biped_bench.perturb import Perturbations
 
 # name -> where it lives: "physics" (PhysicsConfig) or "perturb" (Perturbations).
 SETTINGS: dict[str, str] = {
-    "friction": "physics", "mass_scale": "physics", "contact_timeconst_s": "physics", "gravity_mps2": "physics",
+    "friction": "physics", "mass_scale": "physics", "waist_mass_scale": "physics", "thigh_mass_scale": "physics",
+    "shank_mass_scale": "physics", "contact_timeconst_s": "physics", "gravity_mps2": "physics",
     "action_delay_steps": "perturb", "torque_noise_nm": "perturb", "obs_noise": "perturb",
     "push_ns": "perturb", "push_at_s": "perturb",
 }
 # Settings only some engines have; the others run without them.
 ENGINES_WITH = {"contact_timeconst_s": CONTACT_TIMECONST_ENGINES}
 WHOLE = ("action_delay_steps",)  # drawn and stepped as whole numbers
-UNITS = {"friction": "", "mass_scale": "x", "contact_timeconst_s": "s", "gravity_mps2": "m/s^2",
+UNITS = {"friction": "", "mass_scale": "x", "waist_mass_scale": "x", "thigh_mass_scale": "x", "shank_mass_scale": "x",
+         "contact_timeconst_s": "s", "gravity_mps2": "m/s^2",
          "action_delay_steps": "steps", "torque_noise_nm": "N m", "obs_noise": "", "push_ns": "N s", "push_at_s": "s"}
 # The value each setting has when nothing changes it (PyBullet's and DART's contacts are rigid:
 # contact_timeconst_s has no neutral number, so MuJoCo's default, 0.02 s, is shown).
-NOMINAL: dict[str, float] = {"friction": 1.0, "mass_scale": 1.0, "contact_timeconst_s": 0.02, "gravity_mps2": 9.81,
+NOMINAL: dict[str, float] = {"friction": 1.0, "mass_scale": 1.0, "waist_mass_scale": 1.0, "thigh_mass_scale": 1.0,
+                             "shank_mass_scale": 1.0, "contact_timeconst_s": 0.02, "gravity_mps2": 9.81,
                              "action_delay_steps": 0, "torque_noise_nm": 0.0, "obs_noise": 0.0, "push_ns": 0.0,
                              "push_at_s": 1.0}
 MAX_POINTS = 101

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -36,6 +38,36 @@ def test_mass_scale_scales_the_loaded_masses_and_the_mass_matrix(engine):
     for link in spec.moving_links:
         assert heavy.loaded_model().link_mass_kg[link] == pytest.approx(2 * spec.links[link].mass_kg, rel=1e-12)
     plain.close(), heavy.close()
+
+
+def test_body_part_mass_scales_multiply_mass_scale_the_same_in_every_engine():
+    """A heavier waist, lighter shanks and everything 1.5 times: each engine loads the URDF's
+    masses times both factors, the x slider's mass-matrix entry grows by the mass added, and
+    the engines' mass matrices still agree (to 1e-9, as without scales)."""
+    spec = load_spec()
+    groups = spec.link_groups()
+    assert groups == {"waist": ("waist",), "thigh": ("thighR", "thighL"),
+                      "shank": ("shankR", "footR", "shankL", "footL")}
+    physics = PhysicsConfig(mass_scale=1.5, waist_mass_scale=2.0, shank_mass_scale=0.5)
+    factor = {link: 1.5 * {"waist": 2.0, "shankR": 0.5, "footR": 0.5, "shankL": 0.5, "footL": 0.5}.get(link, 1.0)
+              for link in spec.moving_links}
+    assert physics.link_mass_scales(spec) == factor
+    added = sum(spec.links[link].mass_kg * (f - 1.0) for link, f in factor.items())
+    q = np.array([0.1, -0.03, 0.3, -0.2, 0.4, 0.1])
+    matrices = {}
+    engines = (*BACKEND_NAMES, *(["drake"] if importlib.util.find_spec("pydrake") else []))  # the optional one too
+    for engine in engines:
+        plain, scaled = make_backend(engine, spec), make_backend(engine, spec, physics)
+        loaded = scaled.loaded_model().link_mass_kg
+        for link, f in factor.items():
+            assert loaded[link] == pytest.approx(f * spec.links[link].mass_kg, rel=1e-12), (engine, link)
+        M1, matrices[engine] = plain.mass_matrix(q), scaled.mass_matrix(q)
+        assert matrices[engine][0, 0] - M1[0, 0] == pytest.approx(added, rel=1e-9), engine
+        plain.close(), scaled.close()
+    for engine in engines[1:]:
+        assert np.allclose(matrices[engine], matrices[engines[0]], rtol=0, atol=1e-9), engine
+    with pytest.raises(ValueError, match=r"thigh_mass_scale=0: out of range, accepted range \(0, 10\]"):
+        PhysicsConfig(thigh_mass_scale=0)
 
 
 @pytest.mark.parametrize("engine", BACKEND_NAMES)

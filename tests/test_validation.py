@@ -73,7 +73,8 @@ def test_check_physics_refuses_unknown_keys_and_bad_values():
     with pytest.raises(ValueError) as err:
         check_physics({"fricton": 0.5})
     assert str(err.value) == ("unknown physics setting 'fricton': valid settings are dt_s, substeps, gravity_mps2, "
-                              "friction, ground_half_extent_m, mass_scale, contact_timeconst_s, mujoco_contact_timeconst_s, "
+                              "friction, ground_half_extent_m, mass_scale, waist_mass_scale, thigh_mass_scale, shank_mass_scale, "
+                              "contact_timeconst_s, mujoco_contact_timeconst_s, "
                               "allow_upward_gravity, solver")
     with pytest.raises(ValueError, match=r"friction=-0.5: out of range"):
         check_physics({"friction": -0.5})

@@ -56,7 +56,8 @@ class PhysicsDivergedError(RuntimeError):
 # - gravity_mps2 <= 100 m/s^2: about 10 g, four times Jupiter's surface gravity. Every engine
 #   still runs the walker at 100 (it cannot stand); far beyond, the numbers overflow inside
 #   an engine (1e308 gave a traceback in one) instead of being refused here.
-# - mass_scale in (0, 10]: ten times heavier links still stand; 0 or less is no body.
+# - mass_scale in (0, 10]: ten times heavier links still stand; 0 or less is no body. The same
+#   for the body parts' scales (waist_, thigh_, shank_mass_scale), which multiply it.
 # - friction <= 10: a Coulomb coefficient; rubber on dry concrete is about 1, and above a few
 #   no foot slips anyway, so a larger value is a typing error, not an experiment.
 # - ground_half_extent_m <= 1e4 m: the walker covers about 10 m per episode.
@@ -67,7 +68,14 @@ PHYSICS_RANGES: dict[str, tuple[float, float]] = {
     "friction": (0.0, 10.0),
     "ground_half_extent_m": (0.0, 1e4),  # low exclusive
     "mass_scale": (0.0, 10.0),  # low exclusive
+    "waist_mass_scale": (0.0, 10.0),  # low exclusive
+    "thigh_mass_scale": (0.0, 10.0),  # low exclusive
+    "shank_mass_scale": (0.0, 10.0),  # low exclusive
 }
+# The mass scales: every moving link's, then each body part's (WalkerSpec.link_groups).
+MASS_SCALES = ("mass_scale", "waist_mass_scale", "thigh_mass_scale", "shank_mass_scale")
+# Fields > 0 (low bound exclusive).
+_POSITIVE = ("dt_s", "gravity_mps2", "ground_half_extent_m", *MASS_SCALES)
 
 
 def _is_number(value: Any) -> bool:
@@ -95,6 +103,12 @@ class PhysicsConfig:
     # Every link a joint moves (the five links, the feet, and the boom's 1 g slider and boom)
     # gets this times its URDF mass and inertia, in every engine; the mass matrix scales by it.
     mass_scale: float = 1.0
+    # One body part's links (WalkerSpec.link_groups: the waist; both thighs; both shanks with
+    # their feet) get this times their mass and inertia on top of mass_scale: a heavier waist
+    # or lighter legs than the URDF's, the same in every engine.
+    waist_mass_scale: float = 1.0
+    thigh_mass_scale: float = 1.0
+    shank_mass_scale: float = 1.0
     # The time constant (s) of a soft, critically damped foot-ground contact, in the engines that
     # have one (see CONTACT_TIMECONST_ENGINES); None keeps each engine's own contact. MuJoCo: its
     # solref (timeconst, dampratio 1), by default 0.02 s. PyBullet: contactStiffness k = m / tc^2
@@ -121,7 +135,7 @@ class PhysicsConfig:
         if not isinstance(self.allow_upward_gravity, (bool, np.bool_)):
             raise ValueError(f"allow_upward_gravity={self.allow_upward_gravity!r}: expected true or false")
         object.__setattr__(self, "allow_upward_gravity", bool(self.allow_upward_gravity))
-        for name in ("dt_s", "gravity_mps2", "friction", "ground_half_extent_m", "mass_scale"):
+        for name in ("dt_s", "gravity_mps2", "friction", "ground_half_extent_m", *MASS_SCALES):
             value = getattr(self, name)
             if not _is_number(value) or not math.isfinite(value):
                 raise ValueError(f"{name}={value!r}: expected a finite number, {self._range_text(name)}")
@@ -153,7 +167,7 @@ class PhysicsConfig:
         low, high = PHYSICS_RANGES[name]
         if name == "gravity_mps2" and self.allow_upward_gravity:
             return -high <= value <= high
-        if name in ("dt_s", "gravity_mps2", "ground_half_extent_m", "mass_scale"):
+        if name in _POSITIVE:
             return low < value <= high
         return low <= value <= high
 
@@ -162,8 +176,8 @@ class PhysicsConfig:
         if name == "gravity_mps2":
             return (f"accepted range [{-high:g}, {high:g}] m/s^2 (with allow_upward_gravity)" if self.allow_upward_gravity
                     else f"accepted range (0, {high:g}] m/s^2 (the downward magnitude)")
-        unit = {"dt_s": " s", "ground_half_extent_m": " m", "substeps": "", "friction": "", "mass_scale": ""}[name]
-        opening = "(" if name in ("dt_s", "ground_half_extent_m", "mass_scale") else "["
+        unit = {"dt_s": " s", "ground_half_extent_m": " m"}.get(name, "")
+        opening = "(" if name in _POSITIVE else "["
         return f"accepted range {opening}{low:g}, {high:g}]{unit}"
 
     @classmethod
@@ -198,6 +212,17 @@ class PhysicsConfig:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def link_mass_scales(self, spec: "WalkerSpec") -> dict[str, float]:
+        """Each moving link's mass and inertia factor: mass_scale times its body part's scale."""
+        part = {link: getattr(self, f"{group}_mass_scale") for group, links in spec.link_groups().items()
+                for link in links}
+        return {link: self.mass_scale * part.get(link, 1.0) for link in spec.moving_links}
+
+    def robot_mass_kg(self, spec: "WalkerSpec") -> float:
+        """The robot's mass (kg) as the engines load it: the URDF's, boom excluded, scaled."""
+        scale = self.link_mass_scales(spec)
+        return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.waist_link)))
 
 
 # The engines that have a contact softness to set (PhysicsConfig.contact_timeconst_s).

@@ -74,12 +74,12 @@ class DartBackend(Backend):
                     # DART combines frictions with min(): both sides get the configured value.
                     sn.getDynamicsAspect().setFrictionCoeff(physics.friction)
                     sn.getDynamicsAspect().setRestitutionCoeff(0.0)
-        if physics.mass_scale != 1.0:
-            for name in spec.moving_links:
+        for name, scale in physics.link_mass_scales(spec).items():
+            if scale != 1.0:
                 bn = robot.getBodyNode(name)
                 inertia = bn.getInertia()
-                inertia.setMass(inertia.getMass() * physics.mass_scale)
-                inertia.setMoment(np.asarray(inertia.getMoment()) * physics.mass_scale)
+                inertia.setMass(inertia.getMass() * scale)
+                inertia.setMoment(np.asarray(inertia.getMoment()) * scale)
                 bn.setInertia(inertia)
         ground = dart.dynamics.Skeleton("ground")
         _, body = ground.createWeldJointAndBodyNodePair()

@@ -110,12 +110,12 @@ class DrakeBackend(Backend):
         self._root = self._diagram.CreateDefaultContext()
         self.plant = plant
         self.context = plant.GetMyMutableContextFromRoot(self._root)
-        if physics.mass_scale != 1.0:
-            for name in spec.moving_links:
+        for name, scale in physics.link_mass_scales(spec).items():
+            if scale != 1.0:
                 body = plant.GetBodyByName(name)
                 inertia = body.CalcSpatialInertiaInBodyFrame(self.context)
                 body.SetSpatialInertiaInBodyFrame(self.context, SpatialInertia(
-                    inertia.get_mass() * physics.mass_scale, inertia.get_com(), inertia.get_unit_inertia()))
+                    inertia.get_mass() * scale, inertia.get_com(), inertia.get_unit_inertia()))
         self._qidx = np.array([plant.GetJointByName(j).position_start() for j in spec.dof_joints])
         self._vidx = np.array([plant.GetJointByName(j).velocity_start() for j in spec.dof_joints])
         self._torque = plant.get_actuation_input_port().FixValue(self.context, np.zeros(len(spec.leg_joints)))
@@ -139,7 +139,7 @@ class DrakeBackend(Backend):
         if tc is None:  # Drake's own contact: friction only
             stiffness = hunt_crossley = relaxation = None
         else:
-            m = spec.robot_mass_kg * physics.mass_scale
+            m = physics.robot_mass_kg(spec)
             stiffness = 2.0 * m / tc ** 2  # two in series: m / tc^2
             hunt_crossley = None  # SAP ignores it, and only SAP takes contact_timeconst_s
             relaxation = tc  # summed over the pair: tau_d = 2 tc = (2 m / tc) / k

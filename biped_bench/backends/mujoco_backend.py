@@ -88,13 +88,13 @@ class MujocoBackend(Backend):
                 geom.solref = [timeconst, 1.0]
         for joint in mj.joints:
             joint.solref_limit = [2 * physics.dt_s, 1.0]
-        if physics.mass_scale != 1.0:
-            moving = set(spec.moving_links)
-            for body in mj.bodies:
-                if body.name in moving:
-                    body.mass *= physics.mass_scale
-                    body.inertia = np.asarray(body.inertia) * physics.mass_scale
-                    body.fullinertia = np.asarray(body.fullinertia) * physics.mass_scale
+        scales = physics.link_mass_scales(spec)
+        for body in mj.bodies:
+            scale = scales.get(body.name, 1.0)
+            if scale != 1.0:
+                body.mass *= scale
+                body.inertia = np.asarray(body.inertia) * scale
+                body.fullinertia = np.asarray(body.fullinertia) * scale
         for name in spec.leg_joints:
             mj.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                             gainprm=[1.0] + [0.0] * 9, ctrllimited=False)

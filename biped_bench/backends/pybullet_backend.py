@@ -82,17 +82,17 @@ class PybulletBackend(Backend):
             pb.changeDynamics(robot, link, linearDamping=0.0, angularDamping=0.0,
                               jointDamping=0.0, restitution=0.0,
                               lateralFriction=physics.friction, physicsClientId=cid)
-        if physics.mass_scale != 1.0:
-            for name in spec.moving_links:
+        for name, scale in physics.link_mass_scales(spec).items():
+            if scale != 1.0:
                 link = self._link_index[name]
                 info = pb.getDynamicsInfo(robot, link, physicsClientId=cid)
-                pb.changeDynamics(robot, link, mass=info[0] * physics.mass_scale,
-                                  localInertiaDiagonal=[v * physics.mass_scale for v in info[2]], physicsClientId=cid)
+                pb.changeDynamics(robot, link, mass=info[0] * scale,
+                                  localInertiaDiagonal=[v * scale for v in info[2]], physicsClientId=cid)
         timeconst = physics.contact_timeconst_s
         if timeconst is not None:
             # A spring and damper per kilogram of robot equal to MuJoCo's solref (timeconst,
             # dampratio 1): k / m = 1 / tc^2, b / m = 2 / tc (Bullet's contacts are rigid otherwise).
-            m = spec.robot_mass_kg * physics.mass_scale
+            m = physics.robot_mass_kg(spec)
             for name in spec.colliding_links:
                 pb.changeDynamics(robot, self._link_index[name], contactStiffness=m / timeconst ** 2,
                                   contactDamping=2.0 * m / timeconst, physicsClientId=cid)

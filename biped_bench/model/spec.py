@@ -129,6 +129,17 @@ class WalkerSpec:
             stack.extend(j.child for j in self.joints.values() if j.parent == link)
         return out
 
+    def link_groups(self) -> dict[str, tuple[str, ...]]:
+        """The moving links by body part: ``waist`` (the waist and what is fixed to it),
+        ``thigh`` (both thighs) and ``shank`` (both shanks with their feet); the boom's slider
+        and boom are in none."""
+        hips, knees = self.leg_joints[:2], self.leg_joints[2:]
+        shanks = [link for j in knees for link in self.subtree(self.joints[j].child)]
+        thighs = [link for j in hips for link in self.subtree(self.joints[j].child) if link not in shanks]
+        legs = set(shanks) | set(thighs)
+        waist = [link for link in self.subtree(self.waist_link) if link not in legs]
+        return {"waist": tuple(waist), "thigh": tuple(thighs), "shank": tuple(shanks)}
+
     def waist_position(self, q: np.ndarray) -> tuple[float, float]:
         """World (x, z) of the waist origin (m) for generalised coordinates ``q``."""
         return self.waist_origin_m[0] + float(q[0]), self.waist_origin_m[1] + float(q[1])
