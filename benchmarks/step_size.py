@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import shlex
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -42,11 +42,12 @@ def physics_at(dt_s: float) -> dict | None:
     return None if dt_s == DEFAULT_DT_S else {"dt_s": dt_s, "substeps": substeps_for(dt_s)}
 
 
-def matrix_at(paths: list[str], engines: list[str], episodes: int, dt_s: float) -> list[dict]:
-    """The transfer matrix's rows with every engine stepping at ``dt_s`` (one process)."""
+def matrix_at(paths: list[str], engines: list[str], episodes: int, dt_s: float, workers: int) -> list[dict]:
+    """The transfer matrix's rows with every engine stepping at ``dt_s``, ``workers``
+    evaluations at a time."""
     from biped_bench.experiments.transfer import transfer
 
-    _, matrix = transfer([Path(p) for p in paths], engines, episodes, physics=physics_at(dt_s))
+    _, matrix = transfer([Path(p) for p in paths], engines, episodes, physics=physics_at(dt_s), workers=workers)
     return matrix
 
 
@@ -154,7 +155,7 @@ def main() -> None:
     parser.add_argument("--backends", default="all", help="engines to evaluate on (default: the three)")
     parser.add_argument("--episodes", type=int, default=10, help="seeded episodes per policy, engine and step")
     parser.add_argument("--accuracy", type=Path, default=None, help="an accuracy result's folder, for the errors")
-    parser.add_argument("--workers", type=int, default=2, help="steps evaluated at a time")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="evaluations at a time")
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/step-size"))
     args = parser.parse_args()
     from biped_bench.experiments.accuracy import parse_dts
@@ -162,8 +163,10 @@ def main() -> None:
     engines, dts = parse_backends(args.backends), parse_dts(args.dt)
     errors = accuracy_at(args.accuracy)
     prepare_out_dir(args.out)  # refuses a finished result before anything runs
-    with ProcessPoolExecutor(max_workers=max(1, min(args.workers, len(dts)))) as pool:
-        matrices = list(pool.map(matrix_at, [args.paths] * len(dts), [engines] * len(dts), [args.episodes] * len(dts), dts))
+    matrices = []
+    for dt in dts:
+        print(f"evaluating at {1e3 * dt:g} ms", flush=True)
+        matrices.append(matrix_at(args.paths, engines, args.episodes, dt, args.workers))
     rows = []
     for dt, matrix in zip(dts, matrices):
         for m in matrix:

@@ -5,6 +5,7 @@ Commands import their engines and libraries only when they run, so ``--help`` is
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -430,7 +431,7 @@ def transfer(
     algo: str = typer.Option("ddpg", help="With --train: algorithm."),
     preset: str = typer.Option("paper", help="With --train: preset."),
     steps: int = typer.Option(200_000, min=1, help="With --train: step budget per run (each stops at its first walk)."),
-    workers: Optional[int] = typer.Option(None, min=1, help="With --train: runs at a time (default: the cores here)."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Evaluations at a time, each in its own process, and with --train runs at a time (default: the cores here)."),
     set_: list[str] = typer.Option([], "--set", help="With --train: override a preset field, as in 'biped-bench train'."),
     physics: list[str] = typer.Option([], "--physics", help="Evaluate with a physics setting changed in every engine, e.g. --physics friction=0.6 (as in 'biped-bench eval')."),
     perturb: list[str] = typer.Option([], "--perturb", help="Disturb every evaluation episode, e.g. --perturb action_delay_steps=1 (as in 'biped-bench eval')."),
@@ -483,7 +484,8 @@ def transfer(
     try:
         with err.status("evaluating") as status:
             per_seed, matrix = tf.transfer(paths, engines, episodes, seed, physics=changes, trust=trust,
-                                           progress=lambda text: status.update(f"evaluating {text}"))
+                                           progress=lambda text: status.update(f"evaluated {text}"),
+                                           workers=workers or os.cpu_count() or 1)
     except ValueError as exc:
         fail(f"{exc} (nothing written to {out})")
     improvement = tf.improvement_rows(per_seed)

@@ -36,14 +36,18 @@ def runs(tmp_path_factory):
 
 def test_transfer_matrix_diagonal_is_each_runs_own_evaluation(runs):
     out, made = runs
+    # Two evaluations at a time, each in its own process: each cell below is checked against a
+    # separate 'eval' of the same run, and the rows come in the runs' and engines' order.
     res = run_cli("transfer", str(out / "runs"), "--backends", ",".join(ENGINES), "--episodes", "2",
-                  "--out", str(out / "transfer"))
+                  "--workers", "2", "--out", str(out / "transfer"))
     assert res.returncode == 0, res.stderr
     rows = read(out / "transfer" / "transfer.csv")
     assert list(rows[0]) == list(TRANSFER_COLUMNS)
     seeds = [r for r in rows if r["kind"] == "seed"]
     matrix = [r for r in rows if r["kind"] == "matrix"]
     assert len(seeds) == 4 and len(matrix) == 4
+    assert [(r["run"], r["eval_backend"]) for r in seeds] == [
+        (run.name, e) for run in sorted(made.values(), key=lambda p: str(p)) for e in ENGINES]
     assert list(read(out / "transfer" / "transfer_matrix.csv")[0]) == list(MATRIX_COLUMNS)
     for engine, run in made.items():
         # A separate evaluation of the run on its own engine, through 'eval'.

@@ -39,11 +39,39 @@ def _task(run: Path) -> tuple[str, str, str]:
     return (c.algo, c.preset, json.dumps({**c.env_kwargs(), "randomize": sorted(c.randomize)}, sort_keys=True))
 
 
+def _evaluations(jobs: list[tuple[Path, str]], episodes: int, seed: int, physics: dict | None, trust: bool,
+                 workers: int, progress=None) -> list[list[dict[str, str]]]:
+    """``evaluation``'s rows for each (run, engine) job, in the jobs' order: in this process for
+    one worker, else in a pool of ``workers`` processes (each job writes its own cached folder)."""
+    import concurrent.futures as cf
+
+    def say(run: Path, engine: str) -> None:
+        if progress:
+            progress(f"{run.name} on {engine}")
+
+    if workers <= 1 or len(jobs) <= 1:
+        out = []
+        for run, engine in jobs:
+            say(run, engine)
+            out.append(evaluation(run, engine, episodes, seed, physics, trust))
+        return out
+    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(evaluation, run, engine, episodes, seed, physics, trust): k
+                   for k, (run, engine) in enumerate(jobs)}
+        done: dict[int, list[dict[str, str]]] = {}
+        for future in cf.as_completed(futures):
+            k = futures[future]
+            done[k] = future.result()
+            say(*jobs[k])
+    return [done[k] for k in range(len(jobs))]
+
+
 def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: int = 0,
              n_boot: int = 2000, progress=None, physics: dict | None = None,
-             trust: bool = False) -> tuple[list[dict], list[dict]]:
+             trust: bool = False, workers: int = 1) -> tuple[list[dict], list[dict]]:
     """Per-seed rows and matrix rows; evaluations (with ``physics`` fields changed, if given)
-    are cached in each run's ``eval/`` folder."""
+    are cached (see :func:`~biped_bench.experiments.evaluate.evaluation_dir`), ``workers`` at a
+    time."""
     runs = find_runs(paths)
     configs = {r: read_config(r) for r in runs}  # every config checked before any evaluation
     unfinished = [f"{r} ({run_state(r)})" for r in runs if run_state(r) != "finished"]
@@ -57,20 +85,17 @@ def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: i
         raise ValueError(f"runs of different tasks are mixed together ({groups}): compare one task at a time")
     per_seed: list[dict] = []
     episodes_of: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = defaultdict(list)
-    for run in runs:
+    jobs = [(run, engine) for run in runs for engine in backends]
+    for (run, engine), rows in zip(jobs, _evaluations(jobs, episodes, seed, physics, trust, workers, progress)):
         config = configs[run]
-        for engine in backends:
-            if progress:
-                progress(f"{run.name} on {engine}")
-            rows = evaluation(run, engine, episodes, seed, physics, trust)
-            success = np.array([float(r["success"]) for r in rows])
-            distance = np.array([float(r["distance_m"]) for r in rows])
-            ret = np.array([float(r["return"]) for r in rows])
-            episodes_of[(config.backend, engine)].append(
-                (config.seed, {"success": success, "distance": distance, "return": ret}))
-            per_seed.append({"kind": "seed", "train_backend": config.backend, "eval_backend": engine,
-                             "seed": config.seed, "run": run.name, "n_seeds": 1, "episodes": len(rows),
-                             "success_rate": success.mean(), "distance_m": distance.mean(), "return": ret.mean()})
+        success = np.array([float(r["success"]) for r in rows])
+        distance = np.array([float(r["distance_m"]) for r in rows])
+        ret = np.array([float(r["return"]) for r in rows])
+        episodes_of[(config.backend, engine)].append(
+            (config.seed, {"success": success, "distance": distance, "return": ret}))
+        per_seed.append({"kind": "seed", "train_backend": config.backend, "eval_backend": engine,
+                         "seed": config.seed, "run": run.name, "n_seeds": 1, "episodes": len(rows),
+                         "success_rate": success.mean(), "distance_m": distance.mean(), "return": ret.mean()})
     matrix: list[dict] = []
     train_engines = [e for e in backends if any(k[0] == e for k in episodes_of)]
     train_engines += sorted({k[0] for k in episodes_of} - set(train_engines))
