@@ -617,7 +617,9 @@ def robustness(
     (policies of one training group) and episodes; a figure with a panel per setting and
     training group, a line and band per engine, the nominal value dashed. Settings an engine
     lacks are left out for it (DART has no contact time constant). E.g. whether softening
-    PyBullet's contacts (contact_timeconst_s) does to a policy what MuJoCo does.
+    PyBullet's contacts (contact_timeconst_s) does to a policy what MuJoCo does. Each point's
+    episodes are kept in out/robustness-cache as they finish, so a grid that was stopped goes on
+    where it stopped.
     """
     from biped_bench.experiments import robustness as rb
     from biped_bench.experiments.sweep import default_workers

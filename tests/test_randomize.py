@@ -270,6 +270,27 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["params"] == ["friction=0.6:1:2", "contact_timeconst_s=0.01:0.02:2"]
     assert (out / "robustness.png").stat().st_size > 10_000
+    # Each point is kept as it is made (data, written atomically), so an interrupted grid goes on
+    # where it stopped: with one point lost and one broken, as a kill can leave them, a second
+    # run makes those two again, reuses the other four untouched, and writes the same numbers.
+    from biped_bench.experiments.robustness import point_cache
+
+    kept = sorted((tmp_path / "default-out" / "robustness-cache").rglob("*.json"))
+    assert len(kept) == 6
+    lost = point_cache(REFERENCE_RUN, "dart", "friction", 0.6, 1, point_seed(0, 0))
+    broken = point_cache(REFERENCE_RUN, "pybullet", "contact_timeconst_s", 0.02, 1, point_seed(0, 1))
+    assert lost in kept and broken in kept
+    lost.unlink()
+    broken.write_text('{"success": [1.0')
+    before = {p: p.stat().st_mtime_ns for p in kept if p not in (lost, broken)}
+    res = run_cli("robustness", str(REFERENCE_RUN), "--param", "friction=0.6:1.0:2",
+                  "--param", "contact_timeconst_s=0.01:0.02:2", "--backends", "pybullet,dart", "--episodes", "1",
+                  "--workers", "1", "--no-progress", "--out", str(tmp_path / "rob2"))
+    assert res.returncode == 0, res.stderr
+    assert read(tmp_path / "rob2" / "robustness.csv") == rows
+    assert {p: p.stat().st_mtime_ns for p in before} == before and lost.exists()
+    assert json.loads(broken.read_text())["success"] == [float(r["success_rate"]) for r in rows if r["kind"] == "seed"
+                                                         and r["eval_backend"] == "pybullet" and float(r["value"]) == 0.02]
 
 
 def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_path):

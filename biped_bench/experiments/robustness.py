@@ -43,13 +43,42 @@ def change_of(name: str, value: float) -> dict[str, Any]:
     return {PERTURB_PREFIX + name: value} if SETTINGS[name] == "perturb" else {name: value}
 
 
+def point_cache(run: Path, engine: str, name: str, value: float, episodes: int, seed: int) -> Path:
+    """Where one point's result is kept (``out/robustness-cache/RUN-POLICY/...json``, data only),
+    so that an interrupted grid goes on where it stopped instead of starting over."""
+    from biped_bench.experiments.evaluate import policy_id
+    from biped_bench.paths import default_out
+
+    return (default_out("robustness-cache") / f"{Path(run).name}-{policy_id(Path(run))}"
+            / f"{engine}-{name}={value:.12g}-seed{seed}-n{episodes}.json")
+
+
+def _cached_point(path: Path, episodes: int) -> dict[str, Any] | None:
+    """A kept point's result, or None if there is none or it is not one (then it is made again)."""
+    import json
+
+    try:
+        got = json.loads(path.read_text())
+        if all(len(got[k]) == episodes and all(np.isfinite(got[k])) for k in ("success", "distance", "fell")):
+            return {k: [float(x) for x in got[k]] for k in ("success", "distance", "fell")}
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return None
+
+
 def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: int, seed: int,
                     trust: bool) -> dict[str, Any]:
-    """One policy in one engine at one value: its episodes' successes, distances and falls."""
+    """One policy in one engine at one value: its episodes' successes, distances and falls
+    (kept in :func:`point_cache`, and read from there when it has them)."""
     from biped_bench import runs
     from biped_bench.agents.policy import one_torch_thread
     from biped_bench.experiments.evaluate import make_env, policy_actor, run_episodes, solver_for_engine, with_physics
+    from biped_bench.io import write_json
 
+    cache = point_cache(Path(run), engine, name, value, episodes, seed)
+    kept = _cached_point(cache, episodes)
+    if kept is not None:
+        return kept
     config = runs.read_config(Path(run))
     env = make_env(engine, solver_for_engine(with_physics(config.env_kwargs(), change_of(name, value)), engine)[0])
     try:
@@ -57,8 +86,11 @@ def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: in
             eps = run_episodes(policy_actor(Path(run), config, trust), env, episodes, seed)
     finally:
         env.close()
-    return {"success": [float(e.success) for e in eps], "distance": [e.distance_m for e in eps],
-            "fell": [float(e.fell) for e in eps]}
+    result = {"success": [float(e.success) for e in eps], "distance": [e.distance_m for e in eps],
+              "fell": [float(e.fell) for e in eps]}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    write_json(cache, result)  # atomic: a kill leaves the point whole or absent
+    return result
 
 
 def check_grid(params: Sequence[Range], backends: Sequence[str]) -> None:
