@@ -78,6 +78,12 @@ def test_loaded_masses_inertias_and_coms_equal_the_urdf_and_mass_scale_doubles_t
     assert loaded.contact_geometry["footR_collision"].startswith("sphere size=[0.01]")
     assert loaded.contact_geometry["kneeL_collision"].startswith("sphere size=[0.011]")
     assert loaded.contact_geometry["ground"].startswith("box size=[400.0, 400.0, 1.0]")
+    # 'biped-bench check' finds every link's spheres in what Drake loaded, as in the other engines.
+    from biped_bench.experiments.check import compare_model
+
+    rows = compare_model("drake", SPEC)
+    spheres = [r for r in rows if r.quantity == "collision_spheres"]
+    assert len(spheres) == len(SPEC.colliding_links) == 6 and all(r.ok for r in rows), [r for r in rows if not r.ok]
     heavy = make_backend("drake", physics=PhysicsConfig(mass_scale=2.0))
     try:
         doubled = heavy.loaded_model()

@@ -297,7 +297,7 @@ class DrakeBackend(Backend):
         for gid in inspector.GetAllGeometryIds(Role.kProximity):
             shape = inspector.GetShape(gid)
             pos = np.round(inspector.GetPoseInFrame(gid).translation(), 6).tolist()
-            frame = inspector.GetName(inspector.GetFrameId(gid))
+            frame = inspector.GetName(inspector.GetFrameId(gid)).split("::")[-1]  # the URDF's link name
             if isinstance(shape, Sphere):
                 desc = f"sphere size=[{shape.radius():g}]"
             elif isinstance(shape, Box):
@@ -309,7 +309,8 @@ class DrakeBackend(Backend):
                  if props.HasProperty("material", "point_contact_stiffness") else "Drake's default")
             mu = props.GetProperty("material", "coulomb_friction").dynamic_friction()
             name = inspector.GetName(gid).split("::")[-1]
-            geoms[name] = f"{desc} pos={pos} on {frame}, friction {mu:g}, point stiffness {k}"
+            # "... on LINK" last, as every backend writes it (check matches each link's spheres so)
+            geoms[name] = f"{desc} pos={pos}, friction {mu:g}, point stiffness {k}, on {frame}"
         limits = {j: (float(plant.GetJointByName(j).position_lower_limits()[0]),
                       float(plant.GetJointByName(j).position_upper_limits()[0])) for j in self.spec.dof_joints}
         tc = self.physics.contact_timeconst_s
