@@ -437,3 +437,25 @@ def test_friction_against_the_analytic_answers_within_saps_regularised_friction(
     slope = acc.measure_slope("drake", "sap", 0.001, variants)
     assert slope["slip_accel_mps2"] == pytest.approx(slope["slip_accel_ref_mps2"], rel=0.02)
     assert slope["creep_below_m"] < 1e-3, slope
+
+
+def test_a_setting_that_fails_to_solve_is_a_diverged_speed_row_not_a_crash():
+    """Drake's deprecated TAMSI fails to converge on the speed gait at 5 ms (a RuntimeError inside
+    Drake): its raw loop raises PhysicsDivergedError, as its step does, and the accuracy
+    benchmark's speed test records the setting as diverged and times the others."""
+    from biped_bench.experiments import accuracy as acc
+
+    out = acc.measure_speed([("drake", "tamsi", 0.005), ("drake", "sap", 0.001)], {"drake": "sap"}, n_steps=60,
+                            rounds=1)
+    bad, good = out[("drake", "tamsi", 0.005)], out[("drake", "sap", 0.001)]
+    assert bad["diverged"] and np.isnan(bad["steps_per_s"]) and "failed tamsi solve" in bad["note"]
+    assert not good["diverged"] and good["steps_per_s"] > 0 and good["time_ratio_to_default_1ms"] == 1.0
+    backend = make_backend("drake", physics=Physics(solver="tamsi", dt_s=0.005, substeps=4))
+    with pytest.raises(PhysicsDivergedError, match="failed tamsi solve"):
+        from biped_bench.experiments.check import bent_start, open_loop_torques
+
+        step = backend.raw_loop()
+        for k, tau in enumerate(open_loop_torques(50, 0)):
+            if k == 0:
+                backend.set_state(bent_start(SPEC), np.zeros(6))
+            step(tau)

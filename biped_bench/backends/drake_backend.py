@@ -273,8 +273,11 @@ class DrakeBackend(Backend):
 
         def step(tau: np.ndarray) -> None:
             fixed.GetMutableData().get_mutable_value().SetFromVector(tau)
-            for _ in range(n):
-                run(context, False)
+            try:
+                for _ in range(n):
+                    run(context, False)
+            except RuntimeError as exc:  # a solve that fails to converge (TAMSI at 5 ms does), as step says
+                raise PhysicsDivergedError(f"drake: a failed {self.solver} solve ({exc})") from exc
             plant.GetPositions(context), plant.GetVelocities(context)
             results = port.Eval(context)
             for i in range(results.num_point_pair_contacts()):

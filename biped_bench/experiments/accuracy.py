@@ -592,20 +592,35 @@ def measure_speed(settings: Sequence[tuple[str, str, float]], default_solvers: d
 
     keys = list(loops)
     times: dict = {k: [] for k in keys}
+    diverged: dict = {}  # a setting whose gait blows up (Drake's TAMSI at 5 ms): no speed, said so
+
+    def timed(k) -> None:
+        try:
+            times[k].append(run(k))
+        except PhysicsDivergedError as exc:
+            diverged[k] = str(exc).splitlines()[0][:200]
+
     for k in keys:
-        run(k)  # warm-up
+        timed(k)  # warm-up (and the first check that it runs)
+        times[k].clear()
     for r in range(rounds):
         for k in (keys if r % 2 == 0 else keys[::-1]):
-            times[k].append(run(k))
+            if k not in diverged:
+                timed(k)
         if progress:
             progress(r + 1, rounds)
     for backend, _ in loops.values():
         backend.close()
     out = {}
     for k in keys:
+        if k in diverged:
+            out[k] = {"test": "speed", "diverged": True, "steps_per_s": float("nan"),
+                      "time_ratio_to_default_1ms": float("nan"), "note": f"diverged: {diverged[k]}"}
+            continue
         engine = k[0]
         base = (engine, default_solvers.get(engine), 0.001)
-        ratio = float(np.median(np.array(times[k]) / np.array(times[base]))) if base in times else float("nan")
+        ratio = (float(np.median(np.array(times[k]) / np.array(times[base]))) if base in times and base not in diverged
+                 else float("nan"))
         out[k] = {"test": "speed", "diverged": False, "steps_per_s": n_steps / min(times[k]),
                   "time_ratio_to_default_1ms": ratio, "note": f"{n_steps} steps x {rounds} rounds"}
     return out
