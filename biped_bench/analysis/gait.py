@@ -35,9 +35,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import signal as _sps_signal
 
 from biped_bench.analysis.style import REFERENCE_COLOR, STYLE_RC, engine_color
+
+
+def _detrend(x: np.ndarray, type: str = "linear") -> np.ndarray:
+    """scipy.signal.detrend, imported here: scipy.signal takes seconds to import, and every
+    train and eval process imports this module for its column names."""
+    from scipy import signal
+
+    return signal.detrend(x, type=type)
 
 TRAJECTORY_COLUMNS: tuple[str, ...] = (
     "episode", "t_s", "x_m", "z_m", "vx_mps", "vz_mps",
@@ -233,7 +240,7 @@ def rising_edges(contact: np.ndarray) -> np.ndarray:
 
 def _spectrum(x: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Frequencies (Hz) and magnitudes of the detrended, Hann-windowed, zero-padded signal."""
-    y = _sps_signal.detrend(x, type="linear") * np.hanning(x.size)
+    y = _detrend(x, type="linear") * np.hanning(x.size)
     n_fft = _FFT_PAD * int(2 ** math.ceil(math.log2(x.size)))
     return np.fft.rfftfreq(n_fft, dt_s), np.abs(np.fft.rfft(y, n_fft))
 
@@ -277,8 +284,8 @@ def phase_difference_deg(x_ref: np.ndarray, x: np.ndarray, dt_s: float, freq_hz:
         return math.nan
     w = np.hanning(x.size)
     basis = np.exp(-2j * np.pi * freq_hz * dt_s * np.arange(x.size))
-    spec_ref = np.sum(_sps_signal.detrend(x_ref, type="linear") * w * basis)
-    spec = np.sum(_sps_signal.detrend(x, type="linear") * w * basis)
+    spec_ref = np.sum(_detrend(x_ref, type="linear") * w * basis)
+    spec = np.sum(_detrend(x, type="linear") * w * basis)
     cross = spec * np.conj(spec_ref)
     if abs(cross) == 0.0:
         return math.nan

@@ -13,7 +13,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import stats as _sps
 
 ArrayLike = Sequence[float] | np.ndarray
 
@@ -37,6 +36,8 @@ def iqm(values: ArrayLike) -> float:
     Same semantics as ``scipy.stats.trim_mean(x, 0.25)``; robust to a few outlier seeds
     while using more of the data than the median.
     """
+    from scipy import stats as _sps  # here: scipy.stats is slow to import, and few commands need it
+
     return float(_sps.trim_mean(_as_1d(values), 0.25))
 
 
@@ -202,6 +203,8 @@ def stratified_bootstrap_ci(strata: Sequence[ArrayLike], statistic: Callable[...
     # scipy resamples only samples of two or more; a single run resamples to itself, and two
     # copies of it do the same for every statistic here (means, IQMs, proportions of pairs).
     data = tuple(np.repeat(d, 2) if d.size == 1 else d for d in data)
+    from scipy import stats as _sps
+
     with np.errstate(invalid="ignore"):  # a stratum of equal values: a degenerate, valid distribution
         res = _sps.bootstrap(data, statistic if vectorized else (lambda *s: float(statistic(*s))),
                              n_resamples=n_boot, vectorized=vectorized, paired=False, confidence_level=confidence,
@@ -275,6 +278,8 @@ def seeds_for_width(values: ArrayLike, width: float, confidence: float = 0.95) -
     x = _as_1d(values)
     if x.size < 2:
         raise ValueError("need at least two values to estimate how seeds vary")
+    from scipy import stats as _sps
+
     z = float(_sps.norm.ppf(0.5 + confidence / 2))
     s = float(np.std(x, ddof=1))
     return max(2, int(np.ceil((2 * z * s / width) ** 2)))
