@@ -777,7 +777,7 @@ def plot_tradeoff(rows: Sequence[dict], out_png: Path) -> Path:
     full.text(0.99, 0.62, "Lower right is better: accurate and fast.\nBelow about 1e-12 rad (RK4) the reference's own\n"
               "error and round-off are what is left.", transform=full.transAxes, fontsize=8.5, color="#444444",
               ha="right", va="bottom")
-    zoom.text(0.01, 0.99, "PyBullet, DART and MuJoCo's euler and implicitfast step the same semi-implicit\nEuler: "
+    zoom.text(0.01, 0.99, "PyBullet, DART, Drake and MuJoCo's euler and implicitfast step the same\nsemi-implicit Euler: "
               "at one dt their errors agree; they differ in cost.", transform=zoom.transAxes, fontsize=8.5,
               color="#444444", va="top")
     lines = [Line2D([], [], color=st["color"], linestyle=st["linestyle"], linewidth=1.8, label=st["label"])
@@ -851,7 +851,7 @@ def plot_energy(rows: Sequence[dict], out_png: Path) -> Path:
     for ax in (a, b):
         _dt_ticks(ax, rows)
     b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.text(0.5, -0.04, "Zero torque, no damping, legs swinging from 3-5 rad/s. PyBullet, DART and MuJoCo's euler and "
+    fig.text(0.5, -0.04, "Zero torque, no damping, legs swinging from 3-5 rad/s. PyBullet, DART, Drake and MuJoCo's euler and "
              "implicitfast step the same semi-implicit Euler: their lines lie on one another.\nRK4 (MuJoCo) is exact "
              "for the parabola: what is left is its O(dt^4) error and round-off.", ha="center", fontsize=9,
              color="#444444")
