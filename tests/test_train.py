@@ -202,6 +202,16 @@ def test_bad_algorithm_and_preset(tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing was created
 
 
+def test_a_shared_finished_run_without_its_policy_says_so_and_writes_nothing(tmp_path):
+    """results/ keeps some finished runs without their policies (their curves are the evidence):
+    eval says the run is finished but its policy files are not there, rather than 'not finished'."""
+    run = ROOT / "results" / "time_to_walk" / "runs" / "pybullet-td3-sprint-s0"
+    assert json.loads((run / "status.json").read_text())["state"] == "finished" and not (run / "policy.npz").exists()
+    res = run_cli("eval", str(run), "--episodes", "1", "--out", str(tmp_path / "e"))
+    assert res.returncode == 2 and "finished, but its policy files" in res.stderr, res.stderr
+    assert not (tmp_path / "e").exists()
+
+
 def test_not_a_run(tmp_path):
     (tmp_path / "junk").mkdir()
     for args in (["train", "--resume", str(tmp_path / "junk")], ["eval", str(tmp_path / "junk")],

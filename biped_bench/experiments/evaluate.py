@@ -275,7 +275,11 @@ def policy_id(run: Path) -> str:
 def _require_finished(run: Path) -> None:
     from biped_bench import runs
 
-    if not (runs.has_policy(run) or (run / runs.MODEL).is_file()) or not runs.is_finished(run):
+    has_policy = runs.has_policy(run) or (run / runs.MODEL).is_file()
+    if runs.is_finished(run) and not has_policy:  # a shared run whose policy was left out (results/ keeps light)
+        raise runs.RunError(f"{run}: finished, but its policy files ({runs.POLICY_NPZ}, {runs.MODEL}) are not here: "
+                            "its curves can be read, not replayed; its config.json's command trains it again")
+    if not has_policy or not runs.is_finished(run):
         raise runs.RunError(f"{run}: no final policy (the run is not finished: {runs.run_state(run)}); "
                             f"finish it with: biped-bench train --resume {run}")
 
