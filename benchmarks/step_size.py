@@ -90,7 +90,7 @@ def plot(rows: list[dict], engines: list[str], out_png: Path, episodes: int) -> 
     from biped_bench.analysis import engine_color
 
     fig, axes = plt.subplots(1, len(engines) + 1, figsize=(4.2 * (len(engines) + 1), 4.0), constrained_layout=True)
-    trained = sorted({r["train_backend"] for r in rows}, key=lambda e: (e not in engines, engines.index(e) if e in engines else 0, e))
+    trained = list(dict.fromkeys(r["train_backend"] for r in rows))  # the matrix's row order
     for ax, engine in zip(axes, engines):
         for t in trained:
             pts = sorted((r for r in rows if r["train_backend"] == t and r["eval_backend"] == engine), key=lambda r: r["dt_s"])

@@ -15,7 +15,6 @@ over seeds and episodes and their 95 % two-level bootstrap intervals) and ``robu
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -139,20 +138,13 @@ def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequenc
 
 
 def _evaluate_all(jobs: Sequence[tuple], episodes: int, seed: int, workers: int, trust: bool):
-    """(run, engine, setting, value) and its result for every job, as each finishes: in this
-    process for one worker, else in a pool of ``workers`` processes."""
-    def args(job: tuple) -> tuple:
-        r, e, n, v, j = job
-        return str(r), e, n, v, episodes, point_seed(seed, j), trust
+    """(run, engine, setting, value) and its result for every job, as each finishes, ``workers``
+    at a time."""
+    from biped_bench.experiments.pool import as_completed
 
-    if workers <= 1:
-        for job in jobs:
-            yield job[:4], _evaluate_point(*args(job))
-        return
-    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(_evaluate_point, *args(job)): job[:4] for job in jobs}
-        for future in cf.as_completed(futures):
-            yield futures[future], future.result()
+    calls = [(str(r), e, n, v, episodes, point_seed(seed, j), trust) for r, e, n, v, j in jobs]
+    for k, result in as_completed(_evaluate_point, calls, workers):
+        yield jobs[k][:4], result
 
 
 def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], backends: Sequence[str],

@@ -41,28 +41,16 @@ def _task(run: Path) -> tuple[str, str, str]:
 
 def _evaluations(jobs: list[tuple[Path, str]], episodes: int, seed: int, physics: dict | None, trust: bool,
                  workers: int, progress=None) -> list[list[dict[str, str]]]:
-    """``evaluation``'s rows for each (run, engine) job, in the jobs' order: in this process for
-    one worker, else in a pool of ``workers`` processes (each job writes its own cached folder)."""
-    import concurrent.futures as cf
+    """``evaluation``'s rows for each (run, engine) job, in the jobs' order, ``workers`` at a time
+    (each job writes its own cached folder)."""
+    from biped_bench.experiments.pool import as_completed
 
-    def say(run: Path, engine: str) -> None:
+    done: dict[int, list[dict[str, str]]] = {}
+    calls = [(run, engine, episodes, seed, physics, trust) for run, engine in jobs]
+    for k, rows in as_completed(evaluation, calls, workers):
+        done[k] = rows
         if progress:
-            progress(f"{run.name} on {engine}")
-
-    if workers <= 1 or len(jobs) <= 1:
-        out = []
-        for run, engine in jobs:
-            say(run, engine)
-            out.append(evaluation(run, engine, episodes, seed, physics, trust))
-        return out
-    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(evaluation, run, engine, episodes, seed, physics, trust): k
-                   for k, (run, engine) in enumerate(jobs)}
-        done: dict[int, list[dict[str, str]]] = {}
-        for future in cf.as_completed(futures):
-            k = futures[future]
-            done[k] = future.result()
-            say(*jobs[k])
+            progress(f"{jobs[k][0].name} on {jobs[k][1]}")
     return [done[k] for k in range(len(jobs))]
 
 
