@@ -293,6 +293,23 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
                                                          and r["eval_backend"] == "pybullet" and float(r["value"]) == 0.02]
 
 
+def test_robustness_evaluates_the_point_that_changes_nothing_once_for_every_setting(tmp_path):
+    # waist and shank scales of 1 are the run as trained: one evaluation serves both panels.
+    from biped_bench.experiments.robustness import point_cache, point_seed
+
+    out = tmp_path / "rob"
+    res = run_cli("robustness", str(REFERENCE_RUN), "--param", "waist_mass_scale=1:1.5:2",
+                  "--param", "shank_mass_scale=1:1.5:2", "--backends", "pybullet", "--episodes", "2",
+                  "--workers", "1", "--no-progress", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    kept = sorted((tmp_path / "default-out" / "robustness-cache").rglob("*.json"))
+    assert len(kept) == 3 and point_cache(REFERENCE_RUN, "pybullet", None, None, 2, point_seed(0, 0)) in kept
+    seeds = {(r["param"], float(r["value"])): (r["success_rate"], r["distance_m"])
+             for r in read(out / "robustness.csv") if r["kind"] == "seed"}
+    assert seeds[("waist_mass_scale", 1.0)] == seeds[("shank_mass_scale", 1.0)]
+    assert seeds[("waist_mass_scale", 1.5)] != seeds[("shank_mass_scale", 1.5)]  # two real changes
+
+
 def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_path):
     plain = ROOT / "results" / "time_to_walk" / "sprint-small" / "transfer"
     stiff = ROOT / "results" / "time_to_walk" / "mujoco-stiff" / "transfer"

@@ -42,14 +42,29 @@ def change_of(name: str, value: float) -> dict[str, Any]:
     return {PERTURB_PREFIX + name: value} if SETTINGS[name] == "perturb" else {name: value}
 
 
-def point_cache(run: Path, engine: str, name: str, value: float, episodes: int, seed: int) -> Path:
+def changes_nothing(env_kwargs: dict[str, Any], name: str, value: float) -> bool:
+    """Whether setting ``name`` to ``value`` leaves a run's physics and perturbations as it trained
+    them (say ``waist_mass_scale=1`` on a run with none): such points of different settings are one
+    evaluation. ``contact_timeconst_s`` always changes something (unset, PyBullet is rigid)."""
+    from biped_bench.backends.base import PhysicsConfig
+    from biped_bench.experiments.evaluate import with_physics
+    from biped_bench.perturb import Perturbations
+
+    changed = with_physics(env_kwargs, change_of(name, value))
+    return (PhysicsConfig.from_dict(changed.get("physics")) == PhysicsConfig.from_dict(env_kwargs.get("physics"))
+            and Perturbations.from_dict(changed.get("perturb")) == Perturbations.from_dict(env_kwargs.get("perturb")))
+
+
+def point_cache(run: Path, engine: str, name: str | None, value: float | None, episodes: int, seed: int) -> Path:
     """Where one point's result is kept (``out/robustness-cache/RUN-POLICY/...json``, data only),
-    so that an interrupted grid goes on where it stopped instead of starting over."""
+    so that an interrupted grid goes on where it stopped instead of starting over. ``name=None``:
+    the point that changes nothing (:func:`changes_nothing`), shared by every setting."""
     from biped_bench.experiments.evaluate import policy_id
     from biped_bench.paths import default_out
 
+    point = "as-trained" if name is None else f"{name}={value:.12g}"
     return (default_out("robustness-cache") / f"{Path(run).name}-{policy_id(Path(run))}"
-            / f"{engine}-{name}={value:.12g}-seed{seed}-n{episodes}.json")
+            / f"{engine}-{point}-seed{seed}-n{episodes}.json")
 
 
 def _cached_point(path: Path, episodes: int) -> dict[str, Any] | None:
@@ -65,10 +80,11 @@ def _cached_point(path: Path, episodes: int) -> dict[str, Any] | None:
     return None
 
 
-def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: int, seed: int,
+def _evaluate_point(run: str, engine: str, name: str | None, value: float | None, episodes: int, seed: int,
                     trust: bool) -> dict[str, Any]:
-    """One policy in one engine at one value: its episodes' successes, distances and falls
-    (kept in :func:`point_cache`, and read from there when it has them)."""
+    """One policy in one engine at one value (``name=None``: as trained): its episodes'
+    successes, distances and falls (kept in :func:`point_cache`, and read from there when it has
+    them)."""
     from biped_bench import runs
     from biped_bench.agents.policy import one_torch_thread
     from biped_bench.experiments.evaluate import make_env, policy_actor, run_episodes, solver_for_engine, with_physics
@@ -79,7 +95,8 @@ def _evaluate_point(run: str, engine: str, name: str, value: float, episodes: in
     if kept is not None:
         return kept
     config = runs.read_config(Path(run))
-    env = make_env(engine, solver_for_engine(with_physics(config.env_kwargs(), change_of(name, value)), engine)[0])
+    change = {} if name is None else change_of(name, value)
+    env = make_env(engine, solver_for_engine(with_physics(config.env_kwargs(), change), engine)[0])
     try:
         with one_torch_thread():
             eps = run_episodes(policy_actor(Path(run), config, trust), env, episodes, seed)
@@ -141,10 +158,17 @@ def _evaluate_all(jobs: Sequence[tuple], episodes: int, seed: int, workers: int,
     """(run, engine, setting, value) and its result for every job, as each finishes, ``workers``
     at a time."""
     from biped_bench.experiments.pool import as_completed
+    from biped_bench.runs import read_config
 
-    calls = [(str(r), e, n, v, episodes, point_seed(seed, j), trust) for r, e, n, v, j in jobs]
-    for k, result in as_completed(_evaluate_point, calls, workers):
-        yield jobs[k][:4], result
+    calls: dict[tuple, list[tuple]] = {}  # one evaluation per distinct point: the as-trained one is shared
+    for r, e, n, v, j in jobs:
+        same = changes_nothing(read_config(r).env_kwargs(), n, v)
+        call = (str(r), e, None if same else n, None if same else v, episodes, point_seed(seed, j), trust)
+        calls.setdefault(call, []).append((r, e, n, v))
+    distinct = list(calls)
+    for k, result in as_completed(_evaluate_point, distinct, workers):
+        for key in calls[distinct[k]]:
+            yield key, result
 
 
 def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], backends: Sequence[str],
