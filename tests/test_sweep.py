@@ -178,6 +178,7 @@ def test_ray_sweep_gives_the_same_runs_as_the_local_one(local_sweep, tmp_path):
     for name in GRID_NAMES:
         assert set(tree_state(out / name)) == set(tree_state(local_sweep / name)), name
         assert status(out / name)["timesteps"] == 200
+        assert status(out / name)["niceness"] == 0  # not Ray's 15, which starves runs on a busy machine
         # Seeded runs: the same learning curve whichever executor ran them.
         assert curve(out / name) == curve(local_sweep / name), name
 

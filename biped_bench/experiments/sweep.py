@@ -21,7 +21,10 @@ Two executors give the same results layout:
   started; with ``--address`` (e.g. ``auto`` or ``HEAD:6379``) the sweep joins an existing
   cluster and uses all of its CPUs. **Every node must see the results folder at the same path**
   (a shared filesystem such as NFS), and have the same Python environment with biped-bench
-  installed: the runs communicate only through their run folders.
+  installed: the runs communicate only through their run folders. A local instance runs its
+  workers at normal priority; a cluster's nodes run them at the niceness they were started with
+  (Ray's default is 15: start the nodes with ``RAY_worker_niceness=0`` if they are shared), and
+  each run records its niceness in ``status.json``.
 
 One sweep writes a results folder at a time: a second sweep into it is refused with the first
 one's pid and command (the folder's ``.sweep.lock``), and each run is trained by one process at a
@@ -564,6 +567,10 @@ def _run_ray(specs: Sequence[RunSpec], out: Path, call_args: dict[str, Any], wor
     init: dict[str, Any] = {"address": address or None, "include_dashboard": False, "log_to_driver": False}
     if not address:
         init["num_cpus"] = workers  # a local cluster of `workers` CPUs: that many runs at a time
+        # Ray runs its workers at niceness 15, and so their training runs: beside anything else
+        # busy on the machine (tests, another sweep) they got next to no CPU and ran 5x slower
+        # than the local executor's. The runs are the work here, so they run at normal priority.
+        os.environ.setdefault("RAY_worker_niceness", "0")
     ray.init(**init)
     try:
         # One task per run; Ray places them, one per CPU, and re-runs a task whose worker died

@@ -366,7 +366,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
              "first_walk_timesteps": walk["timesteps"] if walk else None,
              "first_walk_wall_s": walk["wall_s"] if walk else None,
              "robust_walk_timesteps": robust["timesteps"] if robust else None,
-             "robust_walk_wall_s": robust["wall_s"] if robust else None, "policy": policy, **held}
+             "robust_walk_wall_s": robust["wall_s"] if robust else None, "policy": policy, **held,
+             "niceness": os.nice(0)}  # its clocks compare with another run's only at the same niceness
     if plan_env is not None:  # every episode's engine, from the plan (resumed runs included)
         final["episodes_by_backend"] = plan_env.plan.engine_counts(counters["episodes"])
     runs.set_status(run, "finished", **final)
