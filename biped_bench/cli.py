@@ -550,7 +550,7 @@ def power(
 
 @app.command()
 def recipes(
-    recipes_: list[str] = typer.Argument(..., metavar="NAME=TRANSFER_FOLDER...", help="A name for each training recipe and the folder of its finished 'biped-bench transfer' result, e.g. plain=out/transfer-plain all3=out/transfer-all3."),
+    recipes_: list[str] = typer.Argument(..., metavar="NAME=TRANSFER_FOLDER...", help="A name for each training recipe and the folder of its finished 'biped-bench transfer' result, e.g. plain=out/transfer-plain all3=out/transfer-all3; several folders joined by commas give one recipe the rows of each (say its PyBullet runs' matrix and its MuJoCo and DART runs')."),
     backends: str = typer.Option("all", help="Engines (columns), comma-separated, or 'all'."),
     out: Path = typer.Option(default_out("recipes"), help="Folder for recipes.csv, recipes_summary.csv and recipes.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished recipes result in --out."),
@@ -575,8 +575,8 @@ def recipes(
                 raise ValueError(f"{item!r}: expected NAME=TRANSFER_FOLDER")
             if name in matrices:
                 raise ValueError(f"recipe {name!r} given twice")
-            matrices[name] = tf.read_matrix(Path(folder))
-            sources[name] = folder
+            matrices[name] = tf.merge_matrices([Path(f) for f in folder.split(",")])
+            sources[name] = folder.split(",")
         prepare_out_dir(out, overwrite)
     except (ValueError, ResultExistsError) as exc:
         fail(str(exc))
@@ -586,7 +586,8 @@ def recipes(
              tf.plot_recipes(matrices, engines, out / "recipes.png")]
     from biped_bench.paths import relative_to
 
-    finish_out_dir(out, command_line(), files, {"recipes": {n: relative_to(Path(f), out) for n, f in sources.items()}})
+    finish_out_dir(out, command_line(), files,
+                   {"recipes": {n: [relative_to(Path(f), out) for f in fs] for n, fs in sources.items()}})
     table = Table(title="Recipes: success rate of their policies in every engine")
     for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %"):
         table.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")

@@ -324,6 +324,15 @@ def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_pa
     assert float(summary["plain"]["mean_away"]) == pytest.approx(
         np.mean([v for (t, e), v in rates.items() if t != e]))
     assert summary["stiff"]["cells"] == "3" and len(read(out / "recipes.csv")) == 12
+    # One recipe from two folders: the rows of each, and a cell given twice is refused.
+    randomized = ROOT / "results" / "issue12" / "randomized" / "transfer"
+    res = run_cli("recipes", f"joined={randomized},{stiff}", "--out", str(tmp_path / "joined"))
+    assert res.returncode == 0, res.stderr
+    joined = read(tmp_path / "joined" / "recipes.csv")
+    assert sorted({r["train_backend"] for r in joined}) == ["mujoco", "pybullet"] and len(joined) == 6
+    res = run_cli("recipes", f"twice={plain},{stiff}", "--out", str(tmp_path / "twice"))
+    assert res.returncode == 2 and "both have the cell mujoco -> " in res.stderr, res.stderr
+    assert not (tmp_path / "twice").exists()
     for bad, message in ((["plain"], "expected NAME=TRANSFER_FOLDER"),
                          ([f"a={tmp_path}"], "transfer_matrix.csv: file not found")):
         res = run_cli("recipes", *bad, "--out", str(tmp_path / "bad"))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -258,6 +259,20 @@ def read_matrix(folder: Path) -> list[dict]:
                "distance_low", "distance_high")
     rows = read_csv(path, ("train_backend", "eval_backend", *numeric), numeric=numeric)
     return [{**r, **{k: float(r[k]) for k in numeric}} for r in rows]
+
+
+def merge_matrices(folders: Sequence[Path]) -> list[dict]:
+    """The rows of the transfer_matrix.csv of each folder, as one matrix (ValueError if two
+    folders have a cell of the same training and evaluation engine)."""
+    rows, seen = [], {}
+    for folder in folders:
+        for m in read_matrix(folder):
+            cell = (m["train_backend"], m["eval_backend"])
+            if cell in seen:
+                raise ValueError(f"{folder} and {seen[cell]} both have the cell {cell[0]} -> {cell[1]}")
+            seen[cell] = folder
+            rows.append(m)
+    return rows
 
 
 def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
