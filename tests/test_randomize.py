@@ -229,6 +229,8 @@ def test_a_robust_walk_is_tested_on_fresh_episodes_in_every_engine_and_stops_the
     (["robustness", str(REFERENCE_RUN), "--backends", "dart", "--param", "contact_timeconst_s=0.01:0.02:2"],
      "none of dart has any of the settings contact_timeconst_s"),
     (["sweep", "--randomize", "friction=2:1"], "LO (2) is above HI (1)"),
+    (["sweep", "--backends", "mujoco,dart", "--randomize", "contact_timeconst_s=0.01:0.03"],
+     "--randomize contact_timeconst_s: not in dart"),
     (["robustness", str(REFERENCE_RUN), "--param", "friction=0.5:1.5"], "expected NAME=LO:HI:N"),
     (["robustness", str(REFERENCE_RUN), "--param", "friction=1.5:0.5:3"], "LO (1.5) is above HI (0.5)"),
     (["robustness", str(REFERENCE_RUN), "--param", "gust=0:1:3"], "unknown setting 'gust'"),
