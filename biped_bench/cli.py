@@ -273,7 +273,7 @@ RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every traini
                   "[LO, HI], from the run's seed (repeatable, and a resume goes on with the same sequence); "
                   "evaluations stay on the nominal settings. Repeat it for several. Settings: friction, "
                   "mass_scale, waist_mass_scale, thigh_mass_scale, shank_mass_scale (each body part's on top), "
-                  "contact_timeconst_s (s; pybullet, mujoco and drake only, left out in dart), "
+                  "contact_timeconst_s (s; pybullet, mujoco and drake only: left out in a multi-engine run's DART episodes, refused by a DART run), "
                   "gravity_mps2, action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s.")
 
 
@@ -436,6 +436,7 @@ def transfer(
     physics: list[str] = typer.Option([], "--physics", help="Evaluate with a physics setting changed in every engine, e.g. --physics friction=0.6 (as in 'biped-bench eval')."),
     perturb: list[str] = typer.Option([], "--perturb", help="Disturb every evaluation episode, e.g. --perturb action_delay_steps=1 (as in 'biped-bench eval')."),
     trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+    progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show which evaluation finished last."),
 ) -> None:
     """Sim-to-sim transfer: evaluate every policy on every engine and build the matrix.
 
@@ -482,9 +483,11 @@ def transfer(
             fail(f"training the missing runs failed (biped-bench sweep exited with {rc}); nothing written to {out}",
                  code=rc if rc in (1, 2) else 1)
     try:
-        with err.status("evaluating") as status:
+        import contextlib
+
+        with err.status("evaluating") if progress_bar else contextlib.nullcontext() as status:
             per_seed, matrix = tf.transfer(paths, engines, episodes, seed, physics=changes, trust=trust,
-                                           progress=lambda text: status.update(f"evaluated {text}"),
+                                           progress=(lambda text: status.update(f"evaluated {text}")) if status else None,
                                            workers=workers or os.cpu_count() or 1)
     except ValueError as exc:
         fail(f"{exc} (nothing written to {out})")

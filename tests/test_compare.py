@@ -165,9 +165,9 @@ def test_transfer_of_runs_with_nested_env_settings(tmp_path):
     run = only_run(tmp_path / "runs")
     assert json.loads((run / "config.json").read_text())["env"]["physics"] == json.loads(stiff)["physics"]
     res = run_cli("transfer", str(tmp_path / "runs"), "--backends", "mujoco", "--episodes", "1",
-                  "--out", str(tmp_path / "t"))
+                  "--no-progress", "--out", str(tmp_path / "t"))
     assert res.returncode == 0, res.stderr
-    assert len(read(tmp_path / "t" / "transfer_matrix.csv")) == 1
+    assert len(read(tmp_path / "t" / "transfer_matrix.csv")) == 1 and "evaluat" not in res.stderr
 
 
 def test_transfer_with_changed_physics_evaluates_apart_and_says_so(runs, tmp_path):
