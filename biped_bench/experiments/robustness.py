@@ -184,7 +184,7 @@ def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], bac
     points = [r for r in rows if r["kind"] == "point"]
     trained = list(dict.fromkeys(r["train_backend"] for r in points))
     n_seeds = max((r["n_seeds"] for r in points), default=0)
-    fig = matplotlib.figure.Figure(figsize=(3.6 * len(params) + 0.6, 2.9 * len(trained) + 0.9))
+    fig = matplotlib.figure.Figure(figsize=(3.6 * len(params) + 0.6, 2.9 * len(trained) + 0.9), layout="constrained")
     axes = np.atleast_2d(fig.subplots(len(trained), len(params), squeeze=False, sharey=True))
     for i, group in enumerate(trained):
         for k, p in enumerate(params):
@@ -216,11 +216,12 @@ def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], bac
         h, lab = ax.get_legend_handles_labels()
         if len(lab) > len(labels):
             handles, labels = h, lab
-    fig.legend(handles, [f"evaluated on {lab}" for lab in labels], loc="lower center", ncol=len(labels),
+    fig.legend(handles, [f"evaluated on {lab}" for lab in labels], loc="outside lower center", ncol=len(labels),
                fontsize=9, frameon=False)
+    soft = any(p.name == "contact_timeconst_s" for p in params)
     fig.suptitle("Robustness: success rate (10 m without a fall), one setting changed at a time\n"
                  f"{int(n_seeds)} seed(s) x {episodes} fresh episodes per point; band: 95 % bootstrap interval\n"
-                 "dashed: nominal (contact_timeconst_s: MuJoCo's default; PyBullet and DART are rigid unless set)",
+                 "dashed: nominal" + (" (contact_timeconst_s: MuJoCo's default; PyBullet and DART are rigid unless set)"
+                                      if soft else " (the runs as trained)"),
                  fontsize=9.5)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.9))
     return save_figure(fig, out_png)
