@@ -2,8 +2,8 @@
 rates measured in one run of this script.
 
     .venv/bin/python benchmarks/recipe_cost.py plain=results/time_to_walk/sprint-small/runs \
-        randomized=results/issue12/randomized/runs all-three=results/issue12/all3/runs \
-        leave-one-out=results/issue12/loo/runs --core 1 --out results/issue12/recipe-cost
+        randomized=results/issue12/randomized/runs,results/issue12/randomized2/mujoco-runs,results/issue12/randomized2/dart-runs \
+        all-three=results/issue12/all3/runs leave-one-out=results/issue12/loo/runs --core 1 --out results/issue12/recipe-cost
 
 The recipes' runs shared this 2-core machine with tests and other runs, so their own clocks say
 more about the machine than about the recipe. Here each distinct training setup of a recipe (its
@@ -96,7 +96,7 @@ def main() -> None:
     from biped_bench.runs import find_runs, read_config, read_status
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("recipes", nargs="+", help="NAME=RUNS_FOLDER")
+    parser.add_argument("recipes", nargs="+", help="NAME=RUNS_FOLDER[,RUNS_FOLDER...]")
     parser.add_argument("--steps", type=int, default=2000, help="timed training steps, and evaluation steps per engine")
     parser.add_argument("--warmup", type=int, default=600)
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds; the best of each is kept")
@@ -104,7 +104,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/recipe-cost"))
     args = parser.parse_args()
     recipes = dict(r.split("=", 1) for r in args.recipes)
-    found = {name: find_runs([Path(folder)]) for name, folder in recipes.items()}
+    found = {name: find_runs([Path(f) for f in folder.split(",")]) for name, folder in recipes.items()}
     setups: dict[str, Path] = {}
     for name, runs_ in found.items():
         for run in runs_:
