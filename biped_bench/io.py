@@ -122,7 +122,20 @@ def save_figure(fig, path: Path, dpi: int = 120) -> Path:
     """Save a matplotlib figure atomically as PNG."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    return atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, opaque_png(buf.getvalue()))
+
+
+def opaque_png(png: bytes) -> bytes:
+    """``png`` without its alpha channel where every pixel is opaque (a figure on a white
+    face), re-compressed: the same picture in about 10 % fewer bytes."""
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(png))
+    if image.mode == "RGBA" and image.getchannel("A").getextrema() == (255, 255):
+        image = image.convert("RGB")
+    out = io.BytesIO()
+    image.save(out, format="PNG", optimize=True)
+    return out.getvalue()
 
 
 def prepare_out_dir(out: Path, overwrite: bool = False) -> Path:

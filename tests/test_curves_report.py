@@ -495,3 +495,24 @@ def test_report_into_another_folder_links_images(tmp_path):
     md = res["md"].read_text()
     assert "](../results/check/replay.png)" in md and "Runs: not in this folder" in md
     assert not (tmp_path / "results" / "report.md").exists()
+
+
+def test_a_saved_figure_is_the_same_picture_without_its_alpha_channel(tmp_path):
+    # save_figure drops the alpha channel of an opaque figure (about 10 % fewer bytes): not a pixel may change.
+    import io
+
+    import matplotlib.figure
+    from PIL import Image
+
+    from biped_bench.io import save_figure
+
+    fig = matplotlib.figure.Figure(figsize=(3, 2))
+    ax = fig.subplots()
+    ax.plot([0, 1, 2], [0, 1, 0.5], color="tab:orange")
+    ax.fill_between([0, 1, 2], [0, 0.5, 0], [0.5, 1, 1], alpha=0.2)
+    raw = io.BytesIO()
+    fig.savefig(raw, format="png", dpi=120, bbox_inches="tight")
+    saved = Image.open(save_figure(fig, tmp_path / "f.png"))
+    assert saved.mode == "RGB"
+    assert np.array_equal(np.asarray(saved), np.asarray(Image.open(raw).convert("RGB")))
+    assert (tmp_path / "f.png").stat().st_size < len(raw.getvalue())
