@@ -51,9 +51,30 @@ NOMINAL: dict[str, float] = {"friction": 1.0, "mass_scale": 1.0, "waist_mass_sca
 MAX_POINTS = 101
 
 
-def engine_has(engine: str, name: str) -> bool:
-    """Whether ``engine`` has setting ``name``."""
-    return engine in ENGINES_WITH.get(name, (engine,))
+# Settings an engine has only with some of its solver options (None: its default has it).
+SOLVERS_WITH = {("drake", "contact_timeconst_s"): (None, "sap")}  # only SAP's contact is linear
+
+
+def engine_has(engine: str, name: str, solver: str | None = None) -> bool:
+    """Whether ``engine`` has setting ``name`` (with solver option ``solver``, None: its default)."""
+    return engine in ENGINES_WITH.get(name, (engine,)) and solver in SOLVERS_WITH.get((engine, name), (solver,))
+
+
+def solver_of(env_kwargs: Mapping[str, Any] | None) -> str | None:
+    """The solver option a run's env settings name, if any."""
+    return ((env_kwargs or {}).get("physics") or {}).get("solver")
+
+
+def lacking(engines: Sequence[str], ranges: Sequence["Range"], solver: str | None = None) -> str | None:
+    """The message for the first randomised setting none of ``engines`` has (None if each has an
+    engine that has it): a run that randomises it would randomise nothing."""
+    for r in ranges:
+        if not any(engine_has(b, r.name, solver) for b in engines):
+            where = ", ".join(ENGINES_WITH[r.name]) + (
+                "; drake only with its sap solver" if ("drake", r.name) in SOLVERS_WITH else "")
+            return f"--randomize {r.name}: not in {'+'.join(engines)}" + (
+                f" with solver {solver!r}" if solver else "") + f" (it is for {where})"
+    return None
 
 
 def check_value(name: str, value: float) -> float:
@@ -136,7 +157,7 @@ def parse_ranges(texts: Iterable[str], grid: bool = False) -> list[Range]:
 def apply(engine: str, physics: PhysicsConfig, perturb: Perturbations, values: Mapping[str, float]
           ) -> tuple[PhysicsConfig, Perturbations]:
     """The physics and disturbances with ``values`` set (those ``engine`` has; the rest left out)."""
-    ph = {k: v for k, v in values.items() if SETTINGS[k] == "physics" and engine_has(engine, k)}
+    ph = {k: v for k, v in values.items() if SETTINGS[k] == "physics" and engine_has(engine, k, physics.solver)}
     pt = {k: v for k, v in values.items() if SETTINGS[k] == "perturb"}
     return replace(physics, **ph), replace(perturb, **pt)
 
@@ -149,10 +170,12 @@ class EpisodePlan:
 
     SALT = 0x0B1FED  # keeps these streams apart from every other use of the run seed
 
-    def __init__(self, backends: Sequence[str], randomize: Sequence[Range], seed: int) -> None:
+    def __init__(self, backends: Sequence[str], randomize: Sequence[Range], seed: int,
+                 solvers: Mapping[str, str | None] | None = None) -> None:
         self.backends = [check_backend_name(b) for b in backends]
         self.randomize = sorted(randomize, key=lambda r: r.name)
         self.seed = int(seed)
+        self.solvers = dict(solvers or {})  # each engine's solver option, where it decides what it has
 
     def episode(self, k: int) -> tuple[str, dict[str, float], int]:
         """(engine, settings, reset seed) of episode ``k`` (0-based)."""
@@ -161,7 +184,7 @@ class EpisodePlan:
         values: dict[str, float] = {}
         for r in self.randomize:
             value = int(rng.integers(r.low, r.high + 1)) if r.name in WHOLE else float(rng.uniform(r.low, r.high))
-            if engine_has(engine, r.name):
+            if engine_has(engine, r.name, self.solvers.get(engine)):  # drawn either way: the stream stays
                 values[r.name] = value
         return engine, values, int(rng.integers(2 ** 31 - 1))
 
@@ -187,6 +210,7 @@ class TrainingEnv(gym.Env):
         self._envs = {b: BipedBenchEnv(b, **kwargs) for b in plan.backends}
         first = self._envs[plan.backends[0]]
         self.nominal = {b: (e.physics, e.perturb) for b, e in self._envs.items()}
+        plan.solvers = {b: physics.solver for b, (physics, _) in self.nominal.items()}
         self.action_space, self.observation_space = first.action_space, first.observation_space
         self.env = first
         self.next_episode = 0

@@ -149,12 +149,11 @@ class TrainConfig:
         if not isinstance(self.randomize, list) or not all(isinstance(t, str) for t in self.randomize):
             raise ValueError(f"randomize must be a list of NAME=LO:HI texts, got {self.randomize!r}")
         ranges = self.randomize_ranges()
-        from biped_bench.randomize import ENGINES_WITH, engine_has
+        from biped_bench.randomize import lacking, solver_of
 
-        for r in ranges:  # a setting none of the training engines has would randomise nothing
-            if not any(engine_has(b, r.name) for b in self.backends):
-                raise ValueError(f"--randomize {r.name}: not in {', '.join(self.backends)} "
-                                 f"(it is for {', '.join(ENGINES_WITH[r.name])})")
+        problem = lacking(self.backends, ranges, solver_of(self.env_kwargs()))  # it would randomise nothing
+        if problem:
+            raise ValueError(problem)
         self.randomize = [r.as_text() for r in ranges]
         if self.success_rule not in SUCCESS_RULES:
             raise ValueError(f"unknown success rule {self.success_rule!r}: valid are {', '.join(SUCCESS_RULES)}")

@@ -226,6 +226,8 @@ def test_a_robust_walk_is_tested_on_fresh_episodes_in_every_engine_and_stops_the
     (["train", "--backend", "pybullet,bullet"], "unknown backend 'bullet'"),
     (["train", "--success-rule", "often"], "unknown success rule 'often'"),
     (["train", "--backend", "dart", "--randomize", "contact_timeconst_s=0.01:0.02"], "not in dart (it is for pybullet"),
+    (["train", "--backend", "drake", "--set", 'env={"physics": {"solver": "tamsi"}}', "--randomize",
+      "contact_timeconst_s=0.01:0.02"], "not in drake with solver 'tamsi' (it is for pybullet, mujoco, drake; drake only"),
     (["robustness", str(REFERENCE_RUN), "--backends", "dart", "--param", "contact_timeconst_s=0.01:0.02:2"],
      "none of dart has any of the settings contact_timeconst_s"),
     (["sweep", "--randomize", "friction=2:1"], "LO (2) is above HI (1)"),
@@ -352,3 +354,19 @@ def test_a_randomised_multi_engine_run_repeats_bit_for_bit_from_its_seed(tmp_pat
         curves.append([{c: v for c, v in r.items() if c != "wall_s"} for r in read(tmp_path / str(k) / "r" / "progress.csv")])
     assert curves[0] == curves[1]
     assert {r["backend"] for r in curves[0] if r["kind"] == "train"} == {"pybullet", "dart"}
+
+
+def test_a_setting_an_engine_has_only_with_some_solvers_is_left_out_with_the_others():
+    # Drake's contact_timeconst_s is SAP's linear contact: with TAMSI it is left out of an
+    # episode's draw, and the rest of the stream (friction, the reset seed) stays the same.
+    from biped_bench.randomize import EpisodePlan, engine_has, parse_ranges
+
+    assert engine_has("drake", "contact_timeconst_s") and engine_has("drake", "contact_timeconst_s", "sap")
+    assert not engine_has("drake", "contact_timeconst_s", "tamsi") and engine_has("drake", "friction", "tamsi")
+    assert engine_has("mujoco", "contact_timeconst_s", "rk4") and not engine_has("dart", "contact_timeconst_s")
+    ranges = parse_ranges(["contact_timeconst_s=0.01:0.02", "friction=0.5:1.5"])
+    sap, tamsi = EpisodePlan(["drake"], ranges, 3), EpisodePlan(["drake"], ranges, 3, {"drake": "tamsi"})
+    for k in range(5):
+        (_, a, seed_a), (_, b, seed_b) = sap.episode(k), tamsi.episode(k)
+        assert set(a) == {"contact_timeconst_s", "friction"} and set(b) == {"friction"}
+        assert a["friction"] == b["friction"] and seed_a == seed_b

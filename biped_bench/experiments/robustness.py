@@ -126,8 +126,13 @@ def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequenc
     unfinished = [f"{r} ({run_state(r)})" for r in found if run_state(r) != "finished"]
     if unfinished:
         raise ValueError(f"runs not finished (resume them first): {', '.join(unfinished)}")
+    from biped_bench.experiments.evaluate import solver_for_engine
+    from biped_bench.randomize import solver_of
+
+    # A setting an engine lacks with the solver the run is evaluated with there is left out too.
+    solvers = {(r, e): solver_of(solver_for_engine(configs[r].env_kwargs(), e)[0]) for r in found for e in backends}
     jobs = [(r, e, p.name, v, j) for r in found for p in params for j, v in enumerate(p.grid())
-            for e in backends if engine_has(e, p.name)]
+            for e in backends if engine_has(e, p.name, solvers[(r, e)])]
     check_grid(params, backends)
     results: dict[tuple, dict[str, Any]] = {}
     for done, (key, result) in enumerate(_evaluate_all(jobs, episodes, seed, workers, trust), start=1):

@@ -558,17 +558,16 @@ def _run_local(specs: Sequence[RunSpec], out: Path, call: Callable[..., dict[str
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def check_randomized(engines: Sequence[str], ranges: Sequence[Any]) -> None:
+def check_randomized(engines: Sequence[str], ranges: Sequence[Any], solver: str | None = None) -> None:
     """ValueError naming the engine (or set) of the grid that has none of a randomised setting,
     before any run starts (DART-only runs cannot randomise contact_timeconst_s; a set with one
     engine that has it can)."""
-    from biped_bench.randomize import ENGINES_WITH, engine_has
+    from biped_bench.randomize import lacking
 
     for e in engines:
-        for r in ranges:
-            if not any(engine_has(b, r.name) for b in e.split("+")):
-                raise ValueError(f"--randomize {r.name}: not in {e} (it is for {', '.join(ENGINES_WITH[r.name])}); "
-                                 f"sweep {e} without it, apart")
+        problem = lacking(e.split("+"), ranges, solver)
+        if problem:
+            raise ValueError(f"{problem}; sweep {e} without it, apart")
 
 
 def _run_ray(specs: Sequence[RunSpec], out: Path, call_args: dict[str, Any], workers: int, address: str | None,
@@ -777,7 +776,7 @@ def sweep_command(
         for algo, preset in itertools.product(algo_list, parse_names(presets)):
             agents.resolve(algo, preset, overrides)
         specs = expand_grid(engines, algo_list, parse_names(presets), parse_seeds(seeds))
-        check_randomized(engines, parse_ranges(randomize))
+        check_randomized(engines, parse_ranges(randomize), ((overrides.get("env") or {}).get("physics") or {}).get("solver"))
     except ValueError as exc:  # unknown engine, algorithm, preset or field; seeds that do not parse
         fail(str(exc))
     if not specs:
