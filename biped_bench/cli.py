@@ -273,7 +273,7 @@ RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every traini
                   "[LO, HI], from the run's seed (repeatable, and a resume goes on with the same sequence); "
                   "evaluations stay on the nominal settings. Repeat it for several. Settings: friction, "
                   "mass_scale, waist_mass_scale, thigh_mass_scale, shank_mass_scale (each body part's on top), "
-                  "contact_timeconst_s (s; pybullet, mujoco and drake only: left out in a multi-engine run's DART episodes, refused by a DART run), "
+                  "contact_timeconst_s (s; pybullet, mujoco and drake with its sap solver only: left out of a multi-engine run's other episodes, refused by a run in none of them), "
                   "gravity_mps2, action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s.")
 
 
