@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from biped_bench.backends import check_backend_name
-from biped_bench.backends.base import CONTACT_TIMECONST_ENGINES, PhysicsConfig
+from biped_bench.backends.base import CONTACT_TIMECONST_ENGINES, CONTACT_TIMECONST_SOLVERS, PhysicsConfig
 from biped_bench.perturb import Perturbations
 
 # name -> where it lives: "physics" (PhysicsConfig) or "perturb" (Perturbations).
@@ -52,7 +52,7 @@ MAX_POINTS = 101
 
 
 # Settings an engine has only with some of its solver options (None: its default has it).
-SOLVERS_WITH = {("drake", "contact_timeconst_s"): (None, "sap")}  # only SAP's contact is linear
+SOLVERS_WITH = {(engine, "contact_timeconst_s"): solvers for engine, solvers in CONTACT_TIMECONST_SOLVERS.items()}
 
 
 def engine_has(engine: str, name: str, solver: str | None = None) -> bool:
@@ -70,8 +70,9 @@ def lacking(engines: Sequence[str], ranges: Sequence["Range"], solver: str | Non
     engine that has it): a run that randomises it would randomise nothing."""
     for r in ranges:
         if not any(engine_has(b, r.name, solver) for b in engines):
-            where = ", ".join(ENGINES_WITH[r.name]) + (
-                "; drake only with its sap solver" if ("drake", r.name) in SOLVERS_WITH else "")
+            where = ", ".join(ENGINES_WITH[r.name]) + "".join(
+                f"; {e} only with its {', '.join(x for x in solvers if x)} solver"
+                for (e, name), solvers in SOLVERS_WITH.items() if name == r.name)
             return f"--randomize {r.name}: not in {'+'.join(engines)}" + (
                 f" with solver {solver!r}" if solver else "") + f" (it is for {where})"
     return None

@@ -227,6 +227,9 @@ class PhysicsConfig:
 
 # The engines that have a contact softness to set (PhysicsConfig.contact_timeconst_s).
 CONTACT_TIMECONST_ENGINES = ("pybullet", "mujoco", "drake")
+# Of those, the ones that have it only with some solver options (None: the engine's default):
+# Drake's is SAP's linear contact, which its other solvers refuse (see drake_backend).
+CONTACT_TIMECONST_SOLVERS = {"drake": (None, "sap")}
 
 
 def check_physics(values: Mapping[str, Any] | None) -> dict[str, Any]:

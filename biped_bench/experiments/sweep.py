@@ -748,7 +748,7 @@ def sweep_command(
 
     from biped_bench import agents
     from biped_bench.backends import parse_backends
-    from biped_bench.randomize import parse_ranges
+    from biped_bench.randomize import parse_ranges, solver_of
 
     err = make_console(stderr=True)
 
@@ -776,7 +776,7 @@ def sweep_command(
         for algo, preset in itertools.product(algo_list, parse_names(presets)):
             agents.resolve(algo, preset, overrides)
         specs = expand_grid(engines, algo_list, parse_names(presets), parse_seeds(seeds))
-        check_randomized(engines, parse_ranges(randomize), ((overrides.get("env") or {}).get("physics") or {}).get("solver"))
+        check_randomized(engines, parse_ranges(randomize), solver_of(overrides.get("env")))
     except ValueError as exc:  # unknown engine, algorithm, preset or field; seeds that do not parse
         fail(str(exc))
     if not specs:
