@@ -892,9 +892,12 @@ def bench(
     transfer, gait and the report.
 
     Each step is the biped-bench command of its own name, run into a sub-folder of --out; an
-    interrupted bench, run again, resumes its unfinished runs and keeps every finished step.
+    interrupted bench (Ctrl-C, or SIGTERM, which reaches its training runs too), run again,
+    resumes its unfinished runs and keeps every finished step. bench.json records each session's
+    wall-clock and the total, which the report shows.
     """
     from biped_bench.experiments import bench as bn
+    from biped_bench.runs import RunLockedError
 
     import dataclasses
 
@@ -920,10 +923,17 @@ def bench(
         fail(str(exc))
     try:
         result = bn.bench(plan, out, workers, echo=lambda text: err.print(f"[bold cyan]{text}[/]"))
-    except RuntimeError as exc:
+    except RunLockedError as exc:  # another bench is writing this folder
+        fail(str(exc), code=1)
+    except RuntimeError as exc:  # a step failed
         fail(f"{exc}; what finished is kept in {out}; run the same command again to go on", code=1)
-    console.print(f"bench {plan.name} finished in {result['total_s'] / 60:.1f} min: "
-                  + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()))
+    except KeyboardInterrupt:
+        err.print(f"[yellow]interrupted[/]: every finished step and run is kept in {out}; "
+                  "run the same command again to go on")
+        raise typer.Exit(130)
+    sessions = f" ({result['sessions']} sessions)" if result["sessions"] > 1 else ""
+    console.print(f"bench {plan.name} finished: {result['total_s'] / 60:.1f} min of wall-clock in all{sessions}; "
+                  "this session: " + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()))
     console.print(f"report: {out / 'report.md'} and {out / 'report.html'}")
 
 

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
-from tests.conftest import run_cli
+from tests.conftest import ROOT, run_cli
+from tests.test_sweep import TINY_SET, _train_pids
 
 
 def test_bench_runs_every_step_and_a_second_run_keeps_them(tmp_path):
@@ -23,7 +28,8 @@ def test_bench_runs_every_step_and_a_second_run_keeps_them(tmp_path):
     report = (out / "report.md").read_text()
     for section in ("curves", "transfer", "speed", "gait"):
         assert section in report.lower()
-    timings = json.loads((out / "bench.json").read_text())["timings_s"]
+    (first,) = json.loads((out / "bench.json").read_text())["sessions"]
+    timings = first["timings_s"]
     assert set(timings) == {"sweep", "curves", "speed", "transfer", "gait", "report"}
     # Run again: the runs are skipped and every finished step is kept.
     before = (out / "transfer" / "transfer.csv").read_bytes()
@@ -31,9 +37,58 @@ def test_bench_runs_every_step_and_a_second_run_keeps_them(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     assert "already finished" in again.stderr
     assert (out / "transfer" / "transfer.csv").read_bytes() == before
+    # bench.json keeps both sessions; the total is their sum, and the report shows it.
+    bench = json.loads((out / "bench.json").read_text())
+    assert [s["ended"] for s in bench["sessions"]] == ["finished", "finished"]
+    assert set(bench["sessions"][1]["timings_s"]) == {"sweep", "report"}  # the others were kept
+    assert bench["total_s"] == pytest.approx(sum(s["wall_s"] for s in bench["sessions"]))
+    assert bench["sessions"][0]["wall_s"] >= sum(timings.values())
+    assert "Wall-clock (bench)" in (out / "report.md").read_text() and "over 2 sessions" in (out / "report.md").read_text()
 
 
 def test_bench_preset_is_checked_before_anything_runs(tmp_path):
     res = run_cli("bench", "--full", "--preset", "nope", "--out", str(tmp_path / "b"))
     assert res.returncode == 2 and "unknown preset 'nope'" in res.stderr and "paper-jax" in res.stderr
     assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.slow
+def test_background_bench_stops_its_training_on_sigterm(tmp_path):
+    """Started in the background (SIGINT ignored) and sent SIGTERM mid-training: the bench stops
+    its sweep and the sweep's run (marked interrupted, resumable; no training process left
+    behind), records the session as interrupted and exits 130. A second bench on the same folder
+    meanwhile is refused, naming the one that holds it."""
+    out, name = tmp_path / "bench", "mujoco-ddpg-fast-s4"
+    args = ("bench", "--full", "--preset", "fast", "--backends", "mujoco", "--seeds", "4", "--steps", "100000",
+            "--out", str(out), *TINY_SET)
+    proc = subprocess.Popen([sys.executable, "-m", "biped_bench.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    run = out / "runs" / name
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            try:
+                state = json.loads((run / "status.json").read_text())
+            except (OSError, ValueError):
+                state = {}
+            if state.get("state") == "running" and _train_pids(name):
+                break
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.2)
+        second = run_cli(*args, timeout=120)
+        assert second.returncode == 1 and "written by a bench" in second.stderr, second.stderr[-2000:]
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr[-3000:] + stdout[-2000:]
+    assert "interrupted" in stderr and "run the same command again" in stderr
+    assert json.loads((run / "status.json").read_text())["state"] == "interrupted"
+    assert not _train_pids(name)  # the sweep waited for its run to stop: nothing trains on alone
+    bench = json.loads((out / "bench.json").read_text())
+    (session,) = bench["sessions"]
+    assert session["ended"] == "interrupted" and set(session["timings_s"]) == {"sweep"}
+    assert 0 < session["timings_s"]["sweep"] <= session["wall_s"] == pytest.approx(bench["total_s"])
+    assert not (out / ".bench.lock").exists()

@@ -166,3 +166,31 @@ def test_report_command_links_by_default_and_embeds_when_asked(tmp_path):
     assert img_sources(mailed) == ["data:image/png;base64," + base64.b64encode(tiny_png()).decode()]
     assert len(mailed) > linked_size + size  # the figure's bytes, in base64, are inside
     assert_no_bytes_of(outputs(tmp_path / "mail" / "report.html", tmp_path / "mail" / "report.md"), secrets)
+
+
+def test_bench_json_is_shown_and_a_symlinked_or_broken_one_is_not_read(tmp_path, capsys):
+    """The bench's wall-clock comes from bench.json inside the folder: shown when it is a regular
+    file, refused when it is a symlink out (its bytes never reach the pages), and said to be
+    unreadable when it is broken."""
+    results, outside = tmp_path / "results", tmp_path / "outside"
+    fake_check(results / "check")
+    outside.mkdir()
+    sessions = [{"started_utc": "2026-12-16T10:00:00Z", "wall_s": 5400.0, "timings_s": {"sweep": 5300.0},
+                 "ended": "interrupted"},
+                {"started_utc": "2026-12-17T09:00:00Z", "wall_s": 1800.0, "timings_s": {"sweep": 1700.0, "report": 3.0},
+                 "ended": "finished"}]
+    write_json(results / "bench.json", {"plan": "full", "algo": "ddpg", "preset": "paper-jax", "seeds": "0-9",
+                                        "steps": 250000, "total_s": 7200.0, "sessions": sessions})
+    md = report(results)["md"].read_text()
+    assert "2.00 h of wall-clock in all, over 2 sessions" in md and "| 1 | 2026-12-16T10:00:00Z | 90.0 |" in md
+
+    (results / "bench.json").unlink()
+    write_json(outside / "bench.json", {"total_s": 1.0, "sessions": [], "plan": SECRET.decode()})
+    (results / "bench.json").symlink_to(outside / "bench.json")
+    res = report(results)
+    assert any("bench.json is a symlink" in r for r in res["refused"])
+    assert SECRET not in outputs(res["md"], res["html"]) and "Wall-clock (bench)" not in res["md"].read_text()
+
+    (results / "bench.json").unlink()
+    (results / "bench.json").write_text('{"sessions": [')
+    assert "bench.json cannot be read (JSONDecodeError)" in report(results)["md"].read_text()

@@ -9,13 +9,17 @@ command that reproduces it, and a bench that was interrupted picks up where it s
 
 from __future__ import annotations
 
+import json
 import shlex
+import signal
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from biped_bench import runs
+from biped_bench.interrupt import interruptible
 from biped_bench.io import MANIFEST, write_json
 from biped_bench.paths import command_line
 
@@ -70,29 +74,89 @@ def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str,
     ]
 
 
+BENCH_JSON = "bench.json"
+BENCH_LOCK = ".bench.lock"
+
+
+def read_sessions(out: Path) -> list[dict]:
+    """The sessions recorded in ``out``'s bench.json so far (none where it is missing or broken:
+    it is rewritten whole at the next step)."""
+    try:
+        sessions = json.loads((Path(out) / BENCH_JSON).read_text()).get("sessions", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [s for s in sessions if isinstance(s, dict)] if isinstance(sessions, list) else []
+
+
+def _run_step(args: list[str]) -> int:
+    """One ``biped-bench`` command in a child process; its exit code. On KeyboardInterrupt (Ctrl-C,
+    or SIGTERM through :func:`interruptible`) the child is sent SIGTERM and waited for, so that
+    it marks its runs interrupted instead of going on alone, then the interrupt goes on up."""
+    proc = subprocess.Popen([sys.executable, "-m", "biped_bench.cli", *args])
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # Ctrl-C reached it already (one process group); SIGTERM did not
+            try:
+                proc.wait(timeout=300)  # a sweep stops its training runs first
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        raise
+
+
 def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) -> dict:
-    """Run every step of ``plan`` into ``out``; returns the timings. Raises RuntimeError
-    naming the step that failed (the folder keeps every finished step)."""
+    """Run every step of ``plan`` into ``out``; returns this session's timings and the total wall-clock
+    over every session of the bench (seconds). Raises RuntimeError naming the step that failed (the
+    folder keeps every finished step) and KeyboardInterrupt on Ctrl-C or SIGTERM, after the step
+    running then has stopped.
+
+    bench.json records each session (each time the command ran on this folder): when it started,
+    its wall-clock, each step's seconds and how it ended. It is rewritten after every step, so an
+    interrupted bench's time counts in the total, which is what a bench resumed over days took."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
-    t_start = time.perf_counter()
-    for name, args in steps_of(plan, out, workers):
-        if name == "gait":  # the runs exist only now
-            args = dict(steps_of(plan, out, workers))["gait"]
-        target = out / name if name not in ("sweep", "report") else None
-        if target is not None and (target / MANIFEST).exists():
-            echo(f"[{name}] already finished in {target}: kept")
-            continue
-        command = ["biped-bench", *args]
-        echo(f"[{name}] {shlex.join(command)}")
-        t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "biped_bench.cli", *args])
-        timings[name] = time.perf_counter() - t0
-        if proc.returncode != 0:
-            raise RuntimeError(f"bench step {name!r} failed with exit code {proc.returncode}: {shlex.join(command)}")
-    total = time.perf_counter() - t_start
-    write_json(out / "bench.json", {"plan": plan.name, "algo": plan.algo, "preset": plan.preset, "seeds": plan.seeds,
-                                    "steps": plan.steps, "timings_s": timings, "total_s": total,
-                                    "command": command_line()})
-    return {"timings_s": timings, "total_s": total}
+    with runs.locked(out, command_line(), name=BENCH_LOCK, doing="written by a bench"), interruptible():
+        earlier = read_sessions(out)
+        session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_s": 0.0,
+                   "timings_s": {}, "ended": "running", "command": command_line()}
+        t_start = time.perf_counter()
+
+        def record(ended: str) -> float:
+            session.update(wall_s=time.perf_counter() - t_start, ended=ended)
+            total = sum(float(s.get("wall_s", 0.0)) for s in (*earlier, session))
+            write_json(out / BENCH_JSON, {"plan": plan.name, "algo": plan.algo, "preset": plan.preset,
+                                          "seeds": plan.seeds, "steps": plan.steps, "total_s": total,
+                                          "sessions": [*earlier, session]})
+            return total
+
+        record("running")
+        try:
+            for name, args in steps_of(plan, out, workers):
+                if name == "gait":  # the runs exist only now
+                    args = dict(steps_of(plan, out, workers))["gait"]
+                target = out / name if name not in ("sweep", "report") else None
+                if target is not None and (target / MANIFEST).exists():
+                    echo(f"[{name}] already finished in {target}: kept")
+                    continue
+                if name == "report":  # the report shows the wall-clock up to here
+                    record("running")
+                command = ["biped-bench", *args]
+                echo(f"[{name}] {shlex.join(command)}")
+                t0 = time.perf_counter()
+                try:
+                    rc = _run_step(args)
+                finally:  # an interrupted step counts for the time it ran
+                    session["timings_s"][name] = time.perf_counter() - t0
+                if rc != 0:
+                    raise RuntimeError(f"bench step {name!r} failed with exit code {rc}: {shlex.join(command)}")
+                record("running")
+        except KeyboardInterrupt:
+            record("interrupted")
+            raise
+        except BaseException:
+            record("failed")
+            raise
+        total = record("finished")
+    return {"timings_s": session["timings_s"], "total_s": total, "sessions": len(earlier) + 1}

@@ -636,6 +636,36 @@ RUN_COLUMNS = ("run", "engine", "algo", "preset", "seed", "steps (done / budget)
                "overrides", "task (env)")
 
 
+def _bench_section(doc: Doc, reader: Folder) -> None:
+    """The wall-clock of the bench that made the folder, session by session, from its bench.json
+    (nothing where there is none)."""
+    path = reader.file(reader.path / "bench.json")
+    if path is None:
+        return
+    try:
+        bench = json.loads(reader.read_bytes(path))
+        sessions = [s for s in bench["sessions"] if isinstance(s, dict)]
+        total = float(bench["total_s"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        doc.h(2, "Wall-clock (bench)")
+        doc.p(f"bench.json cannot be read ({type(exc).__name__}); not shown.")
+        return
+    doc.h(2, "Wall-clock (bench)")
+    unfinished = "" if sessions and sessions[-1].get("ended") == "finished" else ", up to this report"
+    doc.p(f"{total / 3600:.2f} h of wall-clock in all{unfinished}, over {len(sessions)} session"
+          f"{'s' if len(sessions) != 1 else ''} of `biped-bench bench` on this folder "
+          f"({bench.get('plan', '?')} plan, {bench.get('algo', '?')}/{bench.get('preset', '?')}, seeds "
+          f"{bench.get('seeds', '?')}, {bench.get('steps', '?')} steps per run).")
+    rows = []
+    for k, sess in enumerate(sessions, 1):
+        timings = sess.get("timings_s") if isinstance(sess.get("timings_s"), dict) else {}
+        steps = ", ".join(f"{name} {_f(str(v)) / 60:.1f}" for name, v in timings.items())
+        rows.append([k, sess.get("started_utc", "?"), f"{_f(str(sess.get('wall_s', 'nan'))) / 60:.1f}",
+                     steps or "-", sess.get("ended", "?")])
+    doc.table(["session", "started (UTC)", "wall-clock (min)", "steps (min)", "ended"], rows,
+              "from bench.json; a session that stopped part-way counts for the time it ran")
+
+
 def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None) -> list[list[Any]]:
     """One row per run: :data:`RUN_COLUMNS`, then the versions (from config.json and status.json),
     read through ``reader`` (default: a :class:`Folder` of ``folder``) so that only regular
@@ -746,6 +776,7 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
     if unfinished:
         doc.p("Unfinished results (no manifest.json), not shown: " + ", ".join(_show(p, folder) for p in unfinished))
 
+    _bench_section(doc, reader)
     for kind, (name, _) in SECTIONS.items():
         doc.h(2, f"{name} ({kind})")
         if not by_kind[kind]:

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures as cf
-import contextlib
 import itertools
 import os
 import shutil
@@ -62,6 +61,7 @@ from typing import Any, Optional
 import typer
 
 from biped_bench import placement, runs
+from biped_bench.interrupt import interruptible
 from biped_bench.paths import check_out_dir, command_line, default_out, relative_to
 
 SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempts", "wall_s", "timesteps",
@@ -632,28 +632,8 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
                  # absolute: made relative to each run's results folder when its command is made
                  "tensorboard": Path(tensorboard).absolute() if tensorboard is not None else None}
     summary = _Summary(specs, out, steps, live)
-    with runs.locked(out, command_line(), name=SWEEP_LOCK, doing="written by a sweep"), _interruptible():
+    with runs.locked(out, command_line(), name=SWEEP_LOCK, doing="written by a sweep"), interruptible():
         return _sweep_locked(specs, out, workers, executor, address, call_args, summary)
-
-
-def _raise_keyboard_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
-@contextlib.contextmanager
-def _interruptible():
-    """SIGINT and SIGTERM raise KeyboardInterrupt inside the block, so that the sweep stops its
-    runs and writes sweep.csv: a sweep started in the background inherits SIGINT ignored, and
-    SIGTERM would otherwise end it without either. (Signals reach only the main thread.)"""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {sig: signal.signal(sig, _raise_keyboard_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def _sweep_locked(specs: Sequence[RunSpec], out: Path, workers: int, executor: str, address: str | None,

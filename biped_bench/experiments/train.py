@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from biped_bench import agents, placement, runs
+from biped_bench.interrupt import raise_keyboard_interrupt
 from biped_bench.paths import command_line
 from biped_bench.experiments.evaluate import EVAL_SEED_OFFSET, make_env, run_episodes, sb3_actor, summarize
 from biped_bench.runs import PROGRESS_COLUMNS, RunError, TrainConfig  # noqa: F401  (the names users import)
@@ -280,7 +281,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
     env, eval_envs, plan_env = None, [], None
     # Ctrl-C and SIGTERM both end the run cleanly. SIGINT is set explicitly because a process
     # started in the background by a non-interactive shell inherits it ignored.
-    previous = {sig: signal.signal(sig, _raise_keyboard_interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
+    previous = {sig: signal.signal(sig, raise_keyboard_interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
     progress_rows: list[dict[str, Any]] = []
     stopped_early = False
     try:
@@ -405,7 +406,3 @@ def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], st
            "fell": 0.0, "success_rate": 0.0, "eval_episodes": None, "backend": engine}
     rows.append(row)
     return row
-
-
-def _raise_keyboard_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
