@@ -194,3 +194,7 @@ def test_bench_json_is_shown_and_a_symlinked_or_broken_one_is_not_read(tmp_path,
     (results / "bench.json").unlink()
     (results / "bench.json").write_text('{"sessions": [')
     assert "bench.json cannot be read (JSONDecodeError)" in report(results)["md"].read_text()
+
+    # One written before sessions were recorded is its one session.
+    write_json(results / "bench.json", {"plan": "full", "timings_s": {"sweep": 3000.0}, "total_s": 3600.0})
+    assert "1.00 h of wall-clock in all, over 1 session " in report(results)["md"].read_text()

@@ -78,14 +78,23 @@ BENCH_JSON = "bench.json"
 BENCH_LOCK = ".bench.lock"
 
 
+def sessions_of(data: dict) -> list[dict]:
+    """The sessions of a bench.json's contents. One written before sessions were recorded (it had
+    only its last session's ``timings_s`` and ``total_s``) is that one session."""
+    sessions = data.get("sessions")
+    if sessions is None and "total_s" in data:
+        return [{"started_utc": "?", "wall_s": float(data["total_s"]), "timings_s": data.get("timings_s", {}),
+                 "ended": "finished"}]
+    return [s for s in sessions if isinstance(s, dict)] if isinstance(sessions, list) else []
+
+
 def read_sessions(out: Path) -> list[dict]:
     """The sessions recorded in ``out``'s bench.json so far (none where it is missing or broken:
     it is rewritten whole at the next step)."""
     try:
-        sessions = json.loads((Path(out) / BENCH_JSON).read_text()).get("sessions", [])
-    except (OSError, ValueError, AttributeError):
+        return sessions_of(json.loads((Path(out) / BENCH_JSON).read_text()))
+    except (OSError, ValueError, AttributeError, TypeError):
         return []
-    return [s for s in sessions if isinstance(s, dict)] if isinstance(sessions, list) else []
 
 
 def _run_step(args: list[str]) -> int:

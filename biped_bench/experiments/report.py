@@ -639,14 +639,16 @@ RUN_COLUMNS = ("run", "engine", "algo", "preset", "seed", "steps (done / budget)
 def _bench_section(doc: Doc, reader: Folder) -> None:
     """The wall-clock of the bench that made the folder, session by session, from its bench.json
     (nothing where there is none)."""
-    path = reader.file(reader.path / "bench.json")
+    from biped_bench.experiments.bench import BENCH_JSON, sessions_of
+
+    path = reader.file(reader.path / BENCH_JSON)
     if path is None:
         return
     try:
         bench = json.loads(reader.read_bytes(path))
-        sessions = [s for s in bench["sessions"] if isinstance(s, dict)]
+        sessions = sessions_of(bench)
         total = float(bench["total_s"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         doc.h(2, "Wall-clock (bench)")
         doc.p(f"bench.json cannot be read ({type(exc).__name__}); not shown.")
         return
