@@ -21,9 +21,14 @@ def _private_state(tmp_path_factory):
     """This test session's own record of the pickles it wrote (trust), its own CPU locks: a
     second clone testing at once, or a user's runs, neither see nor disturb them."""
     state = tmp_path_factory.mktemp("state")
-    saved = {k: os.environ.get(k) for k in ("BIPED_BENCH_STATE_DIR", "BIPED_BENCH_LOCK_DIR")}
+    saved = {k: os.environ.get(k) for k in ("BIPED_BENCH_STATE_DIR", "BIPED_BENCH_LOCK_DIR", "BIPED_BENCH_JAX_CACHE")}
     os.environ["BIPED_BENCH_STATE_DIR"] = str(state / "trust")
     os.environ["BIPED_BENCH_LOCK_DIR"] = str(state / "locks")
+    # One compilation cache for the session's processes (both xdist workers' too), not the
+    # user's: the SBX runs of the suite compile the same few programs again and again.
+    base = tmp_path_factory.getbasetemp()
+    os.environ["BIPED_BENCH_JAX_CACHE"] = str((base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base)
+                                              / "jax-cache")
     yield state
     for k, v in saved.items():
         if v is None:

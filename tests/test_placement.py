@@ -58,15 +58,21 @@ def _actor_params(run) -> list[np.ndarray]:
 @needs_two_cpus
 def test_sbx_run_is_the_same_on_one_cpu_and_on_all(tmp_path):
     """Before runs were held to one CPU, a run under `taskset -c 0` and the same run free to use
-    both CPUs had different weights from their first update on."""
+    both CPUs had different weights from their first update on. The first compiles into an empty
+    compilation cache and the second loads from it: the cache changes nothing either."""
     pytest.importorskip("sbx")
     cmd = [sys.executable, "-m", "biped_bench.cli", "train", "--backend", "mujoco", "--seed", "3", *SPRINT,
            "--out", str(tmp_path)]
-    env = {**os.environ, "PYTHONHASHSEED": "0"}  # with the private lock folder, without a sweep's CPU
+    cache = tmp_path / "jax-cache"
+    env = {**os.environ, "PYTHONHASHSEED": "0", "BIPED_BENCH_JAX_CACHE": str(cache)}  # no sweep CPU
     for name, cpu in (("pinned", CPUS[0]), ("free", None)):
         res = subprocess.run(_on_cpu(cpu, [*cmd, "--name", name]), cwd=ROOT, env=env, capture_output=True,
                              text=True, timeout=600)
         assert res.returncode == 0, res.stderr
+        if name == "pinned":
+            cached = sorted(p.name for p in cache.iterdir() if p.name.endswith("-cache"))
+            assert cached, "the first run left nothing in the compilation cache"
+    assert sorted(p.name for p in cache.iterdir() if p.name.endswith("-cache")) == cached  # all hits
     pinned, free = _actor_params(tmp_path / "pinned"), _actor_params(tmp_path / "free")
     assert len(pinned) == len(free) > 0
     for a, b in zip(pinned, free):

@@ -65,3 +65,20 @@ def test_sprint_small_is_sprint_with_small_layers_and_batch():
     sprint, small = resolve("td3", "sprint"), resolve("td3", "sprint-small")
     assert {k for k in sprint if sprint[k] != small[k]} == {"net_arch", "batch_size"}
     assert small["net_arch"] == [128, 128] and small["batch_size"] == 128
+
+
+def test_jax_cache_folder_default_override_off_and_the_users_own(tmp_path):
+    from biped_bench.agents import JAX_CACHE_MAX_BYTES, jax_cache
+
+    env = jax_cache({"XDG_CACHE_HOME": str(tmp_path / "xdg")})
+    assert env["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "xdg" / "biped-bench" / "jax")
+    assert (tmp_path / "xdg" / "biped-bench" / "jax").is_dir()
+    # A size limit is what makes JAX lock the folder for every read and write.
+    assert int(env["JAX_COMPILATION_CACHE_MAX_SIZE"]) == JAX_CACHE_MAX_BYTES > 0
+    assert env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
+    assert jax_cache({"BIPED_BENCH_JAX_CACHE": str(tmp_path / "c")})["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "c")
+    assert jax_cache({"BIPED_BENCH_JAX_CACHE": "off"}) == {"BIPED_BENCH_JAX_CACHE": "off"}
+    mine = {"JAX_COMPILATION_CACHE_DIR": "/somewhere/of/mine"}
+    assert jax_cache(dict(mine)) == mine
+    (tmp_path / "file").write_text("")  # a folder that cannot be made: no cache, no error
+    assert "JAX_COMPILATION_CACHE_DIR" not in jax_cache({"BIPED_BENCH_JAX_CACHE": str(tmp_path / "file" / "c")})

@@ -696,9 +696,9 @@ def _jax_forward(layers: list[dict[str, Any]], arrays: dict[str, np.ndarray], dt
     if "jax" not in sys.modules:
         # As biped_bench.agents.algorithm_class does before SBX starts jax: XLA's results
         # depend on its threading flags, and they are read once, at jax's start.
-        from biped_bench.agents import one_thread_xla
+        from biped_bench.agents import prepare_jax
 
-        one_thread_xla(os.environ)
+        prepare_jax(os.environ)
     import jax
     import jax.numpy as jnp
 
