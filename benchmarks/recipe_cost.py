@@ -38,21 +38,17 @@ from biped_bench.io import write_csv, write_json
 from biped_bench.paths import portable_arg
 
 CHILD = r"""
-import json, sys, time, torch
+import json, sys, time
 import gymnasium as gym
 import biped_bench
-from biped_bench import agents, runs
+from biped_bench import runs
+from biped_bench.experiments.speed import timed_training
 from biped_bench.randomize import make_training_env
 run, steps, warm = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-torch.set_num_threads(1)
 config = runs.read_config(run)
-preset = agents.resolve(config.algo, config.preset, {**config.overrides, "learning_starts": warm // 2})
 env = make_training_env(config.backends, config.randomize_ranges(), 0, config.env_kwargs())
-model = agents.build_model(config.algo, preset, env, 0, warm + steps)
-model.learn(warm)
-t0 = time.perf_counter()
-model.learn(steps, reset_num_timesteps=False)
-out = {"train": steps / (time.perf_counter() - t0)}
+rate, model = timed_training(env, config.algo, config.preset, config.overrides, steps, warm)
+out = {"train": rate}
 env.close()
 for engine in config.backends:
     env = gym.make("BipedBench-v0", backend=engine, **config.env_kwargs())

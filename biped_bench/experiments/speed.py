@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -126,20 +127,31 @@ def measure_training(engine: str, n_steps: int = 1000, algo: str = "ddpg", prese
     """Training steps per second (env steps with one gradient step each) with a preset's
     network and batch (``overrides`` applied), after ``warmup_steps`` of learning (so every
     timed step trains)."""
+    from biped_bench import agents
+
+    config = agents.resolve(algo, preset, overrides or {})
+    env = gym.make("BipedBench-v0", backend=engine, reward=config.get("reward", "original"))
+    rate, _ = timed_training(env, algo, preset, overrides, n_steps, warmup_steps, seed)
+    env.close()
+    return rate
+
+
+def timed_training(env: gym.Env, algo: str, preset: str, overrides: dict | None, n_steps: int,
+                   warmup_steps: int, seed: int = 0) -> tuple[float, Any]:
+    """(training steps per second on one torch thread, the model) for ``algo``/``preset`` learning
+    in ``env``: ``warmup_steps`` first, half of them before learning starts, then ``n_steps``
+    timed, each with its gradient step."""
     import torch
 
     from biped_bench import agents
 
     torch.set_num_threads(1)
     config = agents.resolve(algo, preset, {**(overrides or {}), "learning_starts": warmup_steps // 2})
-    env = gym.make("BipedBench-v0", backend=engine, reward=config.get("reward", "original"))
     model = agents.build_model(algo, config, env, seed, warmup_steps + n_steps)
     model.learn(warmup_steps)
     t0 = time.perf_counter()
     model.learn(n_steps, reset_num_timesteps=False)
-    rate = n_steps / (time.perf_counter() - t0)
-    env.close()
-    return rate
+    return n_steps / (time.perf_counter() - t0), model
 
 
 def training_rate_of_run(run) -> float:
