@@ -879,13 +879,13 @@ def accuracy(
 
 @app.command()
 def bench(
-    quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): three seeds per engine, TD3 with the sprint-small preset (needs SBX), each stopped once it walks, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG with 5 seeds per engine."),
+    quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): three seeds per engine, TD3 with the sprint-small preset (needs SBX), each stopped once it walks, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG (ddpg/paper-jax, on SBX) with 10 seeds per engine; --full --preset paper --seeds 0-4 is SB3's, as in results/reference."),
     out: Path = typer.Option(default_out("bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
     workers: Optional[int] = typer.Option(None, min=1, help="Parallel training runs (default: one per core)."),
     backends: Optional[str] = typer.Option(None, help="Engines (default: all three)."),
     seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0-4 (default: the plan's)."),
     steps: Optional[int] = typer.Option(None, min=1, help="Training steps per run (default: the plan's)."),
-    preset: Optional[str] = typer.Option(None, help="The algorithm's preset (default: the plan's), e.g. --full --preset paper-jax: the paper's DDPG on JAX."),
+    preset: Optional[str] = typer.Option(None, help="The algorithm's preset (default: the plan's), e.g. --full --preset paper: the paper's DDPG on SB3 (torch)."),
     set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run."),
 ) -> None:
     """The whole pipeline in one command: train every engine x seed, then curves, speed,

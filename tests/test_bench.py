@@ -92,3 +92,12 @@ def test_background_bench_stops_its_training_on_sigterm(tmp_path):
     assert session["ended"] == "interrupted" and set(session["timings_s"]) == {"sweep"}
     assert 0 < session["timings_s"]["sweep"] <= session["wall_s"] == pytest.approx(bench["total_s"])
     assert not (out / ".bench.lock").exists()
+
+
+def test_full_plan_is_the_papers_ddpg_on_jax_over_ten_seeds(tmp_path):
+    from biped_bench.experiments.bench import PLANS, steps_of
+
+    sweep = dict(steps_of(PLANS["full"], tmp_path, None))["sweep"]
+    flags = dict(zip(sweep[1::2], sweep[2::2]))  # "sweep", then --flag value pairs (and a lone flag)
+    assert (flags["--algos"], flags["--presets"], flags["--seeds"], flags["--steps"]) == ("ddpg", "paper-jax", "0-9", "250000")
+    assert flags["--backends"] == "all" and "--stop-on-success" in sweep

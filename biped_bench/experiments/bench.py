@@ -48,8 +48,11 @@ PLANS = {
     # preset that walks soonest (TD3, velocity-shaped reward, small networks, on SBX), each run
     # stopped once it walks.
     "quick": BenchPlan("quick", algo="td3", preset="sprint-small", seeds="0-2", steps=50_000, eval_every=2500),
-    # The reference benchmark: the paper's DDPG, 5 seeds per engine.
-    "full": BenchPlan("full", algo="ddpg", preset="paper", seeds="0-4", steps=250_000, eval_every=5000, eval_episodes=5,
+    # The reference benchmark: the paper's DDPG, 10 seeds per engine, on JAX (ddpg/paper-jax: the
+    # paper's networks, batch norm and critic L2; it learns as SB3's ddpg/paper does, over 10 and
+    # 5 seeds, at 2.5-4 times the speed). `--preset paper --seeds 0-4` is the SB3 benchmark that
+    # results/reference holds.
+    "full": BenchPlan("full", algo="ddpg", preset="paper-jax", seeds="0-9", steps=250_000, eval_every=5000, eval_episodes=5,
                       transfer_episodes=10, speed_args=("--steps", "500", "--rounds", "31", "--train-steps", "0")),
 }
 
