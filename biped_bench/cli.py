@@ -938,6 +938,62 @@ def bench(
 
 
 @app.command()
+def status(
+    paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding them: a sweep's or a bench's runs/, or the bench folder itself."),
+    as_json: bool = typer.Option(False, "--json", help="Print the rows and the summary as JSON (for scripts) instead of a table."),
+) -> None:
+    """Where the runs of a sweep or a bench stand: each run's state, steps, first and robust walk,
+    best and last evaluation and rate; then how many walked and the hours of one core the rest
+    needs at the runs' median rate (an upper bound: runs that stop at their first walk end
+    sooner).
+
+    It reads status.json and progress.csv and writes nothing, so it can watch a folder being
+    trained, from another shell. A run whose status says running but that no process holds is
+    "dead" (killed, or its machine lost): `train --resume` it, or run the sweep again.
+    """
+    import json
+
+    from rich.markup import escape
+
+    from biped_bench.experiments import status as st
+
+    try:
+        rows = st.statuses(paths)
+    except ValueError as exc:
+        fail(str(exc))
+    info = st.summary(rows)
+    if as_json:
+        print(json.dumps({"runs": st.as_dicts(rows), "summary": info}, indent=2))
+        return
+
+    def num(v: float | int | None, fmt: str = "{:,}") -> str:
+        return "-" if v is None else fmt.format(v)
+
+    colour = {"finished": "green", "running": "cyan", "not started": "dim", "dead": "red", "failed": "red", "unreadable": "red",
+              "interrupted": "yellow", "created": "white"}
+    table = Table(title=f"{len(rows)} runs")
+    for col in ("run", "state", "steps", "of", "first walk", "robust walk", "best eval", "at", "last eval",
+                "steps/s", "hours"):
+        table.add_column(col, justify="left" if col in ("run", "state") else "right")
+    for r in rows:
+        state = f"[{colour.get(r.state, 'white')}]{r.state}[/]" + (f": {escape(r.error)}" if r.error else "")
+        table.add_row(escape(r.run), state, num(r.steps), num(r.total_steps), num(r.first_walk_steps),
+                      num(r.robust_walk_steps), num(r.best_success, "{:.0%}"), num(r.best_at_steps),
+                      num(r.last_success, "{:.0%}"), num(r.steps_per_s, "{:.0f}"), f"{r.wall_s / 3600:.2f}")
+    console.print(table)
+    states = ", ".join(f"{n} {k}" for k, n in sorted(info["states"].items()))
+    line = (f"{states}; {info['walked']} of {info['runs']} walked (first walk), {info['walked_robustly']} robustly; "
+            f"{info['steps_done']:,} steps done, {info['steps_left']:,} to go")
+    if info["core_hours_left"] is not None and info["steps_left"]:
+        line += (f" at most, {info['core_hours_left']:.1f} h of one core at the runs' median "
+                 f"{info['median_steps_per_s']:.0f} steps/s")
+        if info["expected_core_hours_left"] is not None:
+            line += (f"; about {info['expected_core_hours_left']:.1f} h if each run takes the "
+                     f"{info['finished_mean_steps']:,.0f} steps the finished ones took on average")
+    console.print(line)
+
+
+@app.command()
 def video(
     paths: list[Path] = typer.Argument(..., help="Finished run folders (one row each), or a folder holding them (at most 6 runs)."),
     backends: str = typer.Option("all", help="Engines to run each policy in (the columns), comma-separated, or 'all'."),
