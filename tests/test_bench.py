@@ -101,3 +101,17 @@ def test_full_plan_is_the_papers_ddpg_on_jax_over_ten_seeds(tmp_path):
     flags = dict(zip(sweep[1::2], sweep[2::2]))  # "sweep", then --flag value pairs (and a lone flag)
     assert (flags["--algos"], flags["--presets"], flags["--seeds"], flags["--steps"]) == ("ddpg", "paper-jax", "0-9", "250000")
     assert flags["--backends"] == "all" and "--stop-on-success" in sweep
+
+
+def test_a_step_beats_while_it_runs_and_a_session_left_running_reads_as_killed(tmp_path):
+    from biped_bench.experiments.bench import BENCH_JSON, _run_step, read_sessions
+    from biped_bench.io import write_json
+
+    beats = []
+    rc = _run_step([sys.executable, "-c", "import time, sys; time.sleep(2.2); sys.exit(3)"],
+                   lambda: beats.append(time.perf_counter()), every_s=0.5)
+    assert rc == 3 and 3 <= len(beats) <= 5
+    write_json(tmp_path / BENCH_JSON, {"total_s": 130.0, "sessions": [
+        {"wall_s": 100.0, "ended": "running"}, {"wall_s": 30.0, "ended": "interrupted"}]})
+    assert [s["ended"] for s in read_sessions(tmp_path)] == ["killed", "interrupted"]
+    assert [s["wall_s"] for s in read_sessions(tmp_path)] == [100.0, 30.0]

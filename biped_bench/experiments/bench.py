@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from biped_bench import runs
 from biped_bench.interrupt import interruptible
@@ -93,20 +94,32 @@ def sessions_of(data: dict) -> list[dict]:
 
 def read_sessions(out: Path) -> list[dict]:
     """The sessions recorded in ``out``'s bench.json so far (none where it is missing or broken:
-    it is rewritten whole at the next step)."""
+    it is rewritten whole at the next step). Call it holding the bench's lock: a session that
+    still says ``running`` then ended without a word (killed, or its machine lost), and is
+    returned as ``killed``, with the wall-clock of its last heartbeat."""
     try:
-        return sessions_of(json.loads((Path(out) / BENCH_JSON).read_text()))
+        sessions = sessions_of(json.loads((Path(out) / BENCH_JSON).read_text()))
     except (OSError, ValueError, AttributeError, TypeError):
         return []
+    return [{**s, "ended": "killed"} if s.get("ended") == "running" else s for s in sessions]
 
 
-def _run_step(args: list[str]) -> int:
-    """One ``biped-bench`` command in a child process; its exit code. On KeyboardInterrupt (Ctrl-C,
-    or SIGTERM through :func:`interruptible`) the child is sent SIGTERM and waited for, so that
-    it marks its runs interrupted instead of going on alone, then the interrupt goes on up."""
-    proc = subprocess.Popen([sys.executable, "-m", "biped_bench.cli", *args])
+HEARTBEAT_S = 60.0  # how often bench.json's wall-clock is brought up to date during a step
+
+
+def _run_step(argv: list[str], heartbeat: Callable[[], None] = lambda: None, every_s: float = HEARTBEAT_S) -> int:
+    """Run ``argv`` (a ``biped-bench`` step) as a child process and return its exit code, calling
+    ``heartbeat`` every ``every_s`` seconds while it runs (a killed bench then keeps its time up
+    to the last call). On KeyboardInterrupt (Ctrl-C, or SIGTERM through :func:`interruptible`)
+    the child is sent SIGTERM and waited for, so that it marks its runs interrupted instead of
+    going on alone; then the interrupt goes on up."""
+    proc = subprocess.Popen(argv)
     try:
-        return proc.wait()
+        while True:
+            try:
+                return proc.wait(timeout=every_s)
+            except subprocess.TimeoutExpired:
+                heartbeat()
     except KeyboardInterrupt:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)  # Ctrl-C reached it already (one process group); SIGTERM did not
@@ -125,8 +138,9 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
     running then has stopped.
 
     bench.json records each session (each time the command ran on this folder): when it started,
-    its wall-clock, each step's seconds and how it ended. It is rewritten after every step, so an
-    interrupted bench's time counts in the total, which is what a bench resumed over days took."""
+    its wall-clock, each step's seconds and how it ended. It is rewritten after every step and
+    every minute within one, so an interrupted or killed bench's time counts in the total, which
+    is what a bench resumed over days took."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with runs.locked(out, command_line(), name=BENCH_LOCK, doing="written by a bench"), interruptible():
@@ -158,7 +172,7 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
                 echo(f"[{name}] {shlex.join(command)}")
                 t0 = time.perf_counter()
                 try:
-                    rc = _run_step(args)
+                    rc = _run_step([sys.executable, "-m", "biped_bench.cli", *args], lambda: record("running"))
                 finally:  # an interrupted step counts for the time it ran
                     session["timings_s"][name] = time.perf_counter() - t0
                 if rc != 0:
