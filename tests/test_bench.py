@@ -108,9 +108,11 @@ def test_a_step_beats_while_it_runs_and_a_session_left_running_reads_as_killed(t
     from biped_bench.io import write_json
 
     beats = []
+    t0 = time.perf_counter()
     rc = _run_step([sys.executable, "-c", "import time, sys; time.sleep(2.2); sys.exit(3)"],
                    lambda: beats.append(time.perf_counter()), every_s=0.5)
-    assert rc == 3 and 3 <= len(beats) <= 5
+    elapsed = time.perf_counter() - t0  # more than 2.2 s on a busy machine: the child starts slowly
+    assert rc == 3 and 3 <= len(beats) <= elapsed / 0.5 + 1
     write_json(tmp_path / BENCH_JSON, {"total_s": 130.0, "sessions": [
         {"wall_s": 100.0, "ended": "running"}, {"wall_s": 30.0, "ended": "interrupted"}]})
     assert [s["ended"] for s in read_sessions(tmp_path)] == ["killed", "interrupted"]

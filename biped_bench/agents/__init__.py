@@ -441,7 +441,7 @@ JAX_CACHE_MAX_BYTES = 2 * 1024**3
 def jax_cache(environ: dict[str, str]) -> dict[str, str]:
     """``environ`` with XLA's persistent compilation cache on (changes ``environ``; read when jax
     starts). Every SBX run compiles the same few updates; from the cache a short run starts
-    about 17 CPU-seconds sooner (a 300-step TD3 run took 34 CPU-s cold and 15 warm here), and
+    about 19 CPU-seconds sooner (a 300-step ddpg/paper-sbx run took 34 CPU-s cold and 15 warm here), and
     the weights are the same bit for bit (compiled once or loaded, the program is the same).
 
     The folder is $BIPED_BENCH_JAX_CACHE, else $XDG_CACHE_HOME/biped-bench/jax (~/.cache/...);

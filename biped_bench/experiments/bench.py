@@ -62,18 +62,18 @@ def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str,
     """The bench as a list of (step name, biped-bench arguments)."""
     from biped_bench.experiments.sweep import sweep_args
 
-    runs = out / "runs"
-    sweep = sweep_args(plan.backends, plan.algo, plan.preset, plan.seeds, plan.steps, runs,
+    runs_dir = out / "runs"
+    sweep = sweep_args(plan.backends, plan.algo, plan.preset, plan.seeds, plan.steps, runs_dir,
                        eval_every=plan.eval_every, eval_episodes=plan.eval_episodes, workers=workers,
                        stop_on_success=plan.stop_on_success, overrides=plan.overrides)
     return [
         ("sweep", sweep),
-        ("curves", ["curves", str(runs), "--out", str(out / "curves")]),
-        ("speed", ["speed", "--backends", plan.backends, "--run", str(runs), *plan.speed_args,
+        ("curves", ["curves", str(runs_dir), "--out", str(out / "curves")]),
+        ("speed", ["speed", "--backends", plan.backends, "--run", str(runs_dir), *plan.speed_args,
                    "--out", str(out / "speed")]),
-        ("transfer", ["transfer", str(runs), "--backends", plan.backends, "--episodes",
+        ("transfer", ["transfer", str(runs_dir), "--backends", plan.backends, "--episodes",
                       str(plan.transfer_episodes), "--out", str(out / "transfer")]),
-        ("gait", ["gait", *[str(p) for p in sorted(runs.glob("*-s0")) or [runs]], "--out", str(out / "gait")]),
+        ("gait", ["gait", *[str(p) for p in sorted(runs_dir.glob("*-s0")) or [runs_dir]], "--out", str(out / "gait")]),
         ("report", ["report", str(out), "--out", str(out)]),
     ]
 
@@ -90,6 +90,11 @@ def sessions_of(data: dict) -> list[dict]:
         return [{"started_utc": "?", "wall_s": float(data["total_s"]), "timings_s": data.get("timings_s", {}),
                  "ended": "finished"}]
     return [s for s in sessions if isinstance(s, dict)] if isinstance(sessions, list) else []
+
+
+def total_s(sessions: list[dict]) -> float:
+    """A bench's wall-clock: the sum of its sessions' (seconds)."""
+    return sum(float(s.get("wall_s") or 0.0) for s in sessions)
 
 
 def read_sessions(out: Path) -> list[dict]:
@@ -151,7 +156,7 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
 
         def record(ended: str) -> float:
             session.update(wall_s=time.perf_counter() - t_start, ended=ended)
-            total = sum(float(s.get("wall_s", 0.0)) for s in (*earlier, session))
+            total = total_s([*earlier, session])
             write_json(out / BENCH_JSON, {"plan": plan.name, "algo": plan.algo, "preset": plan.preset,
                                           "seeds": plan.seeds, "steps": plan.steps, "total_s": total,
                                           "sessions": [*earlier, session]})
@@ -166,8 +171,6 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
                 if target is not None and (target / MANIFEST).exists():
                     echo(f"[{name}] already finished in {target}: kept")
                     continue
-                if name == "report":  # the report shows the wall-clock up to here
-                    record("running")
                 command = ["biped-bench", *args]
                 echo(f"[{name}] {shlex.join(command)}")
                 t0 = time.perf_counter()

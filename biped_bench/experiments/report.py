@@ -639,7 +639,7 @@ RUN_COLUMNS = ("run", "engine", "algo", "preset", "seed", "steps (done / budget)
 def _bench_section(doc: Doc, reader: Folder) -> None:
     """The wall-clock of the bench that made the folder, session by session, from its bench.json
     (nothing where there is none)."""
-    from biped_bench.experiments.bench import BENCH_JSON, sessions_of
+    from biped_bench.experiments.bench import BENCH_JSON, sessions_of, total_s
 
     path = reader.file(reader.path / BENCH_JSON)
     if path is None:
@@ -647,8 +647,8 @@ def _bench_section(doc: Doc, reader: Folder) -> None:
     try:
         bench = json.loads(reader.read_bytes(path))
         sessions = sessions_of(bench)
-        total = float(bench["total_s"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        total = total_s(sessions)
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
         doc.h(2, "Wall-clock (bench)")
         doc.p(f"bench.json cannot be read ({type(exc).__name__}); not shown.")
         return

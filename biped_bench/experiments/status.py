@@ -9,6 +9,7 @@ folder being trained can be read at any time.
 
 from __future__ import annotations
 
+import statistics
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -93,8 +94,8 @@ def statuses(paths: Sequence[Path]) -> list[RunStatus]:
     sweep.csv there plans that has no folder yet ("not started", with the others' budget), in
     name order. Raises ValueError when there is none."""
     found = [run_status(r) for r in runs.find_runs(paths)]
-    budgets = sorted(r.total_steps for r in found if r.total_steps)
-    budget = budgets[len(budgets) // 2] if budgets else 0
+    budgets = [r.total_steps for r in found if r.total_steps]
+    budget = statistics.median_high(budgets) if budgets else 0
     have = {r.run for r in found}
     later = [RunStatus(name, "not started", 0, budget, 0.0, None, None, None, None, None)
              for name in dict.fromkeys(planned(paths)) if name not in have]
@@ -109,8 +110,8 @@ def summary(rows: Sequence[RunStatus]) -> dict[str, Any]:
     counts: dict[str, int] = {}
     for r in rows:
         counts[r.state] = counts.get(r.state, 0) + 1
-    rates = sorted(r.steps_per_s for r in rows if r.steps_per_s)
-    rate = rates[len(rates) // 2] if rates else None
+    rates = [r.steps_per_s for r in rows if r.steps_per_s]
+    rate = statistics.median_high(rates) if rates else None
     left = sum(r.steps_left for r in rows)
     # Runs that stop at their first walk: the finished ones say how many steps a run takes.
     finished = [r.steps for r in rows if r.state == "finished"]

@@ -18,8 +18,8 @@ logger that writes nothing, so that it makes no ``SB3-<date>`` folder in the tem
 
 from __future__ import annotations
 
+import contextlib
 import os
-import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from biped_bench import agents, placement, runs
-from biped_bench.interrupt import raise_keyboard_interrupt
+from biped_bench.interrupt import interruptible
 from biped_bench.paths import command_line
 from biped_bench.experiments.evaluate import EVAL_SEED_OFFSET, make_env, run_episodes, sb3_actor, summarize
 from biped_bench.runs import PROGRESS_COLUMNS, RunError, TrainConfig  # noqa: F401  (the names users import)
@@ -279,9 +279,10 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         return int(model.num_timesteps) if model is not None else done_steps
 
     env, eval_envs, plan_env = None, [], None
-    # Ctrl-C and SIGTERM both end the run cleanly. SIGINT is set explicitly because a process
-    # started in the background by a non-interactive shell inherits it ignored.
-    previous = {sig: signal.signal(sig, raise_keyboard_interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
+    # Ctrl-C and SIGTERM both end the run cleanly (a process started in the background by a
+    # non-interactive shell inherits SIGINT ignored): see biped_bench.interrupt.
+    signals = contextlib.ExitStack()
+    signals.enter_context(interruptible())
     progress_rows: list[dict[str, Any]] = []
     stopped_early = False
     try:
@@ -351,8 +352,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         runs.set_status(run, "failed", timesteps=steps_now(), error=f"{type(exc).__name__}: {exc}")
         raise
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signals.close()
         for e in (env, *eval_envs):
             if e is not None:
                 e.close()
