@@ -1089,6 +1089,49 @@ def export(
         raise typer.Exit(2)
 
 
+@app.command("pack")
+def pack_command(
+    src: Path = typer.Argument(..., help="A results folder: a bench's, a sweep's, a run's, or any folder of results."),
+    out: Path = typer.Option(..., "--out", help="The new folder for the copy (it must not exist: pack never writes over one)."),
+    policies: str = typer.Option("all", help="Whose policies to keep: 'all', 'none', or seeds ('0', '0-2', '0,3'). "
+                                 "The other runs keep their config, curves and evaluations, not their weights."),
+    trajectories: bool = typer.Option(False, "--trajectories/--no-trajectories",
+                                      help="Keep the evaluations' trajectory.csv (megabytes each; eval remakes them)."),
+) -> None:
+    """Copy a results folder as data only, to commit or share: CSV, JSON, PNG, Markdown, HTML,
+    policy weights and films; no checkpoints, model.zip, logs or locks, and no unfinished runs
+    (they could not be resumed without their checkpoints; a seeded run repeats when started
+    again).
+
+    Each kept run gets the evaluations 'transfer' cached for it (under out/eval/) in its own
+    eval/ folder, so the transfer matrix of the copy is rebuilt without its policies. The copy
+    is written beside --out and renamed into place when whole; pack.json lists what was left
+    out. To go on with a packed bench: copy it under out/ and run the same bench command there.
+    """
+    from biped_bench.experiments.pack import pack
+    from biped_bench.io import ResultExistsError
+    from biped_bench.paths import check_out_dir, command_line
+
+    try:
+        check_out_dir(out)
+        record = pack(src, out, policies=policies, trajectories=trajectories, command=command_line())
+    except ResultExistsError as exc:
+        fail(str(exc), code=1)
+    except ValueError as exc:
+        fail(str(exc))
+    left = record["runs_left_out"]
+    console.print(f"packed {len(record['runs_packed'])} finished runs and {record['files']} files into {out}"
+                  + (f"; {len(record['evaluations_added'])} cached evaluations added to their runs' eval/"
+                     if record["evaluations_added"] else ""))
+    if left:
+        console.print(f"[yellow]left out {len(left)} unfinished runs[/]: "
+                      + ", ".join(f"{r} ({s})" for r, s in left.items()))
+    if record["policies_left_out"]:
+        console.print(f"policies left out (--policies {policies}): {len(record['policies_left_out'])} runs")
+    if record["files_left_out"]:
+        console.print("not copied: " + ", ".join(f"{n} {k}" for k, n in record["files_left_out"].items()))
+
+
 def _register_commands_defined_elsewhere() -> None:
     """Commands whose typer functions live beside their experiment (those modules import
     nothing heavy at import time, so --help stays quick)."""

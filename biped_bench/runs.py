@@ -211,14 +211,42 @@ def versions() -> dict[str, str]:
             if version is not None:
                 out[entry.engine_distribution or entry.provider] = version
     out["machine"] = f"{platform.machine()} {platform.system()} {platform.release()}, {os.cpu_count()} CPUs"
+    out[CPU_KEY] = cpu_description()
     return out
+
+
+CPU_KEY = "cpu"
+VECTOR_ISAS = ("avx512f", "avx2", "avx", "sse4_2")  # widest first
+
+
+def cpu_description(cpuinfo: str | None = None) -> str:
+    """The CPU's model and its widest vector instructions, ``"AMD EPYC, avx512f"``. XLA compiles
+    for the CPU it runs on, so a JAX (SBX) run repeats bit for bit on the same kind of CPU only:
+    the first evaluation of a committed ``ddpg/paper-jax`` run returned -103.7640354 where it
+    was made and -103.7640378 on another machine, with the same code and versions."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    model, flags = "", set()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and not model:
+            model = value.strip()
+        elif key.strip() in ("flags", "Features") and not flags:
+            flags = set(value.split())
+    isa = next((i for i in VECTOR_ISAS if i in flags), "")
+    model = model or platform.processor() or platform.machine()
+    return f"{model}, {isa}" if isa else model
 
 
 def version_drift(recorded: dict[str, Any], keys: Sequence[str] | None = None) -> list[str]:
     """``"mujoco 4.0.1 (now 4.1.0)"`` for each package whose running version differs from the
-    recorded one. Packages the record does not name are skipped (older runs name fewer)."""
+    recorded one, and the CPU if it is another kind (see :func:`cpu_description`). What the
+    record does not name is skipped (older runs name fewer)."""
     now = versions()
-    keys = keys or ("python", *VERSIONED, WALKER_KEY)
+    keys = keys or ("python", *VERSIONED, WALKER_KEY, CPU_KEY)
     return [f"{k} {recorded[k]} (now {now[k]})" for k in keys
             if k in recorded and k in now and str(recorded[k]) != str(now[k]) and k != "biped-bench"]
 

@@ -366,3 +366,15 @@ def test_output_to_a_pipe_is_not_cut_at_80_columns_and_version_drift_is_said(fin
     assert "mujoco 0.0.1 (now " in res.stderr
     wide = [line for line in res.stdout.splitlines() if "trained on mujoco, evaluated on mujoco" in line]
     assert wide and str(tmp_path / "e") in res.stdout  # the table's title and the path, whole
+
+
+def test_cpu_description_names_the_model_and_widest_vector_isa_and_drift_sees_another_cpu():
+    info = ("processor\t: 0\nmodel name\t: AMD EPYC 9R14\nflags\t\t: fpu sse4_2 avx avx2 fma avx512f avx512bw\n\n"
+            "processor\t: 1\nmodel name\t: AMD EPYC 9R14\nflags\t\t: fpu\n")
+    assert runs.cpu_description(info) == "AMD EPYC 9R14, avx512f"
+    assert runs.cpu_description("model name : Old Xeon\nflags : sse4_2 avx\n") == "Old Xeon, avx"
+    now = runs.versions()
+    assert now[runs.CPU_KEY] == runs.cpu_description()
+    other = {**now, runs.CPU_KEY: "Some Other CPU, avx2"}
+    assert runs.version_drift(other) == [f"cpu Some Other CPU, avx2 (now {now[runs.CPU_KEY]})"]
+    assert runs.version_drift(now) == []

@@ -338,10 +338,12 @@ def evaluation_dir(run: Path, backend: str, episodes: int, seed: int,
     """The folder of the finished evaluation (run, backend, episodes, seed, physics changes):
     the run's own ``eval/`` one if it has it, else the evaluation cache's
     (:func:`default_eval_dir`), made now if need be and kept for next time."""
+    own = eval_out_dir(run, backend, seed, episodes, physics)
+    if (own / "manifest.json").is_file():  # before the cache: a packed run may have no policy to key it
+        return own
     cached = default_eval_dir(run, backend, seed, episodes, physics)
-    for out in (eval_out_dir(run, backend, seed, episodes, physics), cached):
-        if (out / "manifest.json").is_file():
-            return out
+    if (cached / "manifest.json").is_file():
+        return cached
     try:
         evaluate_run(run, backend, episodes, seed, cached, physics=physics, trust=trust)
     except ResultExistsError:  # another process finished it meanwhile

@@ -1,0 +1,177 @@
+"""``biped-bench pack``: a copy of a results folder that is data only, to commit or to share.
+
+A results folder as training leaves it holds more than anyone else should get: checkpoints and
+``model.zip`` (pickles, which run code when opened), logs, lock files, and runs stopped half-way
+whose checkpoints are what would resume them. The evaluations ``transfer`` made are not in it
+at all: they are cached under ``out/eval/``, keyed by each policy's hash. ``pack`` copies what
+is data (CSV, JSON, PNG, Markdown, HTML, policy weights as ``.npz``, films) and:
+
+- leaves out every run that is not finished (a sweep or bench run again starts it afresh, and
+  a seeded run repeats bit for bit, so only the core-hours are lost);
+- keeps the policies of all, none or some seeds' runs (``--policies 0``: only seed 0's, which
+  ``gait`` replays): a run without its policy keeps its config, curves and evaluations;
+- copies each kept run's cached evaluations into its ``eval/`` folder, where ``transfer`` finds
+  them before it looks for the policy: a packed bench's transfer matrix is rebuilt without a
+  single policy.
+
+It writes into a hidden sibling folder and renames it into place at the end, so the copy is
+whole or absent; it never writes over an existing folder; ``pack.json`` records what was left
+out and why. Copying a packed bench back under ``out/`` and running the same ``bench`` command
+goes on from its finished runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from biped_bench.io import MANIFEST, ResultExistsError, write_json
+
+DATA_SUFFIXES = (".csv", ".json", ".png", ".md", ".html", ".npz", ".mp4", ".gif")
+# Folders that are never data: resumable state, caches, TensorBoard's binary event logs.
+SKIP_DIRS = ("checkpoints", "__pycache__", "tensorboard")
+PACK_JSON = "pack.json"
+TRAJECTORY = "trajectory.csv"
+
+
+def policy_seeds(text: str) -> set[int] | None:
+    """``--policies``: ``all`` -> None (every seed), ``none`` -> {}, seeds (``0``, ``0-2``,
+    ``0,3``) -> that set. ValueError naming the accepted forms for anything else."""
+    from biped_bench.experiments.sweep import parse_seeds
+
+    text = str(text).strip().lower()
+    if text == "all":
+        return None
+    if text == "none":
+        return set()
+    try:
+        return set(parse_seeds(text))
+    except ValueError as exc:
+        raise ValueError(f"--policies is 'all', 'none' or seeds: {exc}") from None
+
+
+def _cached_evaluations(run: Path) -> list[Path]:
+    """The finished evaluations of ``run``'s policy in the evaluation cache (``out/eval/``)."""
+    from biped_bench import runs
+    from biped_bench.experiments.evaluate import default_eval_dir
+
+    if not runs.has_policy(run) and not (run / runs.MODEL).is_file():
+        return []
+    root = default_eval_dir(run, "x", 0, 1).parent
+    return sorted(d for d in root.glob("*") if (d / MANIFEST).is_file()) if root.is_dir() else []
+
+
+def _mend_manifests(root: Path) -> None:
+    """A manifest that lists files the copy left out lists what it has, and names the rest
+    under ``left_out_by_pack`` (a reader checks a manifest's files against the folder)."""
+    for path in root.rglob(MANIFEST):
+        manifest = json.loads(path.read_text())
+        listed = manifest.get("files")
+        if not isinstance(listed, list):
+            continue
+        missing = [f for f in listed if not (path.parent / f).is_file()]
+        if missing:
+            manifest["files"] = [f for f in listed if f not in missing]
+            manifest["left_out_by_pack"] = missing
+            write_json(path, manifest)
+
+
+def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False, command: str = "") -> dict[str, Any]:
+    """Copy the data of results folder ``src`` into the new folder ``out`` (see the module's
+    docstring); returns what ``pack.json`` holds. ResultExistsError if ``out`` exists,
+    ValueError for a bad ``src`` or ``--policies``, before anything is written."""
+    from biped_bench import runs
+
+    src, out = Path(src), Path(out)
+    keep_seeds = policy_seeds(policies)
+    if not src.is_dir():
+        raise ValueError(f"{src}: not a folder")
+    if out.exists():
+        raise ResultExistsError(f"{out} exists; pack writes a new folder and never over one: choose another --out")
+    s, o = src.resolve(), out.resolve()
+    if o == s or s in o.parents or o in s.parents:
+        raise ValueError(f"--out {out} and {src} must not hold one another")
+    try:
+        found = runs.find_runs([src])
+    except ValueError:  # a folder without runs (a transfer's, a figure's) is packed all the same
+        found = []
+    left_out_runs = {r.resolve(): runs.run_state(r) for r in found if runs.run_state(r) != "finished"}
+    finished = [r for r in found if r.resolve() not in left_out_runs]
+    no_policy = {r.resolve() for r in finished
+                 if keep_seeds is not None and runs.read_config(r).seed not in keep_seeds}
+
+    tmp = out.parent / f".{out.name}.packing-{os.getpid()}"
+    skipped: Counter[str] = Counter()
+    files: list[str] = []
+    added: list[str] = []
+    try:
+        tmp.mkdir(parents=True)
+        for root, dirs, names in os.walk(src):
+            here = Path(root)
+            # prune what is never copied: unfinished runs, resumable state, hidden folders
+            keep_dirs = []
+            for d in sorted(dirs):
+                p = here / d
+                if p.resolve() in left_out_runs:
+                    continue
+                if d in SKIP_DIRS or d.startswith(".") or p.is_symlink():
+                    skipped[f"{d}/ folders"] += 1
+                    continue
+                keep_dirs.append(d)
+            dirs[:] = keep_dirs
+            run_here = here.resolve() in no_policy
+            for name in sorted(names):
+                p = here / name
+                rel = p.relative_to(src)
+                if name.startswith(".") or p.is_symlink() or not p.is_file():
+                    reason = "hidden files (locks)" if name.startswith(".") else "links and special files"
+                elif Path(name).suffix.lower() not in DATA_SUFFIXES:
+                    reason = f"{Path(name).suffix or name} files (not data)"
+                elif run_here and name in (runs.POLICY_JSON, runs.POLICY_NPZ):
+                    reason = "policies (--policies)"
+                elif name == TRAJECTORY and not trajectories:
+                    reason = "trajectories (--trajectories)"
+                else:
+                    (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(p, tmp / rel)
+                    files.append(str(rel))
+                    continue
+                skipped[reason] += 1
+        for run in finished:
+            for ev in _cached_evaluations(run):
+                dest = tmp / run.relative_to(src) / "eval" / ev.name
+                if dest.exists() or (run / "eval" / ev.name / MANIFEST).is_file():
+                    continue  # the run's own evaluation wins, as it does for transfer
+                dest.mkdir(parents=True)
+                for f in sorted(ev.iterdir()):
+                    if f.name == TRAJECTORY and not trajectories:
+                        skipped["trajectories (--trajectories)"] += 1
+                    elif f.name == MANIFEST:
+                        manifest = json.loads(f.read_text())
+                        manifest["run"] = "../.."  # the evaluated run, from its new place
+                        write_json(dest / MANIFEST, manifest)
+                    elif f.is_file() and not f.is_symlink():
+                        shutil.copyfile(f, dest / f.name)
+                added.append(str(dest.relative_to(tmp)))
+        _mend_manifests(tmp)
+        record = {
+            "command": command,
+            "packed_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "runs_packed": sorted(str(r.relative_to(src)) for r in finished),
+            "runs_left_out": {str(r.relative_to(s)): st for r, st in sorted(left_out_runs.items())},
+            "policies_left_out": sorted(str(r.relative_to(src)) for r in finished if r.resolve() in no_policy),
+            "evaluations_added": sorted(added),
+            "files_left_out": dict(sorted(skipped.items())),
+            "files": len(files) + len(added),
+        }
+        write_json(tmp / PACK_JSON, record)
+        os.rename(tmp, out)  # whole or absent; fails, rather than merging, if out appeared meanwhile
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return record
