@@ -21,7 +21,7 @@ from tests.conftest import ROOT, assert_gap_free
 TINY_SET = ["--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
 TINY = ["--presets", "fast", *TINY_SET, "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100"]
 GRID = ["--backends", "mujoco,pybullet", "--seeds", "0-1", "--steps", "200", "--workers", "2", *TINY]
-GRID_NAMES = [f"{b}-ddpg-fast-s{s}" for b in ("mujoco", "pybullet") for s in (0, 1)]
+GRID_NAMES = [f"{b}-ddpg-fast-s{s}" for s in (0, 1) for b in ("mujoco", "pybullet")]  # seed-major
 
 
 def sweep_argv() -> list[str]:
@@ -78,6 +78,8 @@ def test_expand_grid_names_are_deterministic():
     specs = expand_grid(["mujoco", "dart"], ["ddpg", "td3"], ["fast"], [0, 3])
     assert len(specs) == 8 and specs[0] == RunSpec("mujoco", "ddpg", "fast", 0)
     assert specs[0].name == "mujoco-ddpg-fast-s0" and specs[-1].name == "dart-td3-fast-s3"
+    # Seed-major: every engine and algorithm of seed 0 before any of seed 3.
+    assert [s.name for s in specs[:4]] == ["mujoco-ddpg-fast-s0", "mujoco-td3-fast-s0", "dart-ddpg-fast-s0", "dart-td3-fast-s0"]
     assert [s.name for s in specs] == [s.name for s in expand_grid(["mujoco", "dart"], ["ddpg", "td3"], ["fast"], [0, 3])]
     with pytest.raises(ValueError, match="valid presets are"):
         expand_grid(["mujoco"], ["ddpg"], ["turbo"], [0])

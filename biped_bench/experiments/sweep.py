@@ -132,7 +132,9 @@ def parse_names(text: str) -> list[str]:
 
 def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable[str],
                 seeds: Iterable[int]) -> list[RunSpec]:
-    """Every combination, engine-major then algorithm, preset, seed (the order of sweep.csv).
+    """Every combination, seed-major, then engine, algorithm, preset (the order of sweep.csv
+    and of training): a sweep stopped part-way has as many seeds of every engine and setup, so
+    what it finished already compares like with like.
 
     Names are checked: an unknown engine raises ``UnknownBackendError``, an unknown algorithm or
     preset ``PresetError`` (both ValueErrors whose message lists the valid values).
@@ -145,7 +147,7 @@ def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable
     presets, seeds = list(presets), [int(s) for s in seeds]
     for algo, preset in itertools.product(algos, presets):
         agents.resolve(algo, preset, check=False)  # raises for a preset this algorithm does not have
-    specs = [RunSpec(b, a, p, s) for b, a, p, s in itertools.product(backends, algos, presets, seeds)]
+    specs = [RunSpec(b, a, p, s) for s, b, a, p in itertools.product(seeds, backends, algos, presets)]
     return list(dict.fromkeys(specs))
 
 
