@@ -290,7 +290,7 @@ def train(
     eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
     eval_every_episodes: int = typer.Option(100, min=1, help="...or training episodes between evaluations, as the paper's Fig. 4."),
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
-    checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
+    checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (taken between rollouts, inside an episode too; a resume records the episode it cut)."),
     goal_distance: float = typer.Option(10.0, help="Goal distance (m): success = walking it without a fall."),
     stop_on_success: bool = typer.Option(False, help="Stop once the run walks, by --success-rule."),
     success_rule: str = typer.Option("eval", help="When a run walks: 'eval' (an evaluation's episodes all walk the goal without a fall) or 'robust' (then also at least 9 of 10 fresh episodes, in every training engine)."),

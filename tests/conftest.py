@@ -62,28 +62,23 @@ def run_cli(*args: str, cwd: Path | None = None, timeout: float = 600,
                           capture_output=True, text=True, timeout=timeout, env=full_env)
 
 
-def train_and_kill(args: list[str], out: Path, after_steps: int = 300, timeout: float = 240) -> None:
-    """Start ``biped-bench train ARGS`` (its runs under ``out``) and SIGKILL it once a checkpoint
-    of at least ``after_steps`` steps is on disk: the kill a crash or a lost machine gives."""
-    import json
+def train_and_kill(args: list[str], out: Path, after_steps: int = 300, timeout: float = 600) -> None:
+    """Run ``biped-bench train ARGS`` (its runs under ``out``) until it is SIGKILLed at the
+    first step after writing a checkpoint of at least ``after_steps`` steps: the kill a crash or
+    a lost machine gives, at a point that does not depend on how busy the machine is (the
+    failpoint ``BIPED_BENCH_FAILPOINT_KILL_AFTER_CHECKPOINT``; a poller that killed from outside
+    once lost the race on a loaded machine, where the short run finished first)."""
     import signal
-    import time
 
-    proc = subprocess.Popen([sys.executable, "-m", "biped_bench.cli", "train", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            latest = list(out.glob("*/checkpoints/latest.json")) if out.exists() else []
-            if latest and json.loads(latest[0].read_text())["timesteps"] >= after_steps:
-                break
-            assert proc.poll() is None, proc.stderr.read().decode()
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    from biped_bench.experiments.train import KILL_AFTER_CHECKPOINT_ENV
+
+    env = {**os.environ, KILL_AFTER_CHECKPOINT_ENV: str(after_steps)}
+    proc = subprocess.run([sys.executable, "-m", "biped_bench.cli", "train", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, env=env)
+    assert proc.returncode == -signal.SIGKILL, (
+        f"the run was to be killed after its checkpoint of {after_steps} steps; it exited {proc.returncode}: "
+        + proc.stderr)
+    assert list(out.glob("*/checkpoints/latest.json")), "killed with a checkpoint on disk"
 
 
 def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:

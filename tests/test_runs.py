@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from biped_bench import runs
-from tests.conftest import ROOT, assert_gap_free, run_cli
+from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
         "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
@@ -110,14 +110,11 @@ def test_a_killed_sprint_small_run_with_train_freq_8_resumes_gap_free(tmp_path):
     pytest.importorskip("sbx")
     args = ["--algo", "td3", "--preset", "sprint-small", "--set", "learning_starts=50",
             "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
-    total = 6000  # SBX trains fast: enough steps to kill it mid-run
+    total = 800
     args += ["--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100", "--no-progress"]
-    proc = start_train("--backend", "mujoco", "--steps", str(total), "--out", str(tmp_path), "--name", "r", *args)
+    train_and_kill(["--backend", "mujoco", "--steps", str(total), "--out", str(tmp_path), "--name", "r", *args],
+                   tmp_path, after_steps=300)
     run = tmp_path / "r"
-    try:
-        wait_for(lambda: checkpoint_steps(run) >= 300, proc)
-    finally:
-        kill(proc)
     # Checkpoints fall between rollouts of 8 steps, mostly inside an episode: the resumed run
     # records the episode it cut as a train row ending at the checkpoint.
     ckpt = checkpoint_steps(run)

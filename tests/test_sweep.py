@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from biped_bench.experiments.sweep import RunSpec, expand_grid, parse_seeds, run_one
+from biped_bench.experiments.train import KILL_AFTER_CHECKPOINT_ENV
 from tests.conftest import ROOT, assert_gap_free
 
 TINY_SET = ["--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
@@ -204,30 +205,12 @@ def _train_pids(run_name: str) -> list[int]:
 def test_killed_training_process_is_resumed_and_finishes(tmp_path):
     out, steps, name = tmp_path / "sweep", 1000, "mujoco-ddpg-fast-s3"
     run = out / name
-    proc = subprocess.Popen(sweep_cmd("--backends", "mujoco", "--seeds", "3", "--steps", str(steps), "--retries", "2",
-                                      "--out", str(out), *TINY),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    killed = []
-    try:
-        deadline = time.time() + 180
-        while time.time() < deadline and not killed:
-            latest = run / "checkpoints" / "latest.json"
-            try:
-                ready = json.loads(latest.read_text())["timesteps"] >= 200
-            except (OSError, json.JSONDecodeError, KeyError):
-                ready = False
-            if ready:
-                for pid in _train_pids(name):
-                    os.kill(pid, signal.SIGKILL)  # no chance to mark the run interrupted
-                    killed.append(pid)
-            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-            time.sleep(0.05)
-        stdout, stderr = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert killed, "never found the training process to kill"
-    assert proc.returncode == 0, stderr + stdout
+    # The failpoint SIGKILLs the training process (not the sweep) after its checkpoint of 200
+    # steps, wherever the machine's load puts that; the sweep's retry resumes it.
+    res = run_sweep("--backends", "mujoco", "--seeds", "3", "--steps", str(steps), "--retries", "2",
+                    "--out", str(out), *TINY, env={KILL_AFTER_CHECKPOINT_ENV: "200"}, timeout=420)
+    stdout, stderr = res.stdout, res.stderr
+    assert res.returncode == 0, stderr + stdout
     row = by_name(out)[name]
     assert row["status"] == "finished" and row["attempts"] == "2", row
     st = status(run)

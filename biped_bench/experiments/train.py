@@ -43,6 +43,11 @@ STEPS_PER_S_TAG = "time/steps_per_s"
 ROBUST_TAG = "eval/robust_success_rate"  # the worst engine's, over fresh episodes
 # The robust test's fresh episodes: seeds of their own, apart from training's and evaluation's.
 ROBUST_SEED_OFFSET = 500_000_000
+# A failpoint for the kill-and-resume tests (as etcd's gofail or SQLite's fault injection):
+# with this set to N, a run never resumed SIGKILLs itself at the first step after writing a
+# checkpoint of at least N steps, however busy the machine (its resume then goes on unharmed). A test that polls from outside and kills can lose the
+# race on a loaded machine, where a short run finishes before the poller gets a CPU.
+KILL_AFTER_CHECKPOINT_ENV = "BIPED_BENCH_FAILPOINT_KILL_AFTER_CHECKPOINT"
 
 
 # -- TensorBoard -----------------------------------------------------------------------------
@@ -99,7 +104,8 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
     dt = eval_envs[0].unwrapped.dt
 
     class ProgressCallback(BaseCallback):
-        """Rows for progress.csv, periodic evaluations and checkpoints, at episode boundaries."""
+        """Rows for progress.csv and periodic evaluations at episode boundaries; checkpoints every
+        ``checkpoint_every_steps``, between rollouts."""
 
         def __init__(self) -> None:
             super().__init__()
@@ -110,6 +116,8 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
             # (num_timesteps, perf_counter s) at the last training episode's end: its steps/s.
             self.rate_mark = (0, self.t0)
+            self.kill_after = int(os.environ.get(KILL_AFTER_CHECKPOINT_ENV, "0") or 0)
+            self.kill_now = False
 
         def wall_s(self) -> float:
             return counters["wall_s_before"] + time.perf_counter() - self.t0
@@ -128,6 +136,9 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             self.logger.dump(row["timesteps"])
 
         def _on_step(self) -> bool:
+            if self.kill_now:
+                import signal
+                os.kill(os.getpid(), signal.SIGKILL)
             for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
                 if not done:
                     self.open_episode["length"] += 1
@@ -150,8 +161,11 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
                 if (self.num_timesteps >= counters["next_eval"]
                         or counters["episodes"] - counters["episodes_at_eval"] >= config.eval_every_episodes):
                     self.pending_eval = True
-                if self.num_timesteps >= counters["next_ckpt"]:
-                    self.pending_ckpt = True
+            # Checkpoints every checkpoint_every_steps, inside an episode too (a policy that stands
+            # for a whole 1,600-step episode would otherwise put them off); a resume records the
+            # episode a checkpoint cut and starts a fresh one.
+            if self.num_timesteps >= counters["next_ckpt"]:
+                self.pending_ckpt = True
             if self.num_timesteps % 25 == 0:
                 on_update(self.num_timesteps, self.wall_s(), counters.get("last_eval"))
             return True
@@ -209,6 +223,7 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             state.update(timesteps=int(self.num_timesteps), wall_s=self.wall_s(), open_episode=dict(self.open_episode))
             runs.write_progress(run, progress_rows)
             runs.save_checkpoint(run, self.model, state)
+            self.kill_now = 0 < self.kill_after <= state["timesteps"] and counters["resumes"] == 0
             runs.set_status(run, "running", timesteps=int(self.num_timesteps), checkpoint=state["timesteps"],
                             **counters["running"])
 
