@@ -355,6 +355,23 @@ def test_curves_never_overwrites_and_fails_without_manifest(tmp_path, monkeypatc
     assert code == 0 and (out / "manifest.json").exists(), stderr
 
 
+def test_seeds_without_a_common_moment_get_steps_bands_and_their_own_wall_clock_lines(tmp_path):
+    """Seed 1's first evaluation comes after seed 0's last (a busy machine, or two machines): no
+    moment has both, so the wall-clock axis has no mean (no wall rows, each seed drawn on its own)
+    while the steps axis still averages them."""
+    runs = tmp_path / "runs"
+    make_run(runs, "mujoco", 0, [(s, s / 1000, -s / 100, 1.0, 0.0) for s in STEPS])   # 1-4 s
+    make_run(runs, "mujoco", 1, [(s, 10 + s / 1000, -s / 50, 1.0, 0.0) for s in STEPS])  # 11-14 s
+    out = tmp_path / "c"
+    code, stdout, stderr = invoke("curves", str(runs), "--out", str(out), "--n-boot", "50")
+    assert code == 0, stdout + stderr
+    rows = read(out / "curves.csv")
+    assert {r["axis"] for r in rows} == {"steps"}
+    at = {float(r["x"]): float(r["mean"]) for r in rows}
+    assert at[4000.0] == pytest.approx((-40 - 80) / 2)  # the mean over both seeds at each step
+    assert (out / "curves.png").stat().st_size > 20_000
+
+
 # -- end to end on real runs ---------------------------------------------------------------
 
 

@@ -230,7 +230,8 @@ def _grid(curves: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
 
 
 def aggregate_group(runs: Sequence[RunCurves], metric: str, n_boot: int, seed: int) -> dict[str, dict]:
-    """Mean curve and bootstrap band over seeds, per axis ("steps", "wall_s")."""
+    """Mean curve and bootstrap band over seeds, per axis ("steps", "wall_s"); None for the
+    wall-clock axis when the seeds share no moment of it."""
     from biped_bench.analysis.stats import aggregate_curves
 
     out = {}
@@ -240,6 +241,13 @@ def aggregate_group(runs: Sequence[RunCurves], metric: str, n_boot: int, seed: i
         end = max(float(r.total_steps) for r in runs) if axis == "steps" else max(float(r.wall_s[-1]) for r in runs)
         hold = [end if r.stopped_on_success else None for r in runs]
         curves = [_curve(r, axis, metric, h) for r, h in zip(runs, hold)]
+        lo, hi = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)
+        if axis == "wall_s" and lo > hi:
+            # Seeds on machines of very different speeds (or short runs on a busy one): one
+            # seed's first evaluation after another's last. No time has all seeds, so no mean;
+            # the figure draws each seed's own curve instead, and curves.csv has no wall rows.
+            out[axis] = None
+            continue
         out[axis] = aggregate_curves(curves, grid=_grid(curves), n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
     return out
 
@@ -400,14 +408,20 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
     ax_steps, ax_wall = fig.subplots(1, 2, sharey=True)
     styles = _line_styles(groups)
     # Minutes, as training runs go; seconds for runs shorter than two minutes (tests, smoke runs).
-    longest = max(float(aggregated[label]["wall_s"]["x"][-1]) for label in groups)
+    longest = max(float(r.wall_s[-1]) for rs in groups.values() for r in rs)
     wall_scale, wall_unit = (1 / 60, "min") if longest >= 120 else (1.0, "s")
     for label, rs in groups.items():
         engine = rs[0].backend
         ls = styles[label]
         color = engine_color(engine)
+        if aggregated[label]["wall_s"] is None:  # no shared moment: each seed on its own, thin
+            for k, r in enumerate(rs):
+                ax_wall.plot(r.wall_s * wall_scale, r.values[metric], color=color, ls=ls, lw=0.9, alpha=0.7,
+                             label=f"{label}, each seed (no common time)" if k == 0 else None)
         for ax, axis, scale in ((ax_steps, "steps", 1.0), (ax_wall, "wall_s", wall_scale)):
             a = aggregated[label][axis]
+            if a is None:
+                continue
             x = a["x"] * scale
             # One shared point draws as a marker (a line needs two).
             marker = "o" if x.size == 1 else None
@@ -427,6 +441,8 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
     ax_wall.set(xlabel=f"wall-clock training time ({wall_unit})", title="Against wall-clock time")
     ax_wall.yaxis.set_tick_params(labelleft=True)
     ax_steps.legend(loc="best")
+    if any(aggregated[label]["wall_s"] is None for label in groups):
+        ax_wall.legend(loc="best")
     what = {"return": "Deterministic evaluation return", "distance_m": "Distance walked in deterministic evaluations",
             "success_rate": "Success rate of deterministic evaluations"}[metric]
     if all(len(rs) == 1 for rs in groups.values()):
@@ -476,7 +492,7 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
         r0 = rs[0]
         for axis in ("steps", "wall_s"):
             a = aggregated[label][axis]
-            for k in range(a["x"].size):
+            for k in range(0 if a is None else a["x"].size):
                 curve_rows.append({"group": label, "backend": r0.backend, "algo": r0.algo, "preset": r0.preset,
                                    "axis": axis, "x": float(a["x"][k]), "mean": float(a["mean"][k]),
                                    "low": float(a["low"][k]), "high": float(a["high"][k]),
