@@ -1097,6 +1097,9 @@ def pack_command(
                                  "The other runs keep their config, curves and evaluations, not their weights."),
     trajectories: bool = typer.Option(False, "--trajectories/--no-trajectories",
                                       help="Keep the evaluations' trajectory.csv (megabytes each; eval remakes them)."),
+    train_rows: bool = typer.Option(True, "--train-rows/--no-train-rows",
+                                    help="Keep the training episodes' rows of each run's progress.csv (about nine "
+                                    "tenths of its bytes; curves, time-to-walk and report read only the evaluation rows)."),
 ) -> None:
     """Copy a results folder as data only, to commit or share: CSV, JSON, PNG, Markdown, HTML,
     policy weights and films; no checkpoints, model.zip, logs or locks, and no unfinished runs
@@ -1114,7 +1117,8 @@ def pack_command(
 
     try:
         check_out_dir(out)
-        record = pack(src, out, policies=policies, trajectories=trajectories, command=command_line())
+        record = pack(src, out, policies=policies, trajectories=trajectories, command=command_line(),
+                      train_rows=train_rows)
     except ResultExistsError as exc:
         fail(str(exc), code=1)
     except ValueError as exc:
@@ -1128,6 +1132,8 @@ def pack_command(
                       + ", ".join(f"{r} ({s})" for r, s in left.items()))
     if record["policies_left_out"]:
         console.print(f"policies left out (--policies {policies}): {len(record['policies_left_out'])} runs")
+    if record["train_rows_left_out"]:
+        console.print(f"training rows left out of progress.csv (--no-train-rows): {record['train_rows_left_out']:,}")
     if record["files_left_out"]:
         console.print("not copied: " + ", ".join(f"{n} {k}" for k, n in record["files_left_out"].items()))
 

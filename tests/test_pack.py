@@ -117,3 +117,27 @@ def test_pack_refuses_what_it_cannot_do_cleanly_before_writing(trained, tmp_path
     res = run_cli("pack", str(src), "--out", str(src / "inside"), env=env)
     assert res.returncode == 2 and "must not hold one another" in res.stderr
     assert not (src / "inside").exists() and not list(tmp_path.glob(".*packing*"))
+
+
+def test_pack_without_train_rows_keeps_the_evaluation_rows_byte_for_byte_and_the_same_curves(trained):
+    """--no-train-rows: each finished run's progress.csv keeps its header and its eval and robust
+    rows, byte for byte and in order, and curves of the copy equal curves of the source."""
+    root, src, runs, env = trained
+    packed = root / "packed-thin"
+    res = run_cli("pack", str(src), "--out", str(packed), "--policies", "none", "--no-train-rows", env=env)
+    assert res.returncode == 0, res.stderr + res.stdout
+    total = 0
+    for s in (0, 1):
+        lines = (runs[s] / "progress.csv").read_text().splitlines(keepends=True)
+        kept = [line for line in lines if not line.startswith("train,")]
+        assert (packed / "runs" / runs[s].name / "progress.csv").read_text() == "".join(kept)
+        assert kept[0].startswith("kind,") and len(kept) > 1 and len(kept) < len(lines)
+        total += len(lines) - len(kept)
+    record = json.loads((packed / "pack.json").read_text())
+    assert record["train_rows_left_out"] == total and f"{total:,}" in res.stdout
+    for folder, name in ((src / "runs", "from-source"), (packed / "runs", "from-copy")):
+        res = run_cli("curves", str(folder / "mujoco-ddpg-fast-s0"), str(folder / "mujoco-ddpg-fast-s1"),
+                      "--out", str(root / name), "--n-boot", "50", env=env)
+        assert res.returncode == 0, res.stderr + res.stdout
+    for table in ("curves.csv", "final.csv"):
+        assert read(root / "from-source" / table) == read(root / "from-copy" / table)

@@ -10,6 +10,9 @@ is data (CSV, JSON, PNG, Markdown, HTML, policy weights as ``.npz``, films) and:
   a seeded run repeats bit for bit, so only the core-hours are lost);
 - keeps the policies of all, none or some seeds' runs (``--policies 0``: only seed 0's, which
   ``gait`` replays): a run without its policy keeps its config, curves and evaluations;
+- with ``--no-train-rows``, keeps only the evaluation rows of each run's ``progress.csv`` (the
+  rows ``curves``, ``time-to-walk`` and ``report`` read; the training episodes' rows are nine
+  tenths of its bytes), and records that in ``pack.json``;
 - copies each kept run's cached evaluations into its ``eval/`` folder, where ``transfer`` finds
   them before it looks for the policy: a packed bench's transfer matrix is rebuilt without a
   single policy.
@@ -81,10 +84,12 @@ def _mend_manifests(root: Path) -> None:
             write_json(path, manifest)
 
 
-def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False, command: str = "") -> dict[str, Any]:
+def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False, command: str = "",
+         train_rows: bool = True) -> dict[str, Any]:
     """Copy the data of results folder ``src`` into the new folder ``out`` (see the module's
     docstring); returns what ``pack.json`` holds. ResultExistsError if ``out`` exists,
-    ValueError for a bad ``src`` or ``--policies``, before anything is written."""
+    ValueError for a bad ``src`` or ``--policies``, before anything is written. ``train_rows``
+    False: a finished run's progress.csv keeps its eval and robust rows only."""
     from biped_bench import runs
 
     src, out = Path(src), Path(out)
@@ -105,6 +110,8 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
     no_policy = {r.resolve() for r in finished
                  if keep_seeds is not None and runs.read_config(r).seed not in keep_seeds}
 
+    finished_here = {r.resolve() for r in finished}
+    thinned = 0  # train rows left out
     tmp = out.parent / f".{out.name}.packing-{os.getpid()}"
     skipped: Counter[str] = Counter()
     files: list[str] = []
@@ -138,7 +145,10 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
                     reason = "trajectories (--trajectories)"
                 else:
                     (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-                    shutil.copyfile(p, tmp / rel)
+                    if not train_rows and name == runs.PROGRESS and here.resolve() in finished_here:
+                        thinned += _copy_without_train_rows(p, tmp / rel)
+                    else:
+                        shutil.copyfile(p, tmp / rel)
                     files.append(str(rel))
                     continue
                 skipped[reason] += 1
@@ -167,6 +177,7 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
             "policies_left_out": sorted(str(r.relative_to(src)) for r in finished if r.resolve() in no_policy),
             "evaluations_added": sorted(added),
             "files_left_out": dict(sorted(skipped.items())),
+            "train_rows_left_out": thinned,
             "files": len(files) + len(added),
         }
         write_json(tmp / PACK_JSON, record)
@@ -175,3 +186,22 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return record
+
+
+def _copy_without_train_rows(src: Path, dest: Path) -> int:
+    """Copy progress.csv ``src`` to ``dest`` with its header and its non-train rows, byte for
+    byte; returns how many train rows it left out."""
+    left = 0
+    with open(src, newline="") as fin, open(dest, "w", newline="") as fout:
+        header = fin.readline()
+        fout.write(header)
+        if not header.startswith("kind,"):  # not the layout train writes: copied whole
+            fout.write(fin.read())
+            return 0
+        for line in fin:
+            if line.startswith("train,"):  # kind is the first column
+                left += 1
+            else:
+                fout.write(line)
+    return left
+
