@@ -214,14 +214,19 @@ def _curve(r: RunCurves, axis: str, metric: str, hold_to: float | None) -> tuple
     return x, y
 
 
+def _common_range(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
+    """(latest first x, earliest last x) of the curves: the x range all of them cover, empty
+    when the first is above the second."""
+    return max(float(x[0]) for x, _ in curves), min(float(x[-1]) for x, _ in curves)
+
+
 def _grid(curves: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """The evaluation points of all seeds within their common range (capped at MAX_GRID).
 
     Using the seeds' own points, not an arbitrary linspace, keeps every mean at a point
     where seeds were evaluated exactly what those seeds measured.
     """
-    lo = max(x[0] for x, _ in curves)
-    hi = min(x[-1] for x, _ in curves)
+    lo, hi = _common_range(curves)
     grid = np.unique(np.concatenate([x for x, _ in curves]))
     grid = grid[(grid >= lo) & (grid <= hi)]
     if grid.size > MAX_GRID:
@@ -241,7 +246,7 @@ def aggregate_group(runs: Sequence[RunCurves], metric: str, n_boot: int, seed: i
         end = max(float(r.total_steps) for r in runs) if axis == "steps" else max(float(r.wall_s[-1]) for r in runs)
         hold = [end if r.stopped_on_success else None for r in runs]
         curves = [_curve(r, axis, metric, h) for r, h in zip(runs, hold)]
-        lo, hi = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)
+        lo, hi = _common_range(curves)
         if axis == "wall_s" and lo > hi:
             # Seeds on machines of very different speeds (or short runs on a busy one): one
             # seed's first evaluation after another's last. No time has all seeds, so no mean;

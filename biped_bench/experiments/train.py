@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -45,8 +46,8 @@ ROBUST_TAG = "eval/robust_success_rate"  # the worst engine's, over fresh episod
 ROBUST_SEED_OFFSET = 500_000_000
 # A failpoint for the kill-and-resume tests (as etcd's gofail or SQLite's fault injection):
 # with this set to N, a run never resumed SIGKILLs itself at the first step after writing a
-# checkpoint of at least N steps, however busy the machine (its resume then goes on unharmed). A test that polls from outside and kills can lose the
-# race on a loaded machine, where a short run finishes before the poller gets a CPU.
+# checkpoint of at least N steps, however busy the machine (its resume then goes on unharmed).
+# A test that polls from outside and kills can lose the race on a loaded machine.
 KILL_AFTER_CHECKPOINT_ENV = "BIPED_BENCH_FAILPOINT_KILL_AFTER_CHECKPOINT"
 
 
@@ -137,7 +138,6 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
 
         def _on_step(self) -> bool:
             if self.kill_now:
-                import signal
                 os.kill(os.getpid(), signal.SIGKILL)
             for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
                 if not done:
