@@ -110,6 +110,57 @@ def read_csv(path: Path, required: Sequence[str] = (), numeric: Sequence[str] = 
     return rows
 
 
+# Deeper than any file biped-bench writes (a policy.json is 4 levels deep), far below Python's
+# recursion limit: a crafted 200,000-deep file is refused with a message, not a RecursionError.
+MAX_JSON_DEPTH = 64
+
+
+def parse_json(text: str | bytes, what: str, allow_nan: bool = False) -> Any:
+    """``text`` parsed as JSON, or ValueError naming ``what`` (a file, an option) and the
+    problem: not JSON, nested deeper than :data:`MAX_JSON_DEPTH`, or (unless ``allow_nan``)
+    a ``NaN``/``Infinity``, which Python's json accepts and JSON itself does not."""
+    if isinstance(text, bytes):
+        try:
+            text = text.decode()
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{what}: not UTF-8 text ({exc})") from None
+    depth = _nesting_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise ValueError(f"{what}: JSON nested {depth} levels deep (at most {MAX_JSON_DEPTH})")
+
+    def refuse(constant: str) -> float:
+        raise ValueError(f"{what}: {constant} is not a JSON number")
+
+    try:
+        return json.loads(text, **({} if allow_nan else {"parse_constant": refuse}))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what}: not valid JSON ({exc})") from None
+    except RecursionError:  # unreachable after the depth check; kept as the last guard
+        raise ValueError(f"{what}: JSON nested too deeply") from None
+
+
+def _nesting_depth(text: str) -> int:
+    """The deepest nesting of ``[`` and ``{`` in JSON ``text``, brackets inside strings skipped."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
 def _fmt(value: Any) -> Any:
     if isinstance(value, bool):
         return int(value)
