@@ -14,6 +14,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
+from biped_bench.agents import BOUNDS_HELP
 from biped_bench.console import make_console, widen_help
 from biped_bench.paths import DEFAULT_OUT_ROOT, check_out_dir, command_line, default_out
 
@@ -286,7 +287,7 @@ def train(
     steps: int = typer.Option(200_000, min=1, help="Environment steps (50 Hz control steps) to train for."),
     out: Path = typer.Option(default_out("runs"), help="Folder in which the run folder is made."),
     name: Optional[str] = typer.Option(None, help="Run folder name (default: engine-algo-preset-seed-time)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a preset field: --set batch_size=128 --set 'net_arch=[64,64]' --set noise.sigma=0.2."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field: --set batch_size=128 --set 'net_arch=[64,64]' --set noise.sigma=0.2. " + BOUNDS_HELP),
     eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
     eval_every_episodes: int = typer.Option(100, min=1, help="...or training episodes between evaluations, as the paper's Fig. 4."),
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
@@ -350,13 +351,28 @@ def train(
                              tensorboard=tensorboard)
     except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
         fail(str(exc))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        from rich.markup import escape
+
         again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
-        err.print(f"[yellow]interrupted[/]: {run} is consistent up to its last checkpoint; "
-                  f"resume with: biped-bench train --resume {run}{again}")
+        try:  # what a resume starts from, read back from the run: the truth, not a hope
+            at = runs.resume_point(run)
+            start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
+        except ValueError as why:
+            start = f"its checkpoint cannot be read ({why})"
+        unrecorded = ("" if getattr(exc, "status_recorded", True)
+                      else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
+        err.print(f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
+                  f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}", highlight=False)
         raise typer.Exit(130)
     except Exception as exc:
-        fail(f"training failed: {type(exc).__name__}: {exc} (recorded in {run}/status.json)", code=1)
+        if getattr(exc, "status_recorded", False):
+            where = f"recorded in {run}/status.json"
+        elif hasattr(exc, "status_error"):
+            where = f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
+        else:
+            where = f"not recorded in {run}/status.json: it failed before training began"
+        fail(f"training failed: {type(exc).__name__}: {exc} ({where})", code=1)
     fe = final["final_eval"]
     console.print(f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
                   f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "
@@ -886,7 +902,7 @@ def bench(
     seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0-4 (default: the plan's)."),
     steps: Optional[int] = typer.Option(None, min=1, help="Training steps per run (default: the plan's)."),
     preset: Optional[str] = typer.Option(None, help="The algorithm's preset (default: the plan's), e.g. --full --preset paper: the paper's DDPG on SB3 (torch)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run, as in 'biped-bench train'. " + BOUNDS_HELP),
 ) -> None:
     """The whole pipeline in one command: train every engine x seed, then curves, speed,
     transfer, gait and the report.
@@ -911,10 +927,12 @@ def bench(
         _backends(backends)
     try:
         check_out_dir(out)
-        if preset:
+        if preset or set_:
             from biped_bench import agents
 
-            agents.resolve(plan.algo, preset, agents.parse_overrides(list(plan.overrides)), check=False)
+            # With --set, checked in full (the constructor's signature: SB3 or SBX is imported), so that
+            # a bad or out-of-bounds value is refused before bench.json or any run is written.
+            agents.resolve(plan.algo, plan.preset, agents.parse_overrides(list(plan.overrides)), check=bool(set_))
         if seeds:
             from biped_bench.experiments.sweep import parse_seeds
 

@@ -68,17 +68,31 @@ def check_algo(algo: str) -> str:
     return key
 
 
-def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """``["batch_size=128", "net_arch=[64, 64]"]`` -> dict; values are JSON where they parse."""
+def parse_overrides(items: list[str] | None, option: str = "--set") -> dict[str, Any]:
+    """``["batch_size=128", "net_arch=[64, 64]"]`` -> dict; values are JSON where they parse,
+    the text itself where they do not (``reward=shaped``). JSON nested deeper than
+    :data:`biped_bench.io.MAX_JSON_DEPTH` is refused (PresetError naming ``option`` and the
+    key): a 200,000-deep ``[[[...]]]`` raised RecursionError. NaN and Infinity parse, to be
+    refused by the field's own check as not finite."""
+    from biped_bench.io import parse_json
+
     out: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
             raise PresetError(f"override {item!r} is not key=value")
         key, value = item.split("=", 1)
+        key = key.strip()
         try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
+            out[key] = parse_json(value, f"{option} {key}", allow_nan=True)
+        except ValueError as exc:
+            try:
+                json.loads(value)
+            except json.JSONDecodeError:  # not JSON at all: the text itself
+                out[key] = value
+                continue
+            except RecursionError:  # JSON, too deep to parse: parse_json's message says so
+                pass
+            raise PresetError(str(exc), key, value) from None
     return out
 
 
@@ -135,7 +149,7 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
             config[head][sub] = value
         else:
             config[key] = value
-        given.setdefault(head, []).append(f"--set {key}={value!r}")
+        given.setdefault(head, []).append(f"--set {key}={_shown(value)}")
     for key, value in config.items():
         if key in OWN_KEYS:
             problem = check_own_field(key, value)
@@ -146,11 +160,11 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
                               f"parameter: valid fields are {', '.join(sorted(valid))}", key)
         if problem:
             if key not in given:
-                where = f"preset {algo}/{preset} field {key}={value!r}"
-            elif given[key] == [f"--set {key}={value!r}"]:
+                where = f"preset {algo}/{preset} field {key}={_shown(value)}"
+            elif given[key] == [f"--set {key}={_shown(value)}"]:
                 where = given[key][0]
             else:  # a dotted --set (noise.sigma=...): the items, then the whole value
-                where = f"{', '.join(given[key])} (so {key}={value!r})"
+                where = f"{', '.join(given[key])} (so {key}={_shown(value)})"
             raise PresetError(f"{where}: expected {problem}", key, value, problem)
     if config.get("noise") is not None and algo == "sac":
         raise PresetError("noise is for ddpg and td3: SAC explores through its own entropy and would ignore it",
@@ -158,6 +172,16 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
     if config.get("policy") == "paper" and algo != "ddpg":
         raise PresetError("the 'paper' policy (batch-normalised actor) is for ddpg only")
     return config
+
+
+def _shown(value: Any, limit: int = 120) -> str:
+    """``repr(value)`` for a message, cut to about ``limit`` characters: a 60,000-item list is
+    not echoed whole."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    items = f", {len(value):,} items" if isinstance(value, (list, dict, str)) else ""
+    return f"{text[:limit]}... ({len(text):,} characters{items})"
 
 
 # -- type checks of preset values -------------------------------------------------------------
@@ -216,7 +240,7 @@ def constructor_fields(algo: str, impl: str = "sb3") -> dict[str, Any]:
 def settable_fields(algo: str, impl: str = "sb3") -> dict[str, str]:
     """Every field a preset or ``--set`` may give for ``algo``, name -> what it takes, in words."""
     own = {"policy": " or ".join(map(repr, POLICIES)), "impl": " or ".join(map(repr, IMPLEMENTATIONS)),
-           "net_arch": "a list of positive integers", "activation": " or ".join(map(repr, ACTIVATIONS)),
+           "net_arch": NET_ARCH_WANTED, "activation": " or ".join(map(repr, ACTIVATIONS)),
            "noise": f"null or a JSON object with {', '.join(NOISE_KEYS)}", "reward": "a reward name of the env",
            "env": "a JSON object of env keyword arguments"}
     fields = constructor_fields(check_algo(algo), impl)
@@ -305,17 +329,37 @@ def _count(value: Any, low: int) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= low
 
 
+def _count_to(value: Any, low: int, high: int) -> bool:
+    return _count(value, low) and value <= high
+
+
+# Upper bounds, beyond anything SB3's, SBX's and the RL Zoo's presets use (networks of 64 to
+# 2,048 units in 2 or 3 layers; batches of 32 to 2,048; buffers of 1e4 to 1e6; gradient steps of
+# -1 to a few hundred), so that a slip of the keyboard is refused at once instead of allocating
+# 48 GB 77 s later (net_arch=[1000000000]) or running until killed (60,000 layers).
+MAX_LAYERS = 16
+MAX_UNITS = 4096  # per layer
+MAX_HIDDEN_WEIGHTS = 2**25  # sum of width_i * width_(i+1): [4096, 4096, 4096] at most, about 134 MB of float32
+MAX_BUFFER_SIZE = 10**7  # transitions: about 1.2 GB for this walker's 12 + 12 + 4 + 3 floats each
+MAX_BATCH_SIZE = 65_536
+MAX_GRADIENT_STEPS = 10_000  # per rollout
+MAX_N_STEPS = 1_000  # n-step returns: the RL literature uses 1 to 10; an episode is at most 1,600 steps
+BOUNDS_HELP = (f"Bounds: net_arch at most {MAX_LAYERS} layers of at most {MAX_UNITS:,} units and "
+               f"{MAX_HIDDEN_WEIGHTS:,} weights between them; buffer_size <= {MAX_BUFFER_SIZE:,}; "
+               f"batch_size <= {MAX_BATCH_SIZE:,}; gradient_steps <= {MAX_GRADIENT_STEPS:,}; "
+               f"n_steps <= {MAX_N_STEPS:,}.")
+
 # Ranges beyond the annotation, name -> (check, in words); each check sees a value of the right type.
 _RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "buffer_size": (lambda v: _count(v, 1), "an integer >= 1"),
-    "batch_size": (lambda v: _count(v, 1), "an integer >= 1"),
+    "buffer_size": (lambda v: _count_to(v, 1, MAX_BUFFER_SIZE), f"an integer in [1, {MAX_BUFFER_SIZE:,}]"),
+    "batch_size": (lambda v: _count_to(v, 1, MAX_BATCH_SIZE), f"an integer in [1, {MAX_BATCH_SIZE:,}]"),
     "learning_starts": (lambda v: _count(v, 0), "an integer >= 0"),
-    "gradient_steps": (lambda v: _count(v, 1) or v == -1,
-                       "an integer >= 1, or -1 (as many as the rollout's environment steps)"),
+    "gradient_steps": (lambda v: _count_to(v, 1, MAX_GRADIENT_STEPS) or v == -1,
+                       f"an integer in [1, {MAX_GRADIENT_STEPS:,}], or -1 (as many as the rollout's environment steps)"),
     "train_freq": (lambda v: _count(v, 1) or (isinstance(v, (list, tuple)) and len(v) == 2 and _count(v[0], 1)
                                               and v[1] in ("step", "episode")),
                    'an integer >= 1 or a list [integer >= 1, "step" or "episode"]'),
-    "n_steps": (lambda v: _count(v, 1), "an integer >= 1"),
+    "n_steps": (lambda v: _count_to(v, 1, MAX_N_STEPS), f"an integer in [1, {MAX_N_STEPS:,}]"),
     "policy_delay": (lambda v: _count(v, 1), "an integer >= 1"),
     "target_update_interval": (lambda v: _count(v, 1), "an integer >= 1"),
     "stats_window_size": (lambda v: _count(v, 1), "an integer >= 1"),
@@ -358,8 +402,7 @@ def check_own_field(key: str, value: Any) -> str | None:
     if key == "activation":
         return one_of(ACTIVATIONS)
     if key == "net_arch":
-        ok = isinstance(value, list) and value and all(_count(v, 1) for v in value)
-        return None if ok else "a non-empty list of positive integers (the layer widths), e.g. [256, 256]"
+        return _check_net_arch(value)
     if key == "noise":
         return _check_noise(value)
     if key == "reward":
@@ -374,6 +417,26 @@ def check_own_field(key: str, value: Any) -> str | None:
         return None
     if key == "env":
         return _check_env(value)
+    return None
+
+
+NET_ARCH_WANTED = (f"a non-empty list of positive integers (the layer widths), e.g. [256, 256]: at most "
+                   f"{MAX_LAYERS} layers, each at most {MAX_UNITS:,} wide, and at most {MAX_HIDDEN_WEIGHTS:,} "
+                   "weights between layers (the sum of each width times the next)")
+
+
+def _check_net_arch(value: Any) -> str | None:
+    """The layer widths, checked before anything is built (a 60,000-layer net trained until
+    killed; a layer 1e9 wide failed 77 s later on a 48 GB allocation)."""
+    if not (isinstance(value, list) and value and all(_count(v, 1) for v in value)):
+        return NET_ARCH_WANTED
+    if len(value) > MAX_LAYERS:
+        return f"{NET_ARCH_WANTED}; this one has {len(value):,} layers"
+    if max(value) > MAX_UNITS:
+        return f"{NET_ARCH_WANTED}; this one has a layer {max(value):,} wide"
+    weights = sum(a * b for a, b in zip(value, value[1:]))
+    if weights > MAX_HIDDEN_WEIGHTS:
+        return f"{NET_ARCH_WANTED}; this one has {weights:,}"
     return None
 
 
@@ -516,11 +579,15 @@ def quiet_logger():
     return Logger(folder=None, output_formats=[])
 
 
-def load_model(algo: str, impl: str, path: Path, policy: str = "mlp", **kwargs: Any):
-    """The SB3 (or SBX) model saved in ``path`` (a pickle: check it is trusted first), on the
-    CPU, with :func:`quiet_logger`; ``policy`` is the preset's (it picks the class for
-    ``paper`` on SBX); ``kwargs`` go to ``load`` (e.g. ``env``)."""
-    model = algorithm_class(algo, impl, policy).load(path, device="cpu", **kwargs)
+def load_model(algo: str, impl: str, path: Path | bytes, policy: str = "mlp", **kwargs: Any):
+    """The SB3 (or SBX) model saved in ``path``, or held in the bytes ``path`` (a pickle: pass
+    the bytes :func:`biped_bench.trust.read_trusted` checked, so that what is loaded is what
+    was checked), on the CPU, with :func:`quiet_logger`; ``policy`` is the preset's (it picks
+    the class for ``paper`` on SBX); ``kwargs`` go to ``load`` (e.g. ``env``)."""
+    import io
+
+    source = io.BytesIO(path) if isinstance(path, (bytes, bytearray)) else path  # SB3 takes a BufferedIOBase
+    model = algorithm_class(algo, impl, policy).load(source, device="cpu", **kwargs)
     model.set_logger(quiet_logger())
     return model
 
