@@ -75,6 +75,16 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
+def test_seeds_and_grid_are_bounded():
+    """0-9999 for 0-9 would train 10,000 runs until killed: refused, saying the bound."""
+    assert len(parse_seeds("0-999")) == 1000
+    for bad in ("0-9999", "0-99999999999", ",".join(map(str, range(1001)))):
+        with pytest.raises(ValueError, match="at most 1,000"):
+            parse_seeds(bad)
+    with pytest.raises(ValueError, match=r"the grid is 1,002 runs \(3 engines x 1 algorithms x 1 presets x 334 seeds\): at most 1,000"):
+        expand_grid(["mujoco", "dart", "pybullet"], ["ddpg"], ["fast"], range(334))
+
+
 def test_expand_grid_names_are_deterministic():
     specs = expand_grid(["mujoco", "dart"], ["ddpg", "td3"], ["fast"], [0, 3])
     assert len(specs) == 8 and specs[0] == RunSpec("mujoco", "ddpg", "fast", 0)
@@ -118,6 +128,55 @@ def test_finished_run_that_stopped_on_success_within_both_budgets_is_skipped(tmp
     if expected == "failed":
         assert "total_steps 999 (sweep: 200)" in row["error"]
     assert tree_state(run) == before
+
+
+COMMITTED = ROOT / "results" / "time_to_walk" / "sprint-small" / "runs"  # 15 finished runs, with policies
+# The grid the committed runs were swept with (their config.json's; only these fields are compared).
+COMMITTED_GRID = ["--backends", "pybullet", "--algos", "td3", "--presets", "sprint-small", "--steps", "50000"]
+
+
+def test_refused_grid_writes_nothing(tmp_path):
+    """A grid point whose folder holds a finished run of another step budget: the sweep is
+    refused (exit 2) before anything starts, and sweep.csv keeps its 15 rows (it was cut to one
+    row calling that finished run failed, exit 1)."""
+    out = tmp_path / "runs"
+    shutil.copytree(COMMITTED, out)
+    before = tree_state(out)
+    res = run_sweep(*COMMITTED_GRID[:-1], "1000", "--seeds", "0", "--out", str(out), timeout=120)
+    assert res.returncode == 2, res.stderr + res.stdout
+    assert "pybullet-td3-sprint-small-s0 holds a different run: total_steps 50000 (sweep: 1000)" in res.stderr
+    assert "nothing was started or written" in res.stderr
+    assert tree_state(out) == before  # sweep.csv and every run untouched, no lock left
+    assert len(read(out / "sweep.csv")) == 15
+
+
+def test_second_sweep_with_other_seeds_keeps_every_row(tmp_path):
+    """A sweep of seed 0 into a folder whose sweep.csv lists 15 runs, then one of seed 1: every
+    earlier row stays (in its place), the swept runs' rows are this sweep's."""
+    out = tmp_path / "runs"
+    shutil.copytree(COMMITTED, out)
+    committed = read(COMMITTED / "sweep.csv")
+    for seed in ("0", "1"):
+        res = run_sweep(*COMMITTED_GRID, "--seeds", seed, "--out", str(out), timeout=120)
+        assert res.returncode == 0, res.stderr + res.stdout
+    rows = read(out / "sweep.csv")
+    assert [r["name"] for r in rows] == [r["name"] for r in committed]
+    for r, was in zip(rows, committed):
+        if r["name"] in ("pybullet-td3-sprint-small-s0", "pybullet-td3-sprint-small-s1"):
+            assert (r["status"], r["attempts"], r["timesteps"]) == ("skipped", "0", was["timesteps"]), r
+        else:
+            assert r == was
+    # A grid point new to the folder is added after them (a finished run copied in, as if
+    # trained by hand with the same configuration).
+    shutil.copytree(COMMITTED / "pybullet-td3-sprint-small-s2", out / "pybullet-td3-sprint-small-s7")
+    config = json.loads((out / "pybullet-td3-sprint-small-s7" / "config.json").read_text())
+    config["train"]["seed"] = 7
+    (out / "pybullet-td3-sprint-small-s7" / "config.json").write_text(json.dumps(config))
+    res = run_sweep(*COMMITTED_GRID, "--seeds", "7", "--out", str(out), timeout=120)
+    assert res.returncode == 0, res.stderr + res.stdout
+    rows = read(out / "sweep.csv")
+    assert [r["name"] for r in rows] == [r["name"] for r in committed] + ["pybullet-td3-sprint-small-s7"]
+    assert rows[-1]["status"] == "skipped"
 
 
 # -- slow: real sweeps ---------------------------------------------------------------------
@@ -319,6 +378,7 @@ def test_failed_runs_are_recorded_and_the_others_finish(tmp_path):
     (["--presets", "turbo"], "valid presets are paper, paper-jax, fast"),
     (["--seeds", "5-2"], "seeds look like 0-4"),
     (["--seeds", "one"], "seeds look like 0-4"),
+    (["--seeds", "0-9999"], "are 10,000 seeds: at most 1,000"),
     (["--set", "batchsize=3"], "unknown preset field 'batchsize'"),
     (["--executor", "slurm"], "valid executors are local, ray"),
 ])

@@ -37,8 +37,12 @@ path relative to the results folder, where it runs): its events go to
 same sub-folder (with Ray, every node must see DIR at the same path too).
 
 ``OUT/sweep.csv`` gets one row per grid point (its status, attempts, wall time, steps and final
-evaluation) when the sweep ends; each run's stdout and stderr are appended to
-``OUT/NAME/sweep.log``.
+evaluation) when the sweep ends, after the rows of earlier sweeps into the same folder (a second
+sweep with other seeds adds rows, never drops any); each run's stdout and stderr are appended
+to ``OUT/NAME/sweep.log``. A grid one of whose folders holds another run (another step budget,
+another ``--set``) or no run is refused before anything is started or written: a finished run
+is never trained over, nor called failed. At most :data:`MAX_SEEDS` seeds and :data:`MAX_RUNS`
+runs make a grid.
 """
 
 from __future__ import annotations
@@ -69,7 +73,10 @@ SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempt
 EXECUTORS = ("local", "ray")
 LOG_NAME = "sweep.log"
 SWEEP_LOCK = ".sweep.lock"
-MAX_SEEDS = 10_000  # a grid is trained run by run: more seeds than this is a typo (0-100000000)
+# A grid is trained run by run (a short one takes minutes): more seeds, or runs, than this is a
+# typo (0-9999 for 0-9), which would otherwise train until killed.
+MAX_SEEDS = 1_000
+MAX_RUNS = 1_000
 # Exit code of `biped-bench train` for bad input or an unusable run folder: retrying cannot help.
 EXIT_BAD_INPUT = 2
 # Ray retries a task whose worker process or node died; each retry resumes the run.
@@ -137,7 +144,8 @@ def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable
     what it finished already compares like with like.
 
     Names are checked: an unknown engine raises ``UnknownBackendError``, an unknown algorithm or
-    preset ``PresetError`` (both ValueErrors whose message lists the valid values).
+    preset ``PresetError`` (both ValueErrors whose message lists the valid values); a grid of
+    more than :data:`MAX_RUNS` runs a ValueError.
     """
     from biped_bench import agents
     from biped_bench.backends import parse_engine_set
@@ -147,8 +155,11 @@ def expand_grid(backends: Iterable[str], algos: Iterable[str], presets: Iterable
     presets, seeds = list(presets), [int(s) for s in seeds]
     for algo, preset in itertools.product(algos, presets):
         agents.resolve(algo, preset, check=False)  # raises for a preset this algorithm does not have
-    specs = [RunSpec(b, a, p, s) for s, b, a, p in itertools.product(seeds, backends, algos, presets)]
-    return list(dict.fromkeys(specs))
+    specs = list(dict.fromkeys(RunSpec(b, a, p, s) for s, b, a, p in itertools.product(seeds, backends, algos, presets)))
+    if len(specs) > MAX_RUNS:
+        raise ValueError(f"the grid is {len(specs):,} runs ({len(backends)} engines x {len(algos)} algorithms x "
+                         f"{len(presets)} presets x {len(seeds)} seeds): at most {MAX_RUNS:,} (each is a training run)")
+    return specs
 
 
 # -- one run -------------------------------------------------------------------------------
@@ -349,6 +360,62 @@ def _is_debris(run: Path) -> bool:
         p.name == LOG_NAME or (p.name.startswith(".") and p.name.endswith(".tmp")) for p in run.iterdir())
 
 
+class SweepRefusedError(ValueError):
+    """A grid this results folder cannot take (a folder of its holds another run, its sweep.csv
+    is unreadable): refused before anything is started or written."""
+
+
+def _refusal(spec: RunSpec, run: Path, steps: int, overrides: dict[str, Any]) -> str | None:
+    """Why ``run`` (grid point ``spec``'s folder) holds something this sweep must not train
+    (None when it is missing, debris, or this grid point's run)."""
+    if not run.exists() or _is_debris(run):
+        return None
+    if not runs.is_run(run):
+        return f"{run} exists but is not a run folder (no config.json and status.json); move it away"
+    mismatch = _config_mismatch(run, spec, steps, overrides)
+    if mismatch:
+        return f"{run} holds a different run: {mismatch}; use another --out"
+    return None
+
+
+def check_grid(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[str] = ()) -> None:
+    """SweepRefusedError naming the grid points whose folders in ``out`` hold another run (or
+    no run), before anything is made: a finished run of another configuration is never
+    trained over, nor called failed in sweep.csv."""
+    from biped_bench import agents
+
+    parsed = agents.parse_overrides(list(overrides))
+    problems = [p for spec in specs if (p := _refusal(spec, Path(out) / spec.name, steps, parsed))]
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise SweepRefusedError(f"{_plural(len(problems), 'grid point')} of {len(specs)} cannot be trained in {out}: "
+                                + "; ".join(problems[:3]) + more)
+
+
+def _earlier_rows(out: Path) -> list[dict[str, Any]]:
+    """The rows of ``out/sweep.csv`` written by earlier sweeps ([] where there is none), kept for
+    the runs this sweep does not train: sweep.csv lists every run the folder's sweeps planned.
+    SweepRefusedError for a sweep.csv that cannot be read (rewriting it would lose it)."""
+    from biped_bench.io import read_csv
+
+    path = Path(out) / "sweep.csv"
+    if not path.exists():
+        return []
+    try:
+        rows = read_csv(path, ("name",))
+    except ValueError as exc:
+        raise SweepRefusedError(f"{exc}; move it away to sweep into {out}") from None
+    return [{c: r.get(c) or "" for c in SWEEP_COLUMNS} for r in rows]
+
+
+def _merged(earlier: Sequence[dict[str, Any]], now: dict[str, dict[str, Any]],
+            specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
+    """sweep.csv's rows: the earlier rows in their order, each replaced by this sweep's row of
+    the same run, then this grid's new runs in grid order."""
+    names = {r["name"] for r in earlier}
+    return [now.get(r["name"], r) for r in earlier] + [now[s.name] for s in specs if s.name not in names]
+
+
 def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (), train_args: Sequence[str] = (),
             retries: int = 2, tensorboard: Path | None = None, *,
             stop: threading.Event | None = None) -> dict[str, Any]:
@@ -370,12 +437,10 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
     run = out / spec.name
     t0 = time.perf_counter()
     if run.exists() and not _is_debris(run):
-        if not runs.is_run(run):
-            return _row(spec, run, "failed", 0, 0.0,
-                        f"{run} exists but is not a run folder (no config.json and status.json); move it away")
-        mismatch = _config_mismatch(run, spec, steps, agents.parse_overrides(list(overrides)))
-        if mismatch:
-            return _row(spec, run, "failed", 0, 0.0, f"{run} holds a different run: {mismatch}; use another --out")
+        # sweep() refuses such a grid before it starts (check_grid); a folder made since is failed here.
+        refusal = _refusal(spec, run, steps, agents.parse_overrides(list(overrides)))
+        if refusal:
+            return _row(spec, run, "failed", 0, 0.0, refusal)
         if _status(run).get("state") == "finished":
             return _row(spec, run, "skipped", 0, 0.0)
         holder = runs.lock_holder(run)
@@ -624,10 +689,17 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
     for every run's TensorBoard events, one sub-folder per run. On Ctrl-C the runs are
     stopped at their next step (their folders stay resumable), sweep.csv is written with what
     is known, and KeyboardInterrupt is re-raised.
+
+    sweep.csv keeps the rows of earlier sweeps into ``out`` (another seed list adds rows, never
+    drops them); this sweep's rows replace those of the same runs. A grid whose folders hold
+    other runs, or a ``out`` whose sweep.csv is unreadable, raises SweepRefusedError before
+    anything is started or written.
     """
     if executor not in EXECUTORS:
         raise ValueError(f"unknown executor {executor!r}: valid executors are {', '.join(EXECUTORS)}")
     out = Path(out).resolve()  # workers (threads here, Ray tasks elsewhere) may not share our cwd
+    check_grid(specs, out, steps, overrides)
+    _earlier_rows(out)  # refused before the folder is made
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or default_workers()
     call_args = {"steps": steps, "overrides": list(overrides), "train_args": list(train_args), "retries": retries,
@@ -640,6 +712,10 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
 
 def _sweep_locked(specs: Sequence[RunSpec], out: Path, workers: int, executor: str, address: str | None,
                   call_args: dict[str, Any], summary: "_Summary") -> list[dict[str, Any]]:
+    """This grid's rows (grid order); writes sweep.csv, earlier sweeps' rows kept."""
+    check_grid(specs, out, call_args["steps"], call_args["overrides"])  # again, under the lock
+    earlier = _earlier_rows(out)
+    earlier_of = {r["name"]: r for r in earlier}
     rows: dict[str, dict[str, Any]] = {}  # filled as runs end, so an interruption keeps what is known
     try:
         with summary:
@@ -649,12 +725,21 @@ def _sweep_locked(specs: Sequence[RunSpec], out: Path, workers: int, executor: s
             else:
                 _run_ray(specs, out, call_args, workers, address, summary, rows)
     finally:
-        ordered = [rows.get(s.name) or _failed_row(s, out, "interrupted", "the sweep was interrupted before this run ended")
-                   for s in specs]
+        ordered = [rows.get(s.name) or _not_reached(s, out, earlier_of.get(s.name)) for s in specs]
         from biped_bench.io import write_csv
 
-        write_csv(out / "sweep.csv", ordered, SWEEP_COLUMNS)
+        write_csv(out / "sweep.csv", _merged(earlier, {r["name"]: r for r in ordered}, specs), SWEEP_COLUMNS)
     return ordered
+
+
+def _not_reached(spec: RunSpec, out: Path, earlier: dict[str, Any] | None) -> dict[str, Any]:
+    """The row of a grid point an interrupted sweep did not get to: its earlier row if it has
+    one (nothing of it changed), "skipped" for a finished run, else "interrupted"."""
+    if earlier is not None:
+        return earlier
+    if _status(out / spec.name).get("state") == "finished":
+        return _row(spec, out / spec.name, "skipped", 0, 0.0)
+    return _failed_row(spec, out, "interrupted", "the sweep was interrupted before this run ended")
 
 
 def sweep_args(backends: str, algo: str, preset: str, seeds: str, steps: int, out: Path, *, eval_every: int,
@@ -698,7 +783,7 @@ def sweep_command(
     backends: str = typer.Option("all", help="Engines, comma-separated, or 'all' (pybullet, mujoco, dart). Join engines with '+' for a run that trains in several: 'pybullet+mujoco,pybullet+dart,mujoco+dart' is leave-one-out."),
     algos: str = typer.Option("ddpg", help="Algorithms, comma-separated: ddpg, td3, sac (or 'all')."),
     presets: str = typer.Option("paper", help="Presets, comma-separated (biped_bench/agents/presets.json): paper, fast."),
-    seeds: str = typer.Option("0-4", help="Seeds: a range '0-4' (both ends included), a list '0,2,5' or one '3'."),
+    seeds: str = typer.Option("0-4", help=f"Seeds: a range '0-4' (both ends included), a list '0,2,5' or one '3'; at most {MAX_SEEDS:,} seeds, and a grid of at most {MAX_RUNS:,} runs."),
     steps: int = typer.Option(200_000, min=1, help="Environment steps (50 Hz control steps) per run."),
     out: Path = typer.Option(default_out("sweep"), help="Results folder: one run folder per grid point, and sweep.csv."),
     workers: Optional[int] = typer.Option(None, min=1, help="Runs at a time (default: the number of cores). With --address, the cluster's CPUs decide."),
@@ -774,6 +859,10 @@ def sweep_command(
             fail("--executor ray needs Ray: pip install 'biped-bench[ray]'")
     try:
         check_out_dir(out)
+        check_grid(specs, Path(out).resolve(), steps, set_)  # sweep() checks again, under the folder's lock
+        _earlier_rows(Path(out).resolve())
+    except SweepRefusedError as exc:
+        fail(f"{exc}; nothing was started or written")
     except ValueError as exc:
         fail(str(exc))
     train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
@@ -787,6 +876,8 @@ def sweep_command(
         rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries, tensorboard=tensorboard)
     except runs.RunLockedError as exc:  # another sweep writes this folder
         fail(f"{exc}; nothing was started")
+    except SweepRefusedError as exc:  # a folder of the grid holds another run: nothing was started or written
+        fail(f"{exc}; nothing was started or written")
     except KeyboardInterrupt:
         err.print(f"[yellow]interrupted[/]: {out}/sweep.csv has what is known; every run folder is resumable: "
                   "run the same command again to go on")
