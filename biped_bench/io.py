@@ -8,10 +8,12 @@ is finished when its ``manifest.json`` exists; that file is written last.
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
 import os
+import stat
 import tempfile
 import time
 from collections.abc import Iterable, Mapping, Sequence
@@ -214,3 +216,35 @@ def finish_out_dir(out: Path, command: str, files: Sequence[Path], extra: Mappin
         "files": sorted(str(Path(f).relative_to(out)) for f in files),
         **(extra or {}),
     })
+
+
+class LinkedFileError(ValueError):
+    """A file of a shared folder that is a symbolic link (or not a regular file): it could point
+    anywhere on this machine, so it is neither read nor written through."""
+
+
+def read_regular_file(path: Path, limit: int | None = None) -> bytes:
+    """The bytes of the regular file ``path``, opened once without following a link
+    (``O_NOFOLLOW``): :class:`LinkedFileError` naming it for a symbolic link or a non-regular
+    file (a FIFO, a device), ValueError for one over ``limit`` bytes; other ``OSError``\\ s (not
+    found, unreadable) as raised."""
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise LinkedFileError(f"{path}: is a symbolic link; a shared folder's files are read only as "
+                                  "regular files (a link could point anywhere on this machine)") from None
+        raise
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise LinkedFileError(f"{path}: not a regular file")
+        if limit is not None and st.st_size > limit:
+            raise ValueError(f"{path}: {st.st_size} bytes, more than the {limit} such a file may have")
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+    finally:
+        os.close(fd)
+    return b"".join(chunks)

@@ -16,6 +16,12 @@ A run folder (``biped-bench train`` makes one) holds:
 - ``.lock``: held by the one process that trains the run.
 
 Every other module reads runs through this one; none parses these files itself.
+
+A run folder may come from anyone, so nothing outside it is read, written or deleted through
+it: its files are opened without following links (``O_NOFOLLOW``), a ``.lock`` or a
+``checkpoints/`` (or an entry of it) that is a symbolic link is refused (:class:`RunError`
+naming it), and its JSON is parsed with :func:`biped_bench.io.parse_json` (no NaN, no
+nesting deeper than any file biped-bench writes).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import os
 import platform
 import shutil
 import socket
+import stat
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -37,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from biped_bench import agents
-from biped_bench.io import read_csv, write_csv, write_json
+from biped_bench.io import LinkedFileError, parse_json, read_csv, read_regular_file, write_csv, write_json
 
 CONFIG = "config.json"
 STATUS = "status.json"
@@ -312,13 +319,24 @@ def find_runs(paths: Sequence[Path]) -> list[Path]:
     return sorted(found.values(), key=lambda r: str(r))
 
 
+# More than any JSON file of a run holds (config.json is a few kB): a bigger one is not one.
+MAX_JSON_BYTES = 16 << 20
+
+
 def _read_json(path: Path, what: str) -> dict[str, Any]:
-    if Path(path).is_symlink():  # a shared folder's link could point anywhere on this machine
-        raise RunError(f"{path}: {what} is a symbolic link; a run's files are read only as regular files")
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    """A run's JSON file as an object: RunError naming it for a link (a shared folder's link
+    could point anywhere on this machine), an unreadable file, NaN or over-deep JSON."""
+    try:  # opened once, not following a link: no check-then-open window
+        blob = read_regular_file(path, limit=MAX_JSON_BYTES)
+    except LinkedFileError as exc:
+        raise RunError(f"{path}: {what} is a symbolic link or not a regular file; "
+                       "a run's files are read only as regular files") from exc
+    except (OSError, ValueError) as exc:
         raise RunError(f"{path}: {what} is unreadable ({exc})") from exc
+    try:
+        data = parse_json(blob, f"{path}")
+    except ValueError as exc:
+        raise RunError(f"{what} is unreadable: {exc}") from exc
     if not isinstance(data, dict):
         raise RunError(f"{path}: {what} is not a JSON object")
     return data
@@ -479,9 +497,13 @@ def lock_holder(run: Path, name: str = LOCK) -> dict[str, Any] | None:
     """Who trains ``run`` now (pid, host, since, command), or None if nobody does."""
     path = Path(run) / name
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except FileNotFoundError:
         return None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:  # a link is no lock: locked() refuses it, so nobody holds it
+            return None
+        raise
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
@@ -489,9 +511,10 @@ def lock_holder(run: Path, name: str = LOCK) -> dict[str, Any] | None:
             if exc.errno not in (errno.EAGAIN, errno.EACCES):
                 raise
             try:
-                return json.loads(os.pread(fd, 4096, 0) or b"{}") or {"pid": "?"}
-            except (json.JSONDecodeError, UnicodeDecodeError):
+                holder = parse_json(os.pread(fd, 4096, 0) or b"{}", str(path))
+            except ValueError:  # torn, or not ours: someone holds it all the same
                 return {"pid": "?"}
+            return holder if isinstance(holder, dict) and holder else {"pid": "?"}
         fcntl.flock(fd, fcntl.LOCK_UN)
         return None
     finally:
@@ -509,11 +532,23 @@ def locked(run: Path, command: str = "", name: str = LOCK, doing: str = "trained
     :class:`RunLockedError` naming the holder if another process has it. The lock is the
     kernel's (flock), so a killed holder lets go at once; the lock file is removed when the
     block ends, so a finished folder keeps nothing of it. (``name``, ``doing``: the same for
-    another folder, e.g. a sweep's.)"""
+    another folder, e.g. a sweep's.)
+
+    A lock file that is a symbolic link is refused (:class:`RunError`): it would truncate and
+    rewrite whatever it points to."""
     path = Path(run) / name
     tries = 0
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise RunError(f"{path}: the lock file is a symbolic link; biped-bench writes no file "
+                               "through a link (it could point anywhere on this machine): remove it") from None
+            raise
+        if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO or device named .lock
+            os.close(fd)
+            raise RunError(f"{path}: the lock file is not a regular file: remove it")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
@@ -528,7 +563,7 @@ def locked(run: Path, command: str = "", name: str = LOCK, doing: str = "trained
             raise RunLockedError(f"{run} is being {doing} by another process ({_holder_text(holder)}); "
                                  "wait for it to end, or stop it (a run then resumes from its last checkpoint)") from None
         try:
-            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            same = os.fstat(fd).st_ino == os.lstat(path).st_ino
         except FileNotFoundError:
             same = False
         if same:
@@ -548,64 +583,101 @@ def locked(run: Path, command: str = "", name: str = LOCK, doing: str = "trained
 
 def clean_leftovers(run: Path) -> list[Path]:
     """Remove what an interrupted write left (``checkpoints/.tmp-*``, ``.NAME.*.tmp`` files);
-    call it holding the lock. Returns what was removed."""
+    call it holding the lock. Returns what was removed. A symbolic link among them is removed
+    itself, never what it points to; a ``checkpoints/`` that is a link is refused (RunError)."""
     run = Path(run)
+    checkpoints_dir(run)
     removed = []
     for p in [*run.glob(".*.tmp"), *run.glob(".*.tmp.zip"), *(run / CHECKPOINTS).glob(".tmp-*"),
               *(run / CHECKPOINTS).glob(".*.tmp")]:
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+        _remove(p)
         removed.append(p)
     return removed
 
 
 # -- checkpoints ---------------------------------------------------------------------------
 
+CHECKPOINT_FILES = (MODEL, "replay_buffer.pkl", "state.json")
+
+
+def checkpoints_dir(run: Path) -> Path:
+    """``run/checkpoints`` (it may not exist yet); RunError if it is a symbolic link: the
+    checkpoints would be written into, and pruned from, whatever folder it points to."""
+    root = Path(run) / CHECKPOINTS
+    if root.is_symlink():
+        raise RunError(f"{root}: is a symbolic link; biped-bench writes and deletes checkpoints only in "
+                       "a real folder of the run (a link could point anywhere on this machine): remove it")
+    return root
+
+
 def latest_checkpoint(run: Path) -> Path | None:
-    """The folder of the run's latest complete checkpoint (None if it has none)."""
-    pointer = Path(run) / CHECKPOINTS / "latest.json"
-    if not pointer.exists():
+    """The folder of the run's latest complete checkpoint (None if it has none); RunError for
+    a corrupt pointer, an incomplete checkpoint, or a link among them."""
+    root = checkpoints_dir(run)
+    pointer = root / "latest.json"
+    if not (pointer.exists() or pointer.is_symlink()):
         return None
     try:
-        name = json.loads(pointer.read_text())["checkpoint"]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise RunError(f"{pointer}: corrupt checkpoint pointer ({exc})") from exc
+        name = _read_json(pointer, "checkpoint pointer")["checkpoint"]
+    except KeyError as exc:
+        raise RunError(f"{pointer}: corrupt checkpoint pointer (no {exc})") from exc
     if not isinstance(name, str) or "/" in name or not name.startswith("step"):
         raise RunError(f"{pointer}: corrupt checkpoint pointer (names {name!r})")
-    path = pointer.parent / name
+    path = root / name
+    for p in (path, *(path / f for f in CHECKPOINT_FILES)):
+        if p.is_symlink():
+            raise RunError(f"{p}: a checkpoint's folder and files are never links (it could point anywhere "
+                           "on this machine): remove it")
     if not (path / MODEL).is_file() or not (path / "state.json").is_file():
         raise RunError(f"{path}: checkpoint is incomplete (needs {MODEL} and state.json)")
     return path
+
+
+def resume_point(run: Path) -> int:
+    """The step a ``train --resume`` of ``run`` starts from: its latest checkpoint's (0: none)."""
+    ckpt = latest_checkpoint(run)
+    return 0 if ckpt is None else int(read_checkpoint_state(ckpt)["timesteps"])
+
+
+def _remove(path: Path) -> None:
+    """Remove ``path``: a link itself (never what it points to), a folder with what it holds."""
+    if path.is_symlink() or not path.is_dir():
+        path.unlink(missing_ok=True)
+    else:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def read_checkpoint_state(ckpt: Path) -> dict[str, Any]:
     return _read_json(Path(ckpt) / "state.json", "checkpoint state.json")
 
 
-def save_checkpoint(run: Path, model, state: dict[str, Any]) -> Path:
+def save_checkpoint(run: Path, model, state: dict[str, Any], midway=None) -> Path:
     """Save model, replay buffer and counters as ``checkpoints/stepNNNNNNNNN`` (written under a
-    temporary name, then renamed), point ``latest.json`` at it, keep the last two."""
+    temporary name, then renamed), point ``latest.json`` at it, keep the last two. Only inside
+    the run's own ``checkpoints/`` folder (RunError if it is a link); links there are removed
+    themselves, never followed. ``midway``: called between the model and the replay buffer
+    (a test's failpoint: a signal inside the write)."""
     from biped_bench import trust
 
-    root = Path(run) / CHECKPOINTS
+    root = checkpoints_dir(run)
     root.mkdir(exist_ok=True)
     name = f"step{state['timesteps']:09d}"
     tmp = root / f".tmp-{name}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    _remove(tmp)
     tmp.mkdir()
     model.save(tmp / MODEL)
+    if midway is not None:
+        midway()
     model.save_replay_buffer(tmp / "replay_buffer.pkl")
     for pickled in (tmp / MODEL, tmp / "replay_buffer.pkl"):
         trust.record_written(pickled)  # this machine wrote them: it may open them again
     write_json(tmp / "state.json", state)
     final = root / name
-    shutil.rmtree(final, ignore_errors=True)
+    _remove(final)
     os.replace(tmp, final)
     write_json(root / "latest.json", {"checkpoint": name, "timesteps": state["timesteps"]})
-    for old in sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step"))[:-KEEP_CHECKPOINTS]:
-        shutil.rmtree(old, ignore_errors=True)
+    for old in sorted(p for p in root.iterdir() if p.name.startswith("step"))[:-KEEP_CHECKPOINTS]:
+        _remove(old)
     return final
 
 
@@ -645,8 +717,9 @@ def export_run_policy(run: Path, trust: bool = False) -> dict[str, Any]:
         raise RunError(f"{run}: not finished ({run_state(run)}): no final policy to export")
     if not (run / MODEL).is_file():
         raise RunError(f"{run}: has no {MODEL} to export the policy from")
-    trust_mod.require_trusted(run / MODEL, trust)
-    model = agents.load_model(config.algo, config.impl, run / MODEL, config.policy)
+    # The very bytes that were checked are loaded: a file swapped in meanwhile is never opened.
+    blob = trust_mod.read_trusted(run / MODEL, trust)
+    model = agents.load_model(config.algo, config.impl, blob, config.policy)
     policy = _export(model, config, run)
     write_json(run / STATUS, {**status, "policy": policy})
     return policy

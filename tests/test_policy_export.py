@@ -268,7 +268,7 @@ def test_json_faults(copy: Path) -> None:
     broken(lambda d: d["layers"].pop(), "gives 8 values, the action has 4")
     broken(lambda d: d["layers"][0].update(eps=-1), "layers[0]", "batch_norm")
     broken(lambda d: d["layers"][1].update(layout="in,out"), "layout")
-    broken(lambda d: d["action"]["high"].__setitem__(0, float("inf")), "not valid JSON", "Infinity")  # json.dumps writes it
+    broken(lambda d: d["action"]["high"].__setitem__(0, float("inf")), "Infinity is not a JSON number")  # json.dumps writes it
     (copy / POLICY_JSON).write_text(original)
     assert load_policy(copy).algo == "ddpg"  # the original was fine all along
 

@@ -18,6 +18,11 @@ Files (both in one folder):
   size and preprocessing, the layer list (naming the arrays), the output squashing, the
   action post-processing (clip, bounds, rescaling) and the sha256 of ``policy.npz``.
 
+A policy comes from anyone: both files are opened without following a link (a link is
+refused, naming it, before anything is read), policy.json is parsed with
+:func:`biped_bench.io.parse_json` (no NaN, no crafted nesting), and every array's npy header
+is checked against the shape policy.json gives it before its data is allocated.
+
 Only numpy and the standard library are imported here; torch or jax when a policy is built.
 """
 
@@ -37,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from biped_bench.io import atomic_write_bytes
+from biped_bench.io import LinkedFileError, atomic_write_bytes, parse_json, read_regular_file
 
 __all__ = ["FORMAT", "VERSION", "POLICY_NPZ", "POLICY_JSON", "Policy", "PolicyFileError",
            "export_policy", "load_policy", "sha256_file"]
@@ -57,6 +62,7 @@ LAYOUT = {"sb3": "out,in", "sbx": "in,out"}
 UNSCALE = "low + (0.5 * (a + 1.0) * (high - low))"
 # A policy of this project is a few MB; refuse an npz that would inflate far past that.
 MAX_NPZ_BYTES = 1 << 30
+MAX_JSON_BYTES = 16 << 20  # policy.json is a few kB
 
 _TOP_KEYS = {"format", "version", "algo", "impl", "dtype", "observation", "layers", "squash",
              "action", "weights", "source"}
@@ -386,15 +392,20 @@ def load_policy(folder: Path) -> Policy:
     json_path = folder / POLICY_JSON
     description = _read_description(json_path)
     npz_path = folder / description["weights"]["file"]
-    try:
-        blob = npz_path.read_bytes()
-    except OSError as exc:
-        raise PolicyFileError(f"{npz_path}: cannot read the policy weights ({exc.strerror or exc})") from exc
+    try:  # not through a link: its target's bytes (and their sha256) are no business of this folder
+        blob = read_regular_file(npz_path, limit=MAX_NPZ_BYTES)
+    except LinkedFileError as exc:
+        raise PolicyFileError(str(exc)) from None
+    except (OSError, ValueError) as exc:
+        raise PolicyFileError(f"{npz_path}: cannot read the policy weights ({getattr(exc, 'strerror', None) or exc})") from exc
     digest = hashlib.sha256(blob).hexdigest()
     if digest != description["weights"]["sha256"]:
         raise PolicyFileError(f"{npz_path}: sha256 {digest} does not match {json_path} "
                               f"({description['weights']['sha256']}): the file was changed or belongs to another policy")
-    arrays = _read_arrays(npz_path, blob)
+    shapes: dict[str, tuple[int, ...]] = {}
+    for layer in description["layers"]:
+        shapes.update(_array_shapes(layer, description["impl"]))
+    arrays = _read_arrays(npz_path, blob, shapes)
     _check_arrays(npz_path, description, arrays)
     return Policy(folder, description, arrays)
 
@@ -405,16 +416,19 @@ def _read_description(path: Path) -> dict[str, Any]:
         return PolicyFileError(f"{path}: {what}")
 
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_file(path, limit=MAX_JSON_BYTES)
     except FileNotFoundError as exc:
         raise fail("file not found") from exc
-    except (OSError, UnicodeDecodeError) as exc:
+    except LinkedFileError as exc:
+        raise PolicyFileError(str(exc)) from None
+    except (OSError, ValueError) as exc:
         raise fail(f"cannot read ({exc})") from exc
     try:
-        # Infinity/NaN are not JSON; refuse them here rather than meet them as bounds
-        d = json.loads(text, parse_constant=_refuse_constant)
+        # Infinity/NaN are not JSON; refuse them here rather than meet them as bounds. A
+        # crafted 200,000-deep file is refused too (json.loads would raise RecursionError).
+        d = parse_json(text, str(path))
     except ValueError as exc:
-        raise fail(f"not valid JSON ({exc})") from exc
+        raise PolicyFileError(str(exc)) from None
     if not isinstance(d, dict):
         raise fail("not a JSON object")
     if d.get("format") != FORMAT:
@@ -504,10 +518,6 @@ def _read_description(path: Path) -> dict[str, Any]:
     return d
 
 
-def _refuse_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
-
-
 def _check_keys(fail: Callable[[str], PolicyFileError], where: str, d: Any, want: set[str]) -> None:
     if not isinstance(d, dict):
         raise fail(f"{where} must be a JSON object")
@@ -540,13 +550,18 @@ def _array_shapes(layer: dict[str, Any], impl: str) -> dict[str, tuple[int, ...]
     return {}
 
 
-def _read_arrays(path: Path, blob: bytes) -> dict[str, np.ndarray]:
-    """The arrays of an npz held in ``blob``: np.load with allow_pickle=False (object arrays refused)."""
+def _read_arrays(path: Path, blob: bytes, shapes: dict[str, tuple[int, ...]] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of an npz held in ``blob``: np.load with allow_pickle=False (object arrays refused).
+    ``shapes``: array name -> the shape policy.json gives it; each npy header is checked
+    against it, and against the bytes its zip entry holds, before numpy allocates the array
+    (a header claiming 10^12 elements would otherwise raise MemoryError)."""
     try:
         with zipfile.ZipFile(io.BytesIO(blob)) as zf:
             size = sum(info.file_size for info in zf.infolist())
-        if size > MAX_NPZ_BYTES:
-            raise PolicyFileError(f"{path}: unpacks to {size} bytes, more than a policy needs ({MAX_NPZ_BYTES})")
+            if size > MAX_NPZ_BYTES:
+                raise PolicyFileError(f"{path}: unpacks to {size} bytes, more than a policy needs ({MAX_NPZ_BYTES})")
+            for info in zf.infolist():
+                _check_npy_header(path, zf, info, shapes)
         out: dict[str, np.ndarray] = {}
         # np.load goes by the first bytes: a zip may carry a prefix, e.g. an .npy, and then
         # np.load returns that one array instead of an archive.
@@ -561,6 +576,29 @@ def _read_arrays(path: Path, blob: bytes) -> dict[str, np.ndarray]:
     except (ValueError, TypeError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise PolicyFileError(f"{path}: not a plain npz of numeric arrays ({exc})") from exc
     return out
+
+
+def _check_npy_header(path: Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo,
+                      shapes: dict[str, tuple[int, ...]] | None) -> None:
+    """Refuse an npz entry whose npy header gives a shape policy.json does not (``shapes``), or
+    more data bytes than the entry holds, before numpy allocates it."""
+    name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+    with zf.open(info) as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, _fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, _fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise PolicyFileError(f"{path}: array {name!r}: npy format version {version} is not read")
+        header_bytes = fh.tell()
+    if shapes is not None and name in shapes and tuple(shape) != tuple(shapes[name]):
+        raise PolicyFileError(f"{path}: array {name!r} has shape {tuple(shape)} in its header, "
+                              f"policy.json's layer list needs {tuple(shapes[name])}")
+    nbytes = math.prod(shape) * dtype.itemsize
+    if nbytes > info.file_size - header_bytes:
+        raise PolicyFileError(f"{path}: array {name!r}: its header claims {nbytes} bytes of data "
+                              f"(shape {tuple(shape)}), its entry holds {info.file_size - header_bytes}")
 
 
 def _check_arrays(path: Path, d: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
