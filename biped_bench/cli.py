@@ -351,13 +351,28 @@ def train(
                              tensorboard=tensorboard)
     except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
         fail(str(exc))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        from rich.markup import escape
+
         again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
-        err.print(f"[yellow]interrupted[/]: {run} is consistent up to its last checkpoint; "
-                  f"resume with: biped-bench train --resume {run}{again}")
+        try:  # what a resume starts from, read back from the run: the truth, not a hope
+            at = runs.resume_point(run)
+            start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
+        except ValueError as why:
+            start = f"its checkpoint cannot be read ({why})"
+        unrecorded = ("" if getattr(exc, "status_recorded", True)
+                      else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
+        err.print(f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
+                  f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}", highlight=False)
         raise typer.Exit(130)
     except Exception as exc:
-        fail(f"training failed: {type(exc).__name__}: {exc} (recorded in {run}/status.json)", code=1)
+        if getattr(exc, "status_recorded", False):
+            where = f"recorded in {run}/status.json"
+        elif hasattr(exc, "status_error"):
+            where = f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
+        else:
+            where = f"not recorded in {run}/status.json: it failed before training began"
+        fail(f"training failed: {type(exc).__name__}: {exc} ({where})", code=1)
     fe = final["final_eval"]
     console.print(f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
                   f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "

@@ -1,4 +1,9 @@
-"""Stopping long commands cleanly: SIGINT and SIGTERM as KeyboardInterrupt."""
+"""Stopping long commands cleanly: SIGINT and SIGTERM as KeyboardInterrupt.
+
+:func:`interruptible` turns them into KeyboardInterrupt wherever they arrive; inside
+:func:`deferred` (a write that must not be cut, e.g. a checkpoint) they are held and raised
+as KeyboardInterrupt right after the block.
+"""
 
 from __future__ import annotations
 
@@ -28,3 +33,26 @@ def interruptible() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM through the block (a checkpoint write: cut, it leaves no
+    checkpoint), then raise KeyboardInterrupt at its end if one came, so the command stops
+    right after the block and not inside it. Outside the main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        pending.append(signum)
+
+    previous = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if pending:  # only when the block ended normally: an error in it goes on as it was
+        raise KeyboardInterrupt(f"signal {pending[0]} (held until the checkpoint was written)")

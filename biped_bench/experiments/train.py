@@ -8,6 +8,13 @@ row ending at the checkpoint, with what it had scored and walked, as a time limi
 so ``progress.csv`` continues without a gap or a duplicate row. A finished run is never touched
 again. One process trains a run at a time (:func:`biped_bench.runs.locked`).
 
+A checkpoint write is never cut by SIGINT or SIGTERM (they are held through it, see
+:func:`biped_bench.interrupt.deferred`, and stop the run right after it). An interrupted or
+failed run's status.json says, as ``timesteps``, the steps its latest checkpoint holds (where
+a resume starts; 0 without one) and, as ``steps_reached``, how far it had trained; a failure
+that status.json could not take (a full or read-only disk) is marked on the exception
+(``status_recorded`` False), so that nobody claims it was recorded.
+
 TensorBoard (``--tensorboard DIR``, off by default) is written through SB3's own logger into
 ``DIR/RUN-NAME`` (see :func:`make_logger` for the tags). It is a view of the run, not part of
 it: the folder is recorded nowhere in the run (config.json is the run's identity, and no file
@@ -28,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from biped_bench import agents, placement, runs
-from biped_bench.interrupt import interruptible
+from biped_bench.interrupt import deferred, interruptible
 from biped_bench.paths import command_line
 from biped_bench.experiments.evaluate import EVAL_SEED_OFFSET, make_env, run_episodes, sb3_actor, summarize
 from biped_bench.runs import PROGRESS_COLUMNS, RunError, TrainConfig  # noqa: F401  (the names users import)
@@ -49,6 +56,16 @@ ROBUST_SEED_OFFSET = 500_000_000
 # checkpoint of at least N steps, however busy the machine (its resume then goes on unharmed).
 # A test that polls from outside and kills can lose the race on a loaded machine.
 KILL_AFTER_CHECKPOINT_ENV = "BIPED_BENCH_FAILPOINT_KILL_AFTER_CHECKPOINT"
+# Failpoints for the signal tests: with N set, a run never resumed sends itself SIGTERM at its
+# first step of at least N steps (TERM_AT_STEP), or inside its first checkpoint write of at
+# least N steps, between the model and the replay buffer (TERM_IN_CHECKPOINT).
+TERM_AT_STEP_ENV = "BIPED_BENCH_FAILPOINT_TERM_AT_STEP"
+TERM_IN_CHECKPOINT_ENV = "BIPED_BENCH_FAILPOINT_TERM_IN_CHECKPOINT"
+
+
+def _failpoint(name: str) -> int:
+    """A failpoint's step count (0: off)."""
+    return int(os.environ.get(name, "0") or 0)
 
 
 # -- TensorBoard -----------------------------------------------------------------------------
@@ -117,8 +134,11 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
             # (num_timesteps, perf_counter s) at the last training episode's end: its steps/s.
             self.rate_mark = (0, self.t0)
-            self.kill_after = int(os.environ.get(KILL_AFTER_CHECKPOINT_ENV, "0") or 0)
+            self.kill_after = _failpoint(KILL_AFTER_CHECKPOINT_ENV)
             self.kill_now = False
+            fresh = counters["resumes"] == 0  # failpoints fire in a run never resumed: its resume goes on
+            self.term_at = _failpoint(TERM_AT_STEP_ENV) if fresh else 0
+            self.term_in_ckpt = _failpoint(TERM_IN_CHECKPOINT_ENV) if fresh else 0
 
         def wall_s(self) -> float:
             return counters["wall_s_before"] + time.perf_counter() - self.t0
@@ -139,6 +159,9 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
         def _on_step(self) -> bool:
             if self.kill_now:
                 os.kill(os.getpid(), signal.SIGKILL)
+            if 0 < self.term_at <= self.num_timesteps:
+                self.term_at = 0
+                os.kill(os.getpid(), signal.SIGTERM)
             for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
                 if not done:
                     self.open_episode["length"] += 1
@@ -219,13 +242,24 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
 
         def checkpoint(self) -> None:
             counters["next_ckpt"] = self.num_timesteps + config.checkpoint_every_steps
-            state = {k: v for k, v in counters.items() if k not in ("wall_s_before", "running")}
+            state = {k: v for k, v in counters.items() if k not in ("wall_s_before", "running", "checkpoint_steps")}
             state.update(timesteps=int(self.num_timesteps), wall_s=self.wall_s(), open_episode=dict(self.open_episode))
-            runs.write_progress(run, progress_rows)
-            runs.save_checkpoint(run, self.model, state)
-            self.kill_now = 0 < self.kill_after <= state["timesteps"] and counters["resumes"] == 0
-            runs.set_status(run, "running", timesteps=int(self.num_timesteps), checkpoint=state["timesteps"],
-                            **counters["running"])
+            midway = None
+            if 0 < self.term_in_ckpt <= state["timesteps"]:
+                self.term_in_ckpt = 0
+
+                def midway() -> None:
+                    os.kill(os.getpid(), signal.SIGTERM)  # delivered here, held by deferred()
+
+            # A signal here would leave a half-written .tmp-stepN and no checkpoint: it is held
+            # until the checkpoint and the status naming it are written, then stops the run.
+            with deferred():
+                runs.write_progress(run, progress_rows)
+                runs.save_checkpoint(run, self.model, state, midway=midway)
+                counters["checkpoint_steps"] = state["timesteps"]
+                self.kill_now = 0 < self.kill_after <= state["timesteps"] and counters["resumes"] == 0
+                runs.set_status(run, "running", timesteps=int(self.num_timesteps), checkpoint=state["timesteps"],
+                                **counters["running"])
 
     return ProgressCallback()
 
@@ -239,11 +273,14 @@ def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, 
     same folder goes on logging where its checkpoint left off.
 
     Holds the run's lock throughout (:class:`~biped_bench.runs.RunLockedError` if another
-    process trains it). Raises :class:`RunError` for a folder that cannot be trained (and
+    process trains it). Raises :class:`RunError` for a folder that cannot be trained (a link
+    as its ``.lock`` or ``checkpoints/`` included) and
     :class:`~biped_bench.trust.UntrustedFileError` for a checkpoint this machine did not write,
-    unless ``trust``); any other error is recorded in status.json as ``failed`` and re-raised;
-    ``KeyboardInterrupt`` marks the run ``interrupted`` (nothing is lost that a checkpoint
-    holds). An SBX run is held to one CPU while it trains (see :mod:`biped_bench.placement`):
+    unless ``trust`` (the pickles are loaded from the very bytes checked); any other error is
+    recorded in status.json as ``failed`` and re-raised with ``status_recorded`` set on it
+    (False where status.json could not be written, or the error came before training began);
+    ``KeyboardInterrupt`` marks the run ``interrupted`` at its last checkpoint's steps (nothing
+    is lost that a checkpoint holds). An SBX run is held to one CPU while it trains (see :mod:`biped_bench.placement`):
     its learning curve then does not depend on the cores.
     """
     run = Path(run)
@@ -255,18 +292,21 @@ def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, 
         status = _refuse_finished(run)  # again: another process may have finished it meanwhile
         runs.clean_leftovers(run)
         ckpt = runs.latest_checkpoint(run) if resume else None
+        runs.checkpoints_dir(run)  # a fresh start writes checkpoints too: never through a link
+        blobs = None
         if ckpt is not None:
             from biped_bench import trust as trust_mod
 
-            for pickled in (ckpt / runs.MODEL, ckpt / "replay_buffer.pkl"):
-                trust_mod.require_trusted(pickled, trust)
+            # Read once, checked, and loaded from these bytes: a file swapped after the check
+            # (during the seconds of imports before the load) is never opened.
+            blobs = {name: trust_mod.read_trusted(ckpt / name, trust) for name in (runs.MODEL, "replay_buffer.pkl")}
         board = tensorboard_dir(tensorboard, run) if tensorboard is not None else None
         resume_hint = command_line(["train", "--resume", str(run)]
                                    + (["--tensorboard", str(tensorboard)] if tensorboard is not None else []))
         if config.impl != "sbx":
-            return _train(run, config, ckpt, status, on_update, board, resume_hint)
+            return _train(run, config, ckpt, status, on_update, board, resume_hint, blobs=blobs)
         with placement.one_cpu() as cpu:
-            return _train(run, config, ckpt, status, on_update, board, resume_hint, cpu)
+            return _train(run, config, ckpt, status, on_update, board, resume_hint, cpu, blobs=blobs)
 
 
 def _refuse_finished(run: Path) -> dict[str, Any]:
@@ -278,7 +318,11 @@ def _refuse_finished(run: Path) -> dict[str, Any]:
 
 
 def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, Any], on_update,
-           board: Path | None, resume_hint: str, cpu: int | None = None) -> dict[str, Any]:
+           board: Path | None, resume_hint: str, cpu: int | None = None,
+           blobs: dict[str, bytes] | None = None) -> dict[str, Any]:
+    """The training itself; ``blobs``: the checkpoint's pickles (model.zip, replay_buffer.pkl)
+    as the bytes the trust check read."""
+    import io
     import socket
 
     import torch
@@ -286,7 +330,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
     held = {} if cpu is None else {"cpu": cpu}  # the CPU an SBX run is held to
     counters: dict[str, Any] = {"episodes": 0, "episodes_at_eval": 0, "evals": 0, "wall_s_before": 0.0,
                                 "next_eval": config.eval_every_steps, "next_ckpt": config.checkpoint_every_steps,
-                                "resumes": 0, "running": {"pid": os.getpid(), "host": socket.gethostname(), **held}}
+                                "resumes": 0, "running": {"pid": os.getpid(), "host": socket.gethostname(), **held},
+                                "checkpoint_steps": 0}  # the steps the latest checkpoint holds
     done_steps = int(status.get("timesteps") or 0) if ckpt is not None else 0
     model = logger = None
 
@@ -311,8 +356,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         if ckpt is not None:
             try:
                 state = runs.read_checkpoint_state(ckpt)
-                model = agents.load_model(config.algo, config.impl, ckpt / runs.MODEL, config.policy, env=env)
-                model.load_replay_buffer(ckpt / "replay_buffer.pkl")
+                model = agents.load_model(config.algo, config.impl, blobs[runs.MODEL], config.policy, env=env)
+                model.load_replay_buffer(io.BytesIO(blobs["replay_buffer.pkl"]))
             except Exception as exc:  # zip, pickle and torch errors all mean the same thing here
                 raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
             progress_rows = runs.read_progress(run, until_steps=int(state["timesteps"]))
@@ -326,6 +371,7 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
             model._last_obs = None
             model.set_random_seed(config.seed + 7919 * counters["resumes"])
             done_steps = int(state["timesteps"])
+            counters["checkpoint_steps"] = done_steps
         else:
             # No checkpoint yet: start over (rows written so far belong to no checkpoint).
             model = agents.build_model(config.algo, resolved, env, config.seed, config.total_steps)
@@ -356,15 +402,15 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         policy = runs.save_final(run, model, config)
     except RunError:
         raise  # the folder cannot be trained as it is: nothing in it was changed
-    except KeyboardInterrupt:
-        if progress_rows:
-            runs.write_progress(run, progress_rows)
-        runs.set_status(run, "interrupted", timesteps=steps_now(), resume=resume_hint)
+    except KeyboardInterrupt as exc:
+        # timesteps: what the run holds (its checkpoint, where a resume starts), not the steps
+        # reached after it, which a resume does again.
+        _record_fault(exc, run, progress_rows, "interrupted", timesteps=counters["checkpoint_steps"],
+                      steps_reached=steps_now(), resume=resume_hint)
         raise
     except BaseException as exc:
-        if progress_rows:
-            runs.write_progress(run, progress_rows)
-        runs.set_status(run, "failed", timesteps=steps_now(), error=f"{type(exc).__name__}: {exc}")
+        _record_fault(exc, run, progress_rows, "failed", timesteps=counters["checkpoint_steps"],
+                      steps_reached=steps_now(), error=f"{type(exc).__name__}: {exc}")
         raise
     finally:
         signals.close()
@@ -388,6 +434,25 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         final["episodes_by_backend"] = plan_env.plan.engine_counts(counters["episodes"])
     runs.set_status(run, "finished", **final)
     return final
+
+
+def _record_fault(exc: BaseException, run: Path, progress_rows: list[dict[str, Any]], state: str,
+                  **extra: Any) -> None:
+    """Write ``state`` (interrupted, failed) into status.json, and the rows so far; mark on
+    ``exc`` whether that worked (``status_recorded``, and ``status_error``: why not), so that
+    the message says the truth on a full or read-only disk."""
+    try:
+        if progress_rows:
+            runs.write_progress(run, progress_rows)
+    except Exception:  # noqa: BLE001  the last checkpoint wrote the rows it holds; status.json matters more
+        pass
+    try:
+        runs.set_status(run, state, **extra)
+    except Exception as err:  # noqa: BLE001  (the first fault is the one to raise)
+        exc.status_recorded = False  # type: ignore[attr-defined]
+        exc.status_error = f"{type(err).__name__}: {err}"  # type: ignore[attr-defined]
+    else:
+        exc.status_recorded = True  # type: ignore[attr-defined]
 
 
 def _training_env(config: TrainConfig):
