@@ -68,6 +68,23 @@ class RewardConfig:
 
 
 REWARD_TERMS = ("time", "progress", "velocity", "ctrl", "fall", "goal")
+MAX_GOAL_DISTANCE_M = 1000.0  # m: 100 times the paper's 10 m, the bound a run's goal_distance_m has
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_range(name: str, value: Any, low: float, high: float, unit: str, low_open: bool = False,
+                 high_open: bool = False) -> None:
+    """ValueError naming ``name`` unless ``value`` is a finite number in the range (``*_open``:
+    that end excluded)."""
+    ok = _is_number(value) and math.isfinite(value)
+    if ok:
+        ok = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
+    if not ok:
+        span = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise ValueError(f"{name} must be a number in {span} {unit}, got {value!r}")
 
 
 class BipedBenchEnv(gym.Env):
@@ -81,7 +98,8 @@ class BipedBenchEnv(gym.Env):
 
     ## Action space
     ``Box(-1, 1, (4,), float32)``; each value times ``torque_scale_nm`` is a joint torque.
-    Values outside [-1, 1] are clipped; NaN or infinite values are refused (ValueError).
+    Any sequence of 4 numbers is taken (a numpy array, a list, a tuple). Values outside
+    [-1, 1] are clipped; NaN or infinite values are refused (ValueError, the state unchanged).
 
     | index | joint | unit | range |
     |---|---|---|---|
@@ -132,7 +150,10 @@ class BipedBenchEnv(gym.Env):
     ## Episode end
     Terminated on a fall (waist more than ``fall_drop_m`` below standing height) or on
     reaching ``goal_distance_m``; truncated after 1600 steps (32 s) by ``TimeLimit``.
-    A non-finite simulation state raises :class:`PhysicsDivergedError`.
+    A non-finite simulation state raises :class:`PhysicsDivergedError`. After a termination
+    or a divergence, ``step()`` raises ``gymnasium.error.ResetNeeded`` until ``reset()``: a
+    fallen walker would otherwise pay the fall penalty again on every further step (the
+    ``TimeLimit`` truncation ends nothing in the env, so stepping on past it is allowed).
 
     ## Info
     ``x_position``, ``z_position`` (waist, m), ``x_velocity``, ``z_velocity`` (m/s),
@@ -148,9 +169,9 @@ class BipedBenchEnv(gym.Env):
     | torque_scale_nm | 1.0 | torque for action 1 (N m); the original policy used about +-1 N m |
     | reward | "original" | reward preset: "original" or "shaped" |
     | reward weights | preset | any RewardConfig field as a keyword, e.g. ``velocity_weight=2.0`` |
-    | goal_distance_m | 10.0 | forward distance that ends an episode with the goal bonus (m) |
-    | fall_drop_m | 0.10 | drop of the waist below standing height that counts as a fall (m) |
-    | reset_noise_scale | 0.01 | half-width of the uniform reset noise (rad, rad/s) |
+    | goal_distance_m | 10.0 | forward distance that ends an episode with the goal bonus (m), in (0, 1000] |
+    | fall_drop_m | 0.10 | drop of the waist below standing height that counts as a fall (m), in (0, standing height) |
+    | reset_noise_scale | 0.01 | half-width of the uniform reset noise (rad, rad/s), in [0, 1] |
     | physics | PhysicsConfig() | physics settings shared by all engines (1 ms step, 20 substeps) |
     | urdf_path | the bundled walker | another walker URDF of the same structure |
     | render_mode | None | "rgb_array": ``render()`` returns the frame, (render_height, render_width, 3) uint8 |
@@ -184,9 +205,13 @@ class BipedBenchEnv(gym.Env):
         for name, value in (("render_width", render_width), ("render_height", render_height)):
             if not (isinstance(value, int) and 64 <= value <= 4096):
                 raise ValueError(f"{name} must be an integer in [64, 4096] pixels, got {value!r}")
-        if not (torque_scale_nm > 0 and math.isfinite(torque_scale_nm)):
-            raise ValueError(f"torque_scale_nm must be a positive number, got {torque_scale_nm}")
+        if not (_is_number(torque_scale_nm) and torque_scale_nm > 0 and math.isfinite(torque_scale_nm)):
+            raise ValueError(f"torque_scale_nm must be a positive number, got {torque_scale_nm!r}")
+        _check_range("goal_distance_m", goal_distance_m, 0.0, MAX_GOAL_DISTANCE_M, "m", low_open=True)
+        _check_range("reset_noise_scale", reset_noise_scale, 0.0, 1.0, "rad, rad/s")
         self.spec_ = load_spec(urdf_path)  # gym.Env.spec is the registration spec
+        _check_range("fall_drop_m", fall_drop_m, 0.0, self.spec_.standing_height_m, "m", low_open=True,
+                     high_open=True)
         efforts = [self.spec_.joints[j].effort for j in self.spec_.leg_joints]
         if torque_scale_nm > min(efforts):
             raise ValueError(f"torque_scale_nm {torque_scale_nm} exceeds the URDF's effort limit {min(efforts)} N m")
@@ -226,6 +251,9 @@ class BipedBenchEnv(gym.Env):
         self._q_stand[1] = spec.standing_height_m - self._z0
         self._x = self._z = 0.0
         self._x_start = 0.0
+        # Why step() refuses to go on ("" while an episode runs): no reset yet, a termination,
+        # a divergence. Gymnasium's OrderEnforcing only knows about the first.
+        self._ended_by = "no reset() yet"
 
     # -- state -------------------------------------------------------------------------
     @staticmethod
@@ -245,6 +273,7 @@ class BipedBenchEnv(gym.Env):
             q[2:] = np.clip(self.np_random.uniform(-s, s, 4), self._lower, self._upper)
             qd[2:] = self.np_random.uniform(-s, s, 4)
         self.backend.set_state(q, qd)
+        self._ended_by = ""
         q, qd, contacts = self.backend.read()
         if self._perturbed:
             self._steps = 0
@@ -263,10 +292,16 @@ class BipedBenchEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         # This is the hot path: plain Python floats for the 4 actions and the scalar terms
         # are several times cheaper than small numpy operations.
+        if self._ended_by:
+            raise gym.error.ResetNeeded(f"{self._ended_by}: call reset() before step()")
         if getattr(action, "shape", None) != (4,):
-            shape = getattr(action, "shape", None) or np.shape(action)
-            raise ValueError(f"action must have shape (4,) (hipR, hipL, kneeR, kneeL), got {shape}")
-        a0, a1, a2, a3 = action.tolist() if hasattr(action, "tolist") else action
+            try:  # a list or tuple of 4 numbers is an action too
+                action = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action must be 4 numbers (hipR, hipL, kneeR, kneeL), got {action!r}: {exc}") from None
+            if action.shape != (4,):
+                raise ValueError(f"action must have shape (4,) (hipR, hipL, kneeR, kneeL), got shape {action.shape}")
+        a0, a1, a2, a3 = action.tolist()
         if not math.isfinite(a0 + a1 + a2 + a3) and not all(map(math.isfinite, (a0, a1, a2, a3))):
             raise ValueError(f"action must be finite, got {[a0, a1, a2, a3]}: refused, the state is unchanged")
         a = [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in (a0, a1, a2, a3)]  # clip
@@ -279,6 +314,7 @@ class BipedBenchEnv(gym.Env):
         ql, vl = q.tolist(), qd.tolist()
         x, z = self._x0 + ql[0], self._z0 + ql[1]
         if not math.isfinite(x + z + sum(vl)):  # NaN or inf anywhere in the state
+            self._ended_by = "the simulation diverged"
             raise PhysicsDivergedError(
                 f"{self.backend_name}: non-finite state after a step (q={ql}, qd={vl})")
         dt = self.dt
@@ -313,6 +349,8 @@ class BipedBenchEnv(gym.Env):
                 "fell": fell, "reached_goal": reached,
                 "reward_time": r_time, "reward_progress": r_progress, "reward_velocity": r_velocity,
                 "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
+        if fell or reached:
+            self._ended_by = f"the episode ended ({'fell' if fell else 'reached the goal'})"
         return obs, reward, fell or reached, False, info
 
     # -- settings changed between episodes (domain randomisation) ---------------------------
@@ -385,7 +423,8 @@ class BipedBenchEnv(gym.Env):
     # -- exact save and replay ---------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
         """A snapshot of the episode (engine state included) for :meth:`set_state`."""
-        state = {"backend": self.backend.snapshot(), "x": self._x, "z": self._z, "x_start": self._x_start}
+        state = {"backend": self.backend.snapshot(), "x": self._x, "z": self._z, "x_start": self._x_start,
+                 "ended_by": self._ended_by}
         if self._perturbed:  # the delayed torques, the step count (the push's clock), the noise stream
             state["perturb"] = {"delayed": list(self._delayed), "steps": self._steps,
                                 "rng": self.np_random.bit_generator.state}
@@ -398,6 +437,7 @@ class BipedBenchEnv(gym.Env):
         when rendering, the same frames are drawn)."""
         self.backend.restore(state["backend"])
         self._x, self._z, self._x_start = state["x"], state["z"], state["x_start"]
+        self._ended_by = state.get("ended_by", "")
         if self._perturbed and "perturb" in state:
             self._delayed, self._steps = deque(state["perturb"]["delayed"]), state["perturb"]["steps"]
             self.np_random.bit_generator.state = state["perturb"]["rng"]

@@ -96,15 +96,27 @@ def assert_gap_free(rows: list[dict[str, str]], total: int) -> None:
 
 
 def assert_replays_from_saved_state(env, actions, seed: int, split: int) -> None:
-    """Save mid-episode (after ``split`` steps), go on, come back, replay: the observations
-    are bit-identical."""
+    """Save mid-episode (after ``split`` steps, or half the episode if it ends sooner), go on to
+    the episode's end, come back, replay: the observations are bit-identical."""
     import numpy as np
 
+    def play(acts) -> list:  # observations up to the episode's end (a step after it is refused)
+        out = []
+        for act in acts:
+            obs, _, terminated, _, _ = env.step(act)
+            out.append(obs)
+            if terminated:
+                break
+        return out
+
     env.reset(seed=seed)
-    for act in actions[:split]:
-        env.step(act)
+    length = len(play(actions))
+    split = min(split, length // 2)  # the snapshot is taken inside the episode
+    assert split > 0, f"the episode ended after {length} steps"
+    env.reset(seed=seed)
+    play(actions[:split])
     saved = env.unwrapped.get_state()
-    first = [env.step(act)[0] for act in actions[split:]]
+    first = play(actions[split:])
     env.unwrapped.set_state(saved)
-    second = [env.step(act)[0] for act in actions[split:]]
+    second = play(actions[split:])
     np.testing.assert_array_equal(np.array(first), np.array(second))

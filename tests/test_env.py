@@ -227,3 +227,71 @@ def test_bad_settings_are_refused():
     from biped_bench.backends.base import PhysicsConfig
     with pytest.raises(ValueError, match="whole number"):
         PhysicsConfig.for_control_rate(control_hz=30.0, dt_s=0.001)
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_a_list_or_tuple_of_four_numbers_is_the_same_action_as_the_array(envs, engine):
+    action = [0.3, -0.2, 0.5, 0.1]
+    steps = []
+    for given in (np.array(action, np.float64), action, tuple(action)):
+        # A fresh env each time: PyBullet's first step after a reset depends on the steps
+        # before it (joint velocities 1e-3 rad/s apart), which is not what this test is about.
+        fresh = gym.make("BipedBench-v0", backend=engine)
+        fresh.reset(seed=3)
+        steps.append(fresh.step(given))
+        fresh.close()
+    env = envs[engine]
+    for other in steps[1:]:
+        np.testing.assert_array_equal(other[0], steps[0][0])
+        assert other[1] == steps[0][1]
+    env.reset(seed=3)
+    for bad, needle in (([0.1, 0.2, 0.3], r"shape \(4,\).*got shape \(3,\)"), (["a", 0, 0, 0], "4 numbers"),
+                        ([[0.1, 0.2], [0.3, 0.4]], r"got shape \(2, 2\)")):
+        with pytest.raises(ValueError, match=needle):
+            env.step(bad)
+
+
+@pytest.mark.parametrize("engine", BACKEND_NAMES)
+def test_step_after_a_fall_is_refused_until_reset(engine):
+    import gymnasium.error
+
+    env = gym.make("BipedBench-v0", backend=engine).unwrapped  # the env itself, not OrderEnforcing
+    with pytest.raises(gymnasium.error.ResetNeeded, match="no reset"):
+        env.step(np.zeros(4, np.float32))
+    env.reset(seed=0)
+    for _ in range(300):  # no torque: the walker collapses
+        _, reward, term, _, info = env.step(np.zeros(4, np.float32))
+        if term:
+            break
+    assert term and info["fell"] and info["reward_fall"] == -100.0
+    before = env.joint_state[0].copy()
+    with pytest.raises(gymnasium.error.ResetNeeded, match=r"episode ended \(fell\).*reset\(\)"):
+        env.step(np.zeros(4, np.float32))  # no second -100
+    np.testing.assert_array_equal(env.joint_state[0], before)
+    obs, _ = env.reset(seed=0)
+    assert np.isfinite(env.step(np.zeros(4, np.float32))[1])
+    env.close()
+
+
+def test_a_snapshot_taken_before_the_fall_steps_again_after_it():
+    env = gym.make("BipedBench-v0", backend="mujoco").unwrapped
+    env.reset(seed=0)
+    saved = env.get_state()
+    while not env.step(np.zeros(4, np.float32))[2]:
+        pass
+    env.set_state(saved)  # back before the fall: the episode runs again
+    assert env.step(np.zeros(4, np.float32))[1] > -100
+    env.close()
+
+
+@pytest.mark.parametrize("setting, value, needle", [
+    ("goal_distance_m", -5.0, r"goal_distance_m must be a number in \(0, 1000\] m, got -5.0"),
+    ("goal_distance_m", 0.0, "goal_distance_m"), ("goal_distance_m", float("nan"), "goal_distance_m"),
+    ("goal_distance_m", 1e6, "goal_distance_m"), ("goal_distance_m", "10", "goal_distance_m"),
+    ("fall_drop_m", 0.0, "fall_drop_m"), ("fall_drop_m", 5.0, "fall_drop_m"),
+    ("reset_noise_scale", -0.1, "reset_noise_scale"), ("reset_noise_scale", float("inf"), "reset_noise_scale"),
+    ("torque_scale_nm", float("nan"), "torque_scale_nm"), ("torque_scale_nm", True, "torque_scale_nm"),
+])
+def test_settings_out_of_range_are_refused_before_an_engine_is_built(setting, value, needle):
+    with pytest.raises(ValueError, match=needle):
+        gym.make("BipedBench-v0", backend="mujoco", **{setting: value})

@@ -18,13 +18,15 @@ ACTIONS = (0.5 * np.random.default_rng(1).uniform(-1, 1, (60, 4))).astype(np.flo
 
 
 def rollout(env: gym.Env, actions: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(observations, generalised positions) after each step."""
+    """(observations, generalised positions) after each step, up to the episode's end."""
     env.reset(seed=seed)
     obs, qs = [], []
     for a in actions:
-        o, *_ = env.step(a)
+        o, _, terminated, _, _ = env.step(a)
         obs.append(o)
         qs.append(env.unwrapped.joint_state[0])
+        if terminated:
+            break
     return np.array(obs), np.array(qs)
 
 

@@ -14,6 +14,14 @@ Quirks handled (see shared ENGINE-NOTES.md):
   order of the contacts, and so the LCP's answer (see ``_fresh_collision_detector``).
 - Solver options (``PhysicsConfig.solver``): the boxed-LCP solver of contacts and limits.
   DART's default, kept for None, is Dantzig's pivoting solver with PGS as its fallback.
+- FCL's contacts depend on the process's memory layout: two DART envs in one process, the
+  same seed and actions, parted (3.5e-18 at step 146 of 400 seeded random actions, 0.055 m
+  later) when the other env stepped, reset or merely made FCL detectors in between; a fresh
+  detector's objects land at other addresses, and FCL's broad phase orders what it reports
+  by them. ``solver="dantzig-dart-detector"`` swaps FCL for DART's own detector (analytic
+  sphere-box, every pair in a fixed order), with which no neighbour changed a thing, at the
+  same speed; FCL stays the default because every DART result so far was made with it
+  (``benchmarks/neighbours.py`` measures both).
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ class DartBackend(Backend):
     SOLVERS = {
         "dantzig": "Dantzig's pivoting boxed-LCP solver, PGS as fallback (DART's default)",
         "pgs": "projected Gauss-Seidel boxed-LCP solver first (DART's default options), Dantzig where it fails",
+        "dantzig-dart-detector": "Dantzig's solver, PGS as fallback, with DART's own collision detector instead "
+                                 "of FCL: contacts that do not depend on what else the process allocated",
     }
     DEFAULT_SOLVER = "dantzig"
 
@@ -51,6 +61,11 @@ class DartBackend(Backend):
             solver.setSecondaryBoxedLcpSolver(None)
             solver.setBoxedLcpSolver(pgs)
             solver.setSecondaryBoxedLcpSolver(dantzig)
+        # FCL, made anew at every set_state and control step (see _fresh_collision_detector), or
+        # DART's own detector, made once: it keeps no history between queries.
+        self._own_detector = physics.solver == "dantzig-dart-detector"
+        if self._own_detector:
+            world.getConstraintSolver().setCollisionDetector(dart.collision.DARTCollisionDetector())
         sleep = world.getDeactivationOptions()
         sleep.mEnabled = False
         world.setDeactivationOptions(sleep)
@@ -130,8 +145,9 @@ class DartBackend(Backend):
         other states (a mass matrix at a random pose, a fall) ran the same torques from the same
         state 1e-3 rad apart from a fresh one within 0.5 s, and a restored snapshot did not
         replay. It costs about 14 % of a control step (benchmarks/link_collisions.py has the
-        cost of the spheres with it)."""
-        self.world.getConstraintSolver().setCollisionDetector(dart.collision.FCLCollisionDetector())
+        cost of the spheres with it). Nothing to renew for DART's own detector."""
+        if not self._own_detector:
+            self.world.getConstraintSolver().setCollisionDetector(dart.collision.FCLCollisionDetector())
 
     def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
         self._forces[self._legs] = torque_nm
@@ -183,11 +199,13 @@ class DartBackend(Backend):
         world, robot, feet, legs, n = self.world, self.robot, self._feet, self._legs, self._nstep
         forces = np.zeros(robot.getNumDofs())
         solver, detector = world.getConstraintSolver(), dart.collision.FCLCollisionDetector
+        fresh = not self._own_detector
 
         def step(tau: np.ndarray) -> None:
             forces[legs] = tau
             robot.setForces(forces)
-            solver.setCollisionDetector(detector())  # as the backend does: the same motion
+            if fresh:
+                solver.setCollisionDetector(detector())  # as the backend does: the same motion
             for _ in range(n):
                 world.step(False)
             robot.getPositions(), robot.getVelocities()
@@ -218,5 +236,5 @@ class DartBackend(Backend):
             engine=self.name, version=getattr(dart, "__version__", "6"),
             n_dof=int(self.robot.getNumDofs()), link_mass_kg=masses,
             link_inertia_diag=inertias, link_com_m=coms, joint_limits=limits, contact_geometry=geoms,
-            notes=["contacts: DART boxed-LCP rigid contacts, FCL detector",
+            notes=[f"contacts: DART boxed-LCP rigid contacts, {'DART' if self._own_detector else 'FCL'} detector",
                    "joint limits: DART joint-limit constraints (setLimitEnforcement)"])
