@@ -15,7 +15,7 @@ import typer
 from rich.table import Table
 
 from biped_bench.agents import BOUNDS_HELP
-from biped_bench.console import make_console, widen_help
+from biped_bench.console import disk_error_message, make_console, widen_help
 from biped_bench.paths import DEFAULT_OUT_ROOT, check_out_dir, command_line, default_out
 
 widen_help()
@@ -1015,7 +1015,7 @@ def status(
 def video(
     paths: list[Path] = typer.Argument(..., help="Finished run folders (one row each), or a folder holding them (at most 6 runs)."),
     backends: str = typer.Option("all", help="Engines to run each policy in (the columns), comma-separated, or 'all'."),
-    seed: int = typer.Option(0, help="Reset seed of the first episode; episode i uses seed + i, as 'biped-bench eval --seed' numbers them."),
+    seed: int = typer.Option(0, min=0, max=2**31 - 1, help="Reset seed of the first episode, 0 to 2**31-1; episode i uses seed + i, as 'biped-bench eval --seed' numbers them."),
     episodes: int = typer.Option(1, min=1, max=20, help="Episodes to film, one MP4 (and GIF) each."),
     max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps (50 Hz) of each episode (default: all of it, up to 1600)."),
     gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser: for a page or a README)."),
@@ -1133,14 +1133,20 @@ def pack_command(
     from biped_bench.io import ResultExistsError
     from biped_bench.paths import check_out_dir, command_line
 
+    from rich.markup import escape
+
     try:
         check_out_dir(out)
         record = pack(src, out, policies=policies, trajectories=trajectories, command=command_line(),
-                      train_rows=train_rows)
+                      train_rows=train_rows, note=lambda text: err.print(f"[yellow]note:[/] {escape(text)}", highlight=False))
     except ResultExistsError as exc:
         fail(str(exc), code=1)
-    except ValueError as exc:
+    except ValueError as exc:  # a bad folder, --policies, or a broken manifest.json (named)
         fail(str(exc))
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: pack removed its part-copy
+        err.print(f"[yellow]interrupted[/]: pack stopped; its part-copy is removed and {escape(str(out))} was not made",
+                  highlight=False)
+        raise typer.Exit(130)
     left = record["runs_left_out"]
     console.print(f"packed {len(record['runs_packed'])} finished runs and {record['files']} files into {out}"
                   + (f"; {len(record['evaluations_added'])} cached evaluations added to their runs' eval/"
@@ -1172,7 +1178,19 @@ _register_commands_defined_elsewhere()
 
 
 def main() -> None:
-    app()
+    """``biped-bench``: the app, where a command's write that fails for the machine's sake (a full or
+    read-only disk, a quota, no permission) is one line naming the file and why, exit status 1, in
+    place of a traceback; in one place, not a try/except in every command."""
+    try:
+        app()
+    except OSError as exc:
+        message = disk_error_message(exc)
+        if message is None:
+            raise
+        from rich.markup import escape
+
+        err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

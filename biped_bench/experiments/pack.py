@@ -17,9 +17,11 @@ is data (CSV, JSON, PNG, Markdown, HTML, policy weights as ``.npz``, films) and:
   them before it looks for the policy: a packed bench's transfer matrix is rebuilt without a
   single policy.
 
-It writes into a hidden sibling folder and renames it into place at the end, so the copy is
-whole or absent; it never writes over an existing folder; ``pack.json`` records what was left
-out and why. Copying a packed bench back under ``out/`` and running the same ``bench`` command
+It writes into a hidden sibling folder (``.OUT.packing-PID``) and renames it into place at the
+end, so the copy is whole or absent: Ctrl-C, SIGTERM or a full disk removes the part-copy, and
+the part-copy of a pack killed outright (SIGKILL: no handler runs) is removed by the next pack
+beside it once its process is gone. It never writes over an existing folder; ``pack.json``
+records what was left out and why. Copying a packed bench back under ``out/`` and running the same ``bench`` command
 goes on from its finished runs.
 """
 
@@ -27,19 +29,28 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
+import signal
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from biped_bench.io import MANIFEST, ResultExistsError, write_json
+from biped_bench.io import MANIFEST, ResultExistsError, parse_json, write_json
 
 DATA_SUFFIXES = (".csv", ".json", ".png", ".md", ".html", ".npz", ".mp4", ".gif")
 # Folders that are never data: resumable state, caches, TensorBoard's binary event logs.
 SKIP_DIRS = ("checkpoints", "__pycache__", "tensorboard")
 PACK_JSON = "pack.json"
 TRAJECTORY = "trajectory.csv"
+# The part-copy beside --out: ".OUT-NAME.packing-PID", PID the pack's process.
+PART_COPY = re.compile(r"^\.(?P<name>.+)\.packing-(?P<pid>[0-9]+)$")
+# Failpoint for the interruption tests: with this set to TERM, INT or KILL, pack sends itself that
+# signal right after copying its first file, so that a test stops it half-way at a point that does
+# not depend on how busy the machine is (a test that signals from outside races the copy).
+SIGNAL_AFTER_FIRST_FILE_ENV = "BIPED_BENCH_FAILPOINT_PACK_SIGNAL"
 
 
 def policy_seeds(text: str) -> set[int] | None:
@@ -69,11 +80,27 @@ def _cached_evaluations(run: Path) -> list[Path]:
     return sorted(d for d in root.glob("*") if (d / MANIFEST).is_file()) if root.is_dir() else []
 
 
-def _mend_manifests(root: Path) -> None:
+def read_manifest(path: Path, shown: Path | None = None) -> dict[str, Any]:
+    """The manifest.json at ``path`` as an object, checked: ValueError naming ``shown`` (default
+    ``path``: the source file, not the part-copy) for one that is not JSON, too deep, not an
+    object, or whose ``files`` is not a list of names (a number in it raised TypeError)."""
+    shown = shown or path
+    data = parse_json(path.read_bytes(), f"{shown}")
+    if not isinstance(data, dict):
+        raise ValueError(f"{shown}: not a results manifest (a JSON object with the files of the result)")
+    listed = data.get("files", [])
+    bad = [f for f in listed if not isinstance(f, str)] if isinstance(listed, list) else [listed]
+    if bad:
+        raise ValueError(f'{shown}: "files" is to be a list of file names (strings), not {json.dumps(bad[0])[:80]}')
+    return data
+
+
+def _mend_manifests(root: Path, src: Path) -> None:
     """A manifest that lists files the copy left out lists what it has, and names the rest
-    under ``left_out_by_pack`` (a reader checks a manifest's files against the folder)."""
+    under ``left_out_by_pack`` (a reader checks a manifest's files against the folder); a
+    broken one is refused, named by its path under ``src``."""
     for path in root.rglob(MANIFEST):
-        manifest = json.loads(path.read_text())
+        manifest = read_manifest(path, src / path.relative_to(root))
         listed = manifest.get("files")
         if not isinstance(listed, list):
             continue
@@ -84,12 +111,65 @@ def _mend_manifests(root: Path) -> None:
             write_json(path, manifest)
 
 
+def _pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this machine now (one of another user's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clear_part_copies(folder: Path, note: Callable[[str], None] = lambda text: None) -> list[Path]:
+    """Remove the part-copies (``.NAME.packing-PID``) in ``folder`` that a pack killed outright
+    (SIGKILL, a lost machine: no handler ran) left behind: those whose process is gone, or whose
+    PID is this process's own (reused; this pack has not made its own yet). Those of a pack still
+    running are left, and said. ``note`` gets one line for each; returns the removed ones."""
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for p in sorted(folder.iterdir()):
+        m = PART_COPY.match(p.name)
+        if not m or p.is_symlink() or not p.is_dir():
+            continue
+        pid = int(m["pid"])
+        if pid != os.getpid() and _pid_alive(pid):
+            note(f"left {p}: the part-copy of a pack still running (process {pid})")
+            continue
+        shutil.rmtree(p)
+        removed.append(p)
+        note(f"removed {p}: the part-copy of a pack that was killed (process {pid} is gone)")
+    return removed
+
+
+def _failpoint() -> None:
+    """Send this process the signal :data:`SIGNAL_AFTER_FIRST_FILE_ENV` names, if it is set."""
+    name = os.environ.get(SIGNAL_AFTER_FIRST_FILE_ENV)
+    if name:
+        os.kill(os.getpid(), getattr(signal, f"SIG{name.upper()}"))
+
+
 def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False, command: str = "",
-         train_rows: bool = True) -> dict[str, Any]:
+         train_rows: bool = True, note: Callable[[str], None] = lambda text: None) -> dict[str, Any]:
     """Copy the data of results folder ``src`` into the new folder ``out`` (see the module's
     docstring); returns what ``pack.json`` holds. ResultExistsError if ``out`` exists,
     ValueError for a bad ``src`` or ``--policies``, before anything is written. ``train_rows``
-    False: a finished run's progress.csv keeps its eval and robust rows only."""
+    False: a finished run's progress.csv keeps its eval and robust rows only.
+
+    SIGINT and SIGTERM stop it as KeyboardInterrupt, its part-copy removed; the part-copies that
+    killed packs left beside ``out`` are removed first (:func:`clear_part_copies`, each said to
+    ``note``)."""
+    from biped_bench.interrupt import interruptible
+
+    with interruptible():
+        return _pack(src, out, policies, trajectories, command, train_rows, note)
+
+
+def _pack(src: Path, out: Path, policies: str, trajectories: bool, command: str, train_rows: bool,
+          note: Callable[[str], None]) -> dict[str, Any]:
+    """:func:`pack`, inside its signal handlers."""
     from biped_bench import runs
 
     src, out = Path(src), Path(out)
@@ -112,6 +192,7 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
 
     finished_here = {r.resolve() for r in finished}
     thinned = 0  # train rows left out
+    clear_part_copies(out.parent, note)
     tmp = out.parent / f".{out.name}.packing-{os.getpid()}"
     skipped: Counter[str] = Counter()
     files: list[str] = []
@@ -150,6 +231,8 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
                     else:
                         shutil.copyfile(p, tmp / rel)
                     files.append(str(rel))
+                    if len(files) == 1:
+                        _failpoint()
                     continue
                 skipped[reason] += 1
         for run in finished:
@@ -162,13 +245,13 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
                     if f.name == TRAJECTORY and not trajectories:
                         skipped["trajectories (--trajectories)"] += 1
                     elif f.name == MANIFEST:
-                        manifest = json.loads(f.read_text())
+                        manifest = read_manifest(f)
                         manifest["run"] = "../.."  # the evaluated run, from its new place
                         write_json(dest / MANIFEST, manifest)
                     elif f.is_file() and not f.is_symlink():
                         shutil.copyfile(f, dest / f.name)
                 added.append(str(dest.relative_to(tmp)))
-        _mend_manifests(tmp)
+        _mend_manifests(tmp, src)
         record = {
             "command": command,
             "packed_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -182,8 +265,10 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
         }
         write_json(tmp / PACK_JSON, record)
         os.rename(tmp, out)  # whole or absent; fails, rather than merging, if out appeared meanwhile
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):  # a full or read-only disk: said with this note (see console.disk_error_message)
+            exc.add_note(f"pack's part-copy {tmp.name} is removed and {out} was not made")
         raise
     return record
 

@@ -682,7 +682,9 @@ def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None)
             if None in paths:
                 raise ValueError("config.json or status.json is missing or refused")
             cfg, status = runs_mod.read_config_json(run), runs_mod.read_status(run)
+            _check_config_shape(cfg, run / runs_mod.CONFIG)
         except (OSError, ValueError) as exc:
+            _warn(f"run {_show(run, folder)} is unreadable, listed as such: {exc}")
             rows.append([_show(run, folder), f"(unreadable: {exc})"] + [""] * (len(RUN_COLUMNS) + len(VERSION_KEYS) - 2))
             continue
         tr, ver = cfg.get("train", {}), cfg.get("versions", {})
@@ -698,6 +700,27 @@ def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None)
                      ", ".join(f"{k}={v}" for k, v in env.items()) or "-",
                      *[ver.get(k, "") for k, _ in VERSION_KEYS]])
     return rows
+
+
+def _check_config_shape(cfg: dict[str, Any], path: Path) -> None:
+    """ValueError naming ``path`` unless the parts of config.json the table reads have the shapes
+    train writes (``train``, ``versions``, ``env`` and ``train.overrides`` objects, ``train.randomize``
+    a list): a config.json whose ``train`` was a list raised AttributeError."""
+    shapes = {"train": dict, "versions": dict, "env": dict}
+    for key, want in shapes.items():
+        if key in cfg and not isinstance(cfg[key], want):
+            raise ValueError(f"{path}: {key!r} is {_json_kind(cfg[key])}, not a JSON object")
+    train = cfg.get("train", {})
+    for key, want, words in (("overrides", (dict, type(None)), "a JSON object or null"),
+                             ("randomize", (list, type(None)), "a list or null")):
+        if key in train and not isinstance(train[key], want):
+            raise ValueError(f"{path}: 'train.{key}' is {_json_kind(train[key])}, not {words}")
+
+
+def _json_kind(value: Any) -> str:
+    """A JSON value's kind in words: "a list", "a string", ..."""
+    kinds = {dict: "a JSON object", list: "a list", str: "a string", bool: "true or false", type(None): "null"}
+    return kinds.get(type(value), "a number")
 
 
 def _runs_from_manifests(results: Sequence[SubResult], folder: Folder) -> list[Path]:
@@ -824,7 +847,7 @@ def report(folder: Path, out: Path | None = None, embed: bool = False) -> dict[s
     for run in runs:
         try:
             recorded.append(runs_mod.read_versions(run))
-        except ValueError:
+        except (TypeError, ValueError):  # versions not an object (dict() of a list): TypeError
             pass  # an unreadable run is in the table as such
     return {"drift": runs_mod.drift_warning(recorded),
             "md": md, "html": page, "sections": {k: len(v) for k, v in by_kind.items()} | {"runs": len(runs)},

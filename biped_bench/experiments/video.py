@@ -26,6 +26,7 @@ from biped_bench.render.frame import View
 
 EVENT_COLUMNS = ("seed", "row", "policy", "engine", "event", "step", "t_s", "distance_m", "return")
 MAX_ROWS = 6  # a taller grid is no longer watchable (and its GIF no longer small)
+MAX_SEED = 2**31 - 1  # reset seeds 0 to 2**31-1 (gymnasium refuses a negative one with a traceback)
 
 
 @dataclass
@@ -86,6 +87,9 @@ def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: 
         _require_finished(r)
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be at least 1, got {max_steps}")
+    if not (0 <= seed and seed + episodes - 1 <= MAX_SEED):
+        raise ValueError(f"--seed {seed} with --episodes {episodes}: the episodes' seeds (seed to seed + episodes - 1) "
+                         f"must lie in [0, {MAX_SEED}]")
     out = Path(out) if out else default_out("video")
     actors = {r: policy_actor(r, configs[r], trust) for r in run_paths}  # refusals before anything is written
     prepare_out_dir(out, overwrite)
