@@ -37,7 +37,7 @@ import shutil
 import socket
 import stat
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -651,7 +651,7 @@ def read_checkpoint_state(ckpt: Path) -> dict[str, Any]:
     return _read_json(Path(ckpt) / "state.json", "checkpoint state.json")
 
 
-def save_checkpoint(run: Path, model, state: dict[str, Any], midway=None) -> Path:
+def save_checkpoint(run: Path, model, state: dict[str, Any], midway: Callable[[], None] | None = None) -> Path:
     """Save model, replay buffer and counters as ``checkpoints/stepNNNNNNNNN`` (written under a
     temporary name, then renamed), point ``latest.json`` at it, keep the last two. Only inside
     the run's own ``checkpoints/`` folder (RunError if it is a link); links there are removed

@@ -68,6 +68,11 @@ def _failpoint(name: str) -> int:
     return int(os.environ.get(name, "0") or 0)
 
 
+def _sigterm_self() -> None:
+    """Send this process SIGTERM, as ``kill PID`` would (the signal failpoints)."""
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 # -- TensorBoard -----------------------------------------------------------------------------
 
 def tensorboard_dir(root: Path, run: Path) -> Path:
@@ -161,7 +166,7 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
                 os.kill(os.getpid(), signal.SIGKILL)
             if 0 < self.term_at <= self.num_timesteps:
                 self.term_at = 0
-                os.kill(os.getpid(), signal.SIGTERM)
+                _sigterm_self()
             for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
                 if not done:
                     self.open_episode["length"] += 1
@@ -244,18 +249,14 @@ def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], co
             counters["next_ckpt"] = self.num_timesteps + config.checkpoint_every_steps
             state = {k: v for k, v in counters.items() if k not in ("wall_s_before", "running", "checkpoint_steps")}
             state.update(timesteps=int(self.num_timesteps), wall_s=self.wall_s(), open_episode=dict(self.open_episode))
-            midway = None
-            if 0 < self.term_in_ckpt <= state["timesteps"]:
+            fire = 0 < self.term_in_ckpt <= state["timesteps"]  # the failpoint: SIGTERM inside the write
+            if fire:
                 self.term_in_ckpt = 0
-
-                def midway() -> None:
-                    os.kill(os.getpid(), signal.SIGTERM)  # delivered here, held by deferred()
-
             # A signal here would leave a half-written .tmp-stepN and no checkpoint: it is held
             # until the checkpoint and the status naming it are written, then stops the run.
             with deferred():
                 runs.write_progress(run, progress_rows)
-                runs.save_checkpoint(run, self.model, state, midway=midway)
+                runs.save_checkpoint(run, self.model, state, midway=_sigterm_self if fire else None)
                 counters["checkpoint_steps"] = state["timesteps"]
                 self.kill_now = 0 < self.kill_after <= state["timesteps"] and counters["resumes"] == 0
                 runs.set_status(run, "running", timesteps=int(self.num_timesteps), checkpoint=state["timesteps"],
