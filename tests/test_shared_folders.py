@@ -256,6 +256,9 @@ def test_sigterm_records_the_checkpoint_a_resume_starts_from(tmp_path):
     assert status["state"] == "interrupted" and status["timesteps"] == ckpt and status["steps_reached"] == 250
     assert f"a resume starts from step {ckpt} (its last checkpoint)" in res.stderr, res.stderr
     assert "resume with: biped-bench train --resume" in res.stderr
+    # ... and `status` says the same (it showed the last progress row's steps).
+    listed = json.loads(run_cli("status", str(run), "--json").stdout)
+    assert [(r["state"], r["steps"]) for r in listed["runs"]] == [("interrupted", ckpt)], listed
     # Stopped before its first checkpoint: the message says a resume starts at 0.
     res = run_cli("train", "--backend", "mujoco", "--steps", "2000", "--out", str(out), "--name", "early", *TINY,
                   env={TERM_AT_STEP_ENV: "30"})

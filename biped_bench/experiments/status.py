@@ -21,8 +21,9 @@ TO_DO = ("not started", "created", "running", "dead", "interrupted")  # states t
 
 @dataclass
 class RunStatus:
-    """One run, as far as its folder says (steps are environment steps; seconds are the run's
-    own training clock, resumes included)."""
+    """One run, as far as its folder says (steps are environment steps: for an interrupted,
+    failed or dead run those of its last checkpoint, where a resume starts; seconds are the
+    run's own training clock, resumes included)."""
 
     run: str
     state: str
@@ -58,7 +59,12 @@ def run_status(run: Path) -> RunStatus:
     except (OSError, ValueError) as exc:  # RunError included: a broken file is named, the rest go on
         return RunStatus(name, "unreadable", 0, 0, 0.0, None, None, None, None, None, str(exc))
     evals = [r for r in rows if r["kind"] == "eval"]
-    steps = max([int(status.get("timesteps") or 0), *(int(r["timesteps"]) for r in rows)])
+    if state in ("interrupted", "failed", "dead"):
+        # What the run holds is its last checkpoint, where a resume starts: the rows after it
+        # (written on the way out) are steps a resume does again, not steps done.
+        steps = runs.resume_point(run)
+    else:
+        steps = max([int(status.get("timesteps") or 0), *(int(r["timesteps"]) for r in rows)])
     wall = max([float(status.get("wall_s") or 0.0), *(float(r["wall_s"]) for r in rows)])
     best = max(evals, key=lambda r: (r["success_rate"], -r["timesteps"]), default=None)
     first = runs.first_walk(rows, "eval")
