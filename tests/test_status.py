@@ -15,11 +15,18 @@ from tests.test_train import tree_digest
 @pytest.fixture
 def sweep_folder(tmp_path):
     """A finished run that walked at 2,000 steps, a run whose status says running but that no
-    process holds (killed) at 1,000, a run with a broken status.json, and a sweep.csv that also
+    process holds (killed at 1,200, its checkpoint at 1,000), a run with a broken status.json, and a sweep.csv that also
     plans a run with no folder yet. Budgets: 4,000 steps each."""
     runs = tmp_path / "runs"
     make_run(runs, "mujoco", 0, [(1000, 10.0, -50, 2.0, 0.2), (2000, 20.0, 100, 10.0, 1.0)], stopped_on_success=True)
-    make_run(runs, "dart", 0, [(500, 10.0, -80, 1.0, 0.0), (1000, 20.0, -60, 3.0, 0.4)], state="running")
+    dead = make_run(runs, "dart", 0, [(500, 10.0, -80, 1.0, 0.0), (1000, 20.0, -60, 3.0, 0.4), (1200, 24.0, -70, 3.0, 0.4)],
+                    state="running")
+    # Killed at 1,200 steps, after its checkpoint of 1,000: what it holds, and where a resume starts.
+    ckpt = dead / "checkpoints" / "step000001000"
+    ckpt.mkdir(parents=True)
+    (ckpt / "model.zip").write_bytes(b"")
+    write_json(ckpt / "state.json", {"timesteps": 1000})
+    write_json(dead / "checkpoints" / "latest.json", {"checkpoint": ckpt.name, "timesteps": 1000})
     broken = make_run(runs, "pybullet", 0, [(1000, 5.0, 0, 1.0, 0.0)])
     (broken / "status.json").write_text('{"state": "exploded"}')
     write_csv(runs / "sweep.csv", [{"name": n} for n in ("mujoco-ddpg-paper-s0", "dart-ddpg-paper-s0",
