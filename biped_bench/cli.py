@@ -390,10 +390,10 @@ def train(
 @app.command("eval")
 def evaluate(
     run: Path = typer.Argument(..., help="A run folder made by 'biped-bench train'."),
-    backend: Optional[str] = typer.Option(None, help="Engine to evaluate on (default: the run's own)."),
-    episodes: int = typer.Option(10, min=1, help="Deterministic episodes."),
-    seed: int = typer.Option(0, help="Seed of the first episode's reset noise (episode i uses seed + i)."),
-    out: Optional[Path] = typer.Option(None, help=f"Output folder (default: {DEFAULT_OUT_ROOT}/eval/RUN-POLICY/ENGINE-seedS-nN; the run folder is never written)."),
+    backend: Optional[str] = typer.Option(None, help="One engine to evaluate on (default: the run's own); for several, 'biped-bench transfer RUN --backends a,b'."),
+    episodes: int = typer.Option(10, min=1, max=10_000, help="Deterministic episodes, at most 10,000."),
+    seed: int = typer.Option(0, min=0, max=2 ** 31 - 1, help="Seed of the first episode's reset noise (episode i uses seed + i, at most 2**31-1)."),
+    out: Optional[Path] = typer.Option(None, help=f"Output folder (default: {DEFAULT_OUT_ROOT}/eval/RUN-POLICY-TASK/ENGINE-seedS-nN); never a run folder or inside one, which eval never writes."),
     overwrite: bool = typer.Option(False, help="Replace a finished evaluation in the output folder."),
     physics: list[str] = typer.Option([], "--physics", help="Change a physics setting of the run's task, e.g. --physics mujoco_contact_timeconst_s=0.002 (null: the default); the default folder's name says so."),
     perturb: list[str] = typer.Option([], "--perturb", help="Disturb the episodes, e.g. --perturb push_ns=0.2 --perturb push_at_s=2 (action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s); recorded in the manifest."),
@@ -409,8 +409,12 @@ def evaluate(
     from biped_bench.experiments import evaluate as ev
     from biped_bench.io import ResultExistsError
 
+    if backend and len(backend.split(",")) > 1:  # it evaluated the first engine alone, saying nothing
+        fail(f"--backend {backend}: eval evaluates on one engine; for several, run "
+             f"'biped-bench transfer {run} --backends {backend}' (or one eval per engine)")
     engine = _backends(backend)[0] if backend else None
     try:
+        ev.check_counts(episodes, seed)
         config = runs.read_config(run)
         engine = engine or config.backends[0]
         changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
@@ -438,8 +442,8 @@ def evaluate(
 def transfer(
     paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding run folders (searched recursively)."),
     backends: str = typer.Option("all", help="Engines to evaluate on, comma-separated, or 'all'."),
-    episodes: int = typer.Option(10, min=1, help="Seeded evaluation episodes per policy and engine."),
-    seed: int = typer.Option(0, help="Seed of the first evaluation episode's reset noise."),
+    episodes: int = typer.Option(10, min=1, max=10_000, help="Seeded evaluation episodes per policy and engine, at most 10,000."),
+    seed: int = typer.Option(0, min=0, max=2 ** 31 - 1, help="Seed of the first evaluation episode's reset noise (at most 2**31-1)."),
     out: Path = typer.Option(default_out("transfer"), help="Folder for transfer.csv, transfer_matrix.csv and transfer.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished transfer result in --out."),
     train: bool = typer.Option(False, "--train", help="First train the runs that are missing (--backends x --seeds) into the one PATH folder, through 'biped-bench sweep' (finished runs are kept, unfinished ones resumed)."),
@@ -462,17 +466,19 @@ def transfer(
     paired by seed). improvement.csv has rliable's probabilities of improvement with 95 %
     intervals: home against away cells per row, and row against row in the same engines (an
     interval holding 0.5 does not tell them apart). Evaluations are cached (a run's own eval/
-    folder is read where it has them; new ones go to out/eval/) and reused. With --train,
+    folder is read where it is of the run's current policy and task; new ones go to out/eval/,
+    keyed by policy, walker, task and physics) and reused. With --train,
     the runs (ENGINE-ALGO-PRESET-sSEED) are first trained into PATH by the sweep runner.
     """
     import subprocess
 
     from biped_bench.experiments import transfer as tf
-    from biped_bench.experiments.evaluate import parse_perturb, parse_physics, physics_tag
+    from biped_bench.experiments.evaluate import check_counts, parse_perturb, parse_physics, physics_tag
     from biped_bench.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
 
     engines = _backends(backends)
     try:
+        check_counts(episodes, seed)
         changes = {**parse_physics(physics), **parse_perturb(perturb)}
     except ValueError as exc:
         fail(str(exc))

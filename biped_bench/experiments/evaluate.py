@@ -3,10 +3,16 @@
 Used by training (the periodic evaluations of the learning curve) and by
 ``biped-bench eval`` (``eval.csv`` and ``trajectory.csv``, the raw material of the gait
 and transfer analyses).
+
+An evaluation's manifest records everything that defines its numbers (:func:`evaluation_key`:
+the policy's hash, the walker's, the env settings with their physics and perturbations, the
+engine, the episodes and the seed); a cached evaluation answers only for that same key
+(:func:`evaluation_dir`).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +36,10 @@ assert TRAJECTORY_COLUMNS == (
 # Seeds of evaluation episodes are offset from training seeds, so that no evaluation
 # episode starts where a training episode did.
 EVAL_SEED_OFFSET = 1_000_000
+# Bounds of `eval` and `transfer`: a seed fits the engines' 32-bit seeds (episode i resets
+# with seed + i); more episodes than this per policy and engine is a typo (1e9 ran until killed).
+MAX_SEED = 2 ** 31 - 1
+MAX_EPISODES = 10_000
 
 
 @dataclass
@@ -153,17 +163,37 @@ def physics_tag(physics: dict[str, Any] | None, sep: str = ", ") -> str:
     return "".join(f"{sep}{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in sorted((physics or {}).items()))
 
 
+def _parse_items(items: Sequence[str], option: str) -> dict[str, Any]:
+    """``KEY=VALUE`` items as a dict, each value JSON (through :func:`biped_bench.io.parse_json`:
+    JSON nested too deep, or NaN, is refused with a ValueError naming ``option`` and the key) or,
+    where it is no JSON at all, the text itself (a solver's name)."""
+    from biped_bench.io import parse_json
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = str(item).partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"{option} {item!r}: expected KEY=VALUE")
+        key = key.strip()
+        try:
+            out[key] = parse_json(value, f"{option} {key}")
+        except ValueError as exc:
+            if "not valid JSON" not in str(exc) or value.lstrip()[:1] in ("[", "{", '"'):
+                raise ValueError(str(exc)) from None  # broken JSON, too deep, NaN: said as such
+            out[key] = value  # a bare word (solver=rk4)
+    return out
+
+
 def parse_physics(items: Sequence[str]) -> dict[str, Any]:
     """``--physics KEY=VALUE`` items as a dict (as ``--set`` reads them; ``null`` puts a field
     back to its default); ValueError for an unknown field or a value that is not a number."""
     import dataclasses
 
-    from biped_bench.agents import parse_overrides
     from biped_bench.backends.base import PhysicsConfig
     from biped_bench.runs import check_env_kwargs
 
     valid = [f.name for f in dataclasses.fields(PhysicsConfig)]
-    out = parse_overrides(list(items))
+    out = _parse_items(items, "--physics")
     for key, value in out.items():
         if key not in valid:
             raise ValueError(f"--physics {key}: expected KEY=VALUE with KEY one of {', '.join(valid)}")
@@ -187,10 +217,9 @@ def parse_perturb(items: Sequence[str]) -> dict[str, Any]:
     """``--perturb KEY=VALUE`` items (:mod:`biped_bench.perturb`) as changes keyed
     ``perturb.KEY``, to travel with the physics changes (folder names, manifests); ValueError
     naming the setting for an unknown one or a value out of range."""
-    from biped_bench.agents import parse_overrides
     from biped_bench.perturb import Perturbations
 
-    out = parse_overrides(list(items))
+    out = _parse_items(items, "--perturb")
     try:
         Perturbations.from_dict({k: v for k, v in out.items() if v is not None})
     except (TypeError, ValueError) as exc:
@@ -252,8 +281,8 @@ def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.nd
     if runs.has_policy(run):
         return load_policy(run)
     config = config or runs.read_config(run)
-    blob = trust_mod.read_trusted(run / runs.MODEL, trust)  # loaded from the very bytes checked
-    return sb3_actor(load_model(config.algo, config.impl, blob, config.policy))
+    trust_mod.require_trusted(run / runs.MODEL, trust)
+    return sb3_actor(load_model(config.algo, config.impl, run / runs.MODEL, config.policy))
 
 
 def policy_sha256(run: Path) -> str:
@@ -270,6 +299,96 @@ def policy_id(run: Path) -> str:
     """A short name of what a run's policy is, to key cached evaluations: two runs of the same
     name in different folders are different policies."""
     return policy_sha256(run)[:12]
+
+
+@functools.lru_cache(maxsize=1)
+def walker_sha256() -> str:
+    """The walker's URDF hash, as :func:`biped_bench.runs.versions` records it
+    (``walker.urdf sha256``, 16 hex digits): an edited walker is another task."""
+    from biped_bench import runs
+
+    return runs.versions()[runs.WALKER_KEY]
+
+
+def _canonical(value: Any) -> str:
+    """``value`` as sorted JSON: two keys are the same evaluation when their texts are equal."""
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def evaluation_key(run: Path, backend: str, episodes: int, seed: int, physics: dict[str, Any] | None = None,
+                   config=None) -> dict[str, Any]:
+    """Everything that defines the numbers of an evaluation of ``run``: its policy's sha256
+    (None for a run whose policy was left out), the walker's URDF hash, the env settings it
+    runs with (the run's task with ``physics`` changes and perturbations, the solver for
+    ``backend``), the engine, the number of episodes and the first episode's seed."""
+    from biped_bench import runs
+
+    run = Path(run)
+    config = config or runs.read_config(run)
+    env_kwargs, _ = solver_for_engine(with_physics(config.env_kwargs(), physics), backend, split_changes(physics)[0])
+    has_policy = runs.has_policy(run) or (run / runs.MODEL).is_file()
+    key = {"policy_sha256": policy_sha256(run) if has_policy else None, "walker_sha256": walker_sha256(),
+           "env": env_kwargs, "backend": backend, "episodes": int(episodes), "seed": int(seed)}
+    return json.loads(_canonical(key))  # as a manifest holds it (lists, not tuples)
+
+
+def task_id(run: Path, config=None) -> str:
+    """A short hash of the run's own task (its env settings and the walker), in the name of its
+    folder of the evaluation cache: a copy of a run with other physics is another folder."""
+    import hashlib
+
+    from biped_bench import runs
+
+    config = config or runs.read_config(run)
+    text = _canonical({"env": config.env_kwargs(), "walker_sha256": walker_sha256()})
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
+def key_mismatch(folder: Path, key: dict[str, Any], legacy: bool = False) -> str | None:
+    """Why the finished evaluation in ``folder`` is not the evaluation ``key`` (None when it
+    is). Its manifest must record the same policy hash (unless ``key`` has none: the run's
+    policy was left out) and the same walker, env settings, engine, episodes and seed;
+    ``legacy``: a field it does not record is not held against it (a run's own ``eval/``
+    written by earlier versions), except the policy hash where the run has a policy."""
+    from biped_bench.io import parse_json
+
+    try:
+        manifest = parse_json((Path(folder) / "manifest.json").read_bytes(), str(Path(folder) / "manifest.json"))
+    except (OSError, ValueError) as exc:
+        return f"its manifest is unreadable ({exc})"
+    if not isinstance(manifest, dict):
+        return "its manifest is not a JSON object"
+    for field, want in key.items():
+        if field == "policy_sha256" and want is None:
+            continue  # nothing to compare with: the evaluation is the run's record of its policy
+        if field not in manifest:
+            if legacy and field != "policy_sha256":
+                continue
+            return f"it does not record its {field}"
+        if _canonical(manifest[field]) != _canonical(want):
+            return f"its {field} is {_canonical(manifest[field])[:80]} (wanted {_canonical(want)[:80]})"
+    return None
+
+
+def check_counts(episodes: int, seed: int) -> None:
+    """ValueError for a count of episodes or a seed out of the bounds a user could mean."""
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"--episodes {episodes:,}: at least 1 and at most {MAX_EPISODES:,}")
+    if not 0 <= seed or seed + episodes - 1 > MAX_SEED:
+        raise ValueError(f"--seed {seed:,}: from 0, and seed + episodes - 1 at most {MAX_SEED:,} "
+                         "(episode i resets with seed + i, a 32-bit seed)")
+
+
+def check_out_not_in_run(out: Path) -> None:
+    """ValueError if ``out`` is a run folder or inside one: a finished run is never changed."""
+    from biped_bench import runs
+
+    out = Path(out).absolute()
+    for folder in (out, *out.parents):
+        if folder.is_dir() and runs.is_run(folder):
+            where = "is" if folder == out else f"is inside {folder}, which is"
+            raise ValueError(f"--out {out} {where} a run folder: a run is never written by eval; "
+                             "give a folder of its own")
 
 
 def _require_finished(run: Path) -> None:
@@ -291,8 +410,10 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     but ``physics`` fields changed if given, and write ``eval.csv`` and ``trajectory.csv`` into
     ``out`` (default :func:`default_eval_dir`, outside the run folder).
 
-    Raises RunError for a folder that is not a finished run and ResultExistsError if
-    ``out`` already holds a finished evaluation (unless ``overwrite``).
+    Raises RunError for a folder that is not a finished run, ValueError for an ``out`` that is
+    (or is inside) a run folder or counts out of :func:`check_counts`' bounds, and
+    ResultExistsError if ``out`` already holds a finished evaluation (unless ``overwrite``).
+    The manifest records the evaluation's :func:`evaluation_key`.
     """
     from biped_bench import runs
     from biped_bench.paths import command_line, relative_to
@@ -305,7 +426,10 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     env_kwargs, solver_left_out = solver_for_engine(with_physics(config.env_kwargs(), physics), engine,
                                                     physics_changes)
     runs.check_env_kwargs(env_kwargs)  # before anything is written: bad physics fails here
+    check_counts(episodes, seed)
     out = Path(out) if out else default_eval_dir(run, engine, seed, episodes, physics)
+    check_out_not_in_run(out)
+    key = evaluation_key(run, engine, episodes, seed, physics, config)
     act = policy_actor(run, config, trust)
     env = make_env(engine, env_kwargs)
     try:
@@ -317,7 +441,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
              write_csv(out / "trajectory.csv", [r for e in eps for r in e.trajectory], TRAJECTORY_COLUMNS)]
     finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
                                                  "--seed", str(seed)]),
-                   files, {"run": relative_to(run, out), "policy_sha256": policy_sha256(run), "backend": engine,
+                   files, {"run": relative_to(run, out), **key,
                            "trained_on": config.backend, **({"physics": physics_changes} if physics_changes else {}),
                            # the training engine's solver option, which this engine does not offer
                            **({"solver_left_out": solver_left_out} if solver_left_out else {}),
@@ -326,33 +450,51 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
 
 
 def default_eval_dir(run: Path, backend: str, seed: int, episodes: int, physics: dict[str, Any] | None = None) -> Path:
-    """Where ``biped-bench eval`` writes by default: ``out/eval/RUN-POLICY/ENGINE-seedS-nN``
-    (git-ignored, never inside the run folder, which may be shared or committed)."""
+    """Where ``biped-bench eval`` writes by default: ``out/eval/RUN-POLICY-TASK/ENGINE-seedS-nN``
+    (git-ignored, never inside the run folder, which may be shared or committed): one folder
+    per policy hash and task (:func:`task_id`: the run's env settings and the walker)."""
     from biped_bench.paths import default_out
 
-    return default_out("eval") / f"{Path(run).name}-{policy_id(run)}" / eval_out_dir(run, backend, seed, episodes, physics).name
+    name = f"{Path(run).name}-{policy_id(run)}-{task_id(run)}"
+    return default_out("eval") / name / eval_out_dir(run, backend, seed, episodes, physics).name
 
 
 def evaluation_dir(run: Path, backend: str, episodes: int, seed: int,
                    physics: dict[str, Any] | None = None, trust: bool = False) -> Path:
     """The folder of the finished evaluation (run, backend, episodes, seed, physics changes):
-    the run's own ``eval/`` one if it has it, else the evaluation cache's
-    (:func:`default_eval_dir`), made now if need be and kept for next time."""
+    the run's own ``eval/`` one if it is this evaluation, else the evaluation cache's
+    (:func:`default_eval_dir`), made now if need be and kept for next time.
+
+    Either answers only for the very :func:`evaluation_key` it was made with: a run's own
+    evaluation of another policy (a policy.npz swapped in since, or a manifest that records no
+    hash while the run has a policy) or of another task is passed over for the cache, and a
+    cached one that differs is refused (ValueError), never used nor overwritten."""
+    key = evaluation_key(run, backend, episodes, seed, physics)
     own = eval_out_dir(run, backend, seed, episodes, physics)
-    if (own / "manifest.json").is_file():  # before the cache: a packed run may have no policy to key it
+    # Before the cache: a packed run may have no policy to key it (its key's policy is None).
+    if (own / "manifest.json").is_file() and key_mismatch(own, key, legacy=True) is None:
         return own
+    if key["policy_sha256"] is None:
+        _require_finished(run)  # no policy to evaluate: say so
     cached = default_eval_dir(run, backend, seed, episodes, physics)
-    if (cached / "manifest.json").is_file():
-        return cached
-    try:
-        evaluate_run(run, backend, episodes, seed, cached, physics=physics, trust=trust)
-    except ResultExistsError:  # another process finished it meanwhile
-        pass
+    if not (cached / "manifest.json").is_file():
+        try:
+            evaluate_run(run, backend, episodes, seed, cached, physics=physics, trust=trust)
+        except ResultExistsError:  # another process finished it meanwhile
+            pass
+    problem = key_mismatch(cached, key)
+    if problem:
+        raise ValueError(f"{cached}: a cached evaluation of another policy or task ({problem}); "
+                         "move it away to evaluate again")
     return cached
 
 
 def evaluation(run: Path, backend: str, episodes: int, seed: int,
                physics: dict[str, Any] | None = None, trust: bool = False) -> list[dict[str, str]]:
-    """The rows of ``eval.csv`` of :func:`evaluation_dir`'s evaluation (numbers checked finite)."""
+    """The rows of ``eval.csv`` of :func:`evaluation_dir`'s evaluation (numbers checked finite,
+    one row per episode asked for)."""
     out = evaluation_dir(run, backend, episodes, seed, physics, trust)
-    return read_csv(out / "eval.csv", EVAL_COLUMNS, numeric=EVAL_COLUMNS[1:])
+    rows = read_csv(out / "eval.csv", EVAL_COLUMNS, numeric=EVAL_COLUMNS[1:])
+    if len(rows) != episodes:
+        raise ValueError(f"{out / 'eval.csv'}: {len(rows)} episodes, not the {episodes} of its name")
+    return rows

@@ -7,6 +7,10 @@ cell is the success rate (goal distance without a fall), mean distance and mean 
 every run (seed) trained on the row's engine, each evaluated for N seeded episodes on the
 column's engine, with a 95 % confidence interval from a two-level bootstrap (seeds, then
 episodes). The transfer gap of a cell is the cell minus its row's diagonal, paired by seed.
+
+Evaluations are read from a run's own ``eval/`` only where its manifest records the run's
+current policy (and, where it records them, the same task), else from the evaluation cache,
+keyed by policy, walker and task (:func:`~biped_bench.experiments.evaluate.evaluation_dir`).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from biped_bench.analysis.stats import bootstrap_ci, hierarchical_bootstrap_ci
-from biped_bench.experiments.evaluate import evaluation, physics_tag
+from biped_bench.experiments.evaluate import check_counts, evaluation, physics_tag
 from biped_bench.runs import find_runs, read_config, run_state
 
 TRANSFER_COLUMNS = (
@@ -60,7 +64,9 @@ def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: i
              trust: bool = False, workers: int = 1) -> tuple[list[dict], list[dict]]:
     """Per-seed rows and matrix rows; evaluations (with ``physics`` fields changed, if given)
     are cached (see :func:`~biped_bench.experiments.evaluate.evaluation_dir`), ``workers`` at a
-    time."""
+    time. ValueError for counts out of bounds, runs not finished or of different tasks, and a
+    cached evaluation of another policy or task."""
+    check_counts(episodes, seed)
     runs = find_runs(paths)
     configs = {r: read_config(r) for r in runs}  # every config checked before any evaluation
     unfinished = [f"{r} ({run_state(r)})" for r in runs if run_state(r) != "finished"]
