@@ -281,8 +281,8 @@ def policy_actor(run: Path, config=None, trust: bool = False) -> Callable[[np.nd
     if runs.has_policy(run):
         return load_policy(run)
     config = config or runs.read_config(run)
-    trust_mod.require_trusted(run / runs.MODEL, trust)
-    return sb3_actor(load_model(config.algo, config.impl, run / runs.MODEL, config.policy))
+    blob = trust_mod.read_trusted(run / runs.MODEL, trust)  # loaded from the very bytes checked
+    return sb3_actor(load_model(config.algo, config.impl, blob, config.policy))
 
 
 def policy_sha256(run: Path) -> str:
