@@ -284,32 +284,49 @@ def test_killed_training_process_is_resumed_and_finishes(tmp_path):
 
 @pytest.mark.slow
 def test_background_sweep_stops_cleanly_on_sigterm(tmp_path):
-    """Started in the background (SIGINT ignored, as a shell's `&` leaves it) and sent SIGTERM:
-    the sweep stops its run (marked interrupted, resumable), writes sweep.csv and exits 130."""
+    """Started in the background (SIGINT ignored, as a shell's `&` leaves it) and sent SIGINT,
+    then SIGTERM: the SIGINT is ignored (the sweep says SIGTERM stopped it), the sweep stops
+    its run (marked interrupted, resumable), writes sweep.csv and exits 130, also when more
+    SIGTERMs come while it stops and after it said "interrupted" (the failpoint sends them at
+    those points: one there, meeting the default handler, once gave -15 on a loaded machine)."""
+    from biped_bench.experiments.sweep import SIGNAL_AGAIN_ENV
+
     out, name = tmp_path / "sweep", "mujoco-ddpg-fast-s4"
     proc = subprocess.Popen(sweep_cmd("--backends", "mujoco", "--seeds", "4", "--steps", "100000", "--out", str(out), *TINY),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, SIGNAL_AGAIN_ENV: "1"},
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
-        deadline = time.time() + 180
+        deadline = time.time() + 300  # a bound on waiting for the run's first checkpoint, not a timing check
         while time.time() < deadline and not (out / name / "checkpoints" / "latest.json").exists():
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             time.sleep(0.1)
-        proc.send_signal(signal.SIGINT)  # ignored, as in the background
-        time.sleep(1.0)
-        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)  # ignored, as in the background: the stop below says SIGTERM (15)
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, stderr + stdout
-    assert "interrupted" in stderr and by_name(out)[name]["status"] == "interrupted"
+    assert "interrupted (signal 15)" in stderr and "signal 2" not in stderr, stderr
+    assert by_name(out)[name]["status"] == "interrupted"
     assert status(out / name)["state"] == "interrupted"
     deadline = time.time() + 30
     while _train_pids(name) and time.time() < deadline:
         time.sleep(0.2)
     assert not _train_pids(name)
+
+
+def test_sweep_stopped_before_it_began_exits_130_having_made_nothing(tmp_path):
+    """A stop signal while the sweep still checks its input (the failpoint sends it at the
+    first check): exit 130, nothing made, not a death by signal."""
+    from biped_bench.experiments.sweep import SIGNAL_AT_START_ENV
+
+    res = run_sweep("--backends", "mujoco", "--seeds", "0", "--steps", "100", "--out", str(tmp_path / "out"), *TINY,
+                    env={SIGNAL_AT_START_ENV: "1"}, timeout=120)
+    assert res.returncode == 130, res.stderr
+    assert "interrupted (signal 15) before the sweep began: nothing was started or written" in res.stderr
+    assert not (tmp_path / "out").exists()
 
 
 CRASHING_PYBULLET = '''\

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures as cf
+import contextlib
 import itertools
 import os
 import shutil
@@ -57,7 +58,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Optional
@@ -65,7 +66,6 @@ from typing import Any, Optional
 import typer
 
 from biped_bench import placement, runs
-from biped_bench.interrupt import interruptible
 from biped_bench.paths import check_out_dir, command_line, default_out, relative_to
 
 SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempts", "wall_s", "timesteps",
@@ -81,6 +81,13 @@ MAX_RUNS = 1_000
 EXIT_BAD_INPUT = 2
 # Ray retries a task whose worker process or node died; each retry resumes the run.
 RAY_TASK_RETRIES = 3
+EXIT_INTERRUPTED = 130
+# Failpoint of the signal test: with this set, the sweep sends itself a second SIGTERM while it
+# stops (before sweep.csv is written) and a third after saying "interrupted", where a SIGTERM
+# once ended it by the default handler (exit -15) instead of 130 on a loaded machine.
+SIGNAL_AGAIN_ENV = "BIPED_BENCH_FAILPOINT_SWEEP_SIGNAL_AGAIN"
+# ...and with this set, a SIGTERM as the command starts checking its input (before the sweep began).
+SIGNAL_AT_START_ENV = "BIPED_BENCH_FAILPOINT_SWEEP_SIGNAL_AT_START"
 
 
 @dataclass(frozen=True)
@@ -473,6 +480,73 @@ def run_one(spec: RunSpec, out: Path, steps: int, overrides: Sequence[str] = (),
                         f"{error} (exit code {rc}, attempt {attempts})")
 
 
+# -- stopping on a signal ------------------------------------------------------------------
+
+# Whether the sweep has begun (sweep(), under its lock): before it nothing is made, and a stop
+# signal ends the command at once.
+_sweeping = threading.Event()
+
+
+def _stop_signals() -> list[signal.Signals]:
+    """SIGTERM, and SIGINT unless it is ignored: a sweep started in the background (a shell's
+    ``&``) inherits SIGINT ignored, and a Ctrl-C meant for the foreground must not stop it."""
+    ours = signal.getsignal(signal.SIGINT) is _on_stop_signal
+    return [signal.SIGTERM] + ([signal.SIGINT] if ours or signal.getsignal(signal.SIGINT) != signal.SIG_IGN else [])
+
+
+def _on_stop_signal(signum: int, frame: object) -> None:
+    """The first stop signal stops the sweep (KeyboardInterrupt; before it began: exit 130 at
+    once, nothing was made); every later one is ignored, to the process's end. A second
+    SIGTERM used to meet the default handler, restored as the command exited, and turn its
+    exit status 130 into -15 (or cut sweep.csv's write): one stop, one outcome, whatever the
+    timing."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        if signal.getsignal(sig) is _on_stop_signal:
+            signal.signal(sig, signal.SIG_IGN)
+    if not _sweeping.is_set():
+        sys.stderr.write(f"interrupted (signal {signum}) before the sweep began: nothing was started or written\n")
+        sys.stderr.flush()
+        os._exit(EXIT_INTERRUPTED)
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def catch_stop_signals() -> None:
+    """From now on SIGTERM (and SIGINT, unless ignored) stop this process's sweep with exit
+    status 130 (see :func:`_on_stop_signal`). Main thread only (signals arrive there)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in _stop_signals():
+            signal.signal(sig, _on_stop_signal)
+
+
+@contextlib.contextmanager
+def _stoppable() -> Iterator[None]:
+    """The sweep itself: a stop signal raises KeyboardInterrupt inside. Handlers installed here
+    (a caller other than the command) are put back when the block ends without a stop; after a
+    stop the signals stay ignored (the caller is on its way out)."""
+    main = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.getsignal(sig) for sig in _stop_signals()} if main else {}
+    catch_stop_signals()
+    _sweeping.set()
+    stopped = False
+    try:
+        yield
+    except KeyboardInterrupt:
+        stopped = True
+        raise
+    finally:
+        _sweeping.clear()
+        if main and not stopped:
+            for sig, handler in previous.items():
+                if handler is not None:
+                    signal.signal(sig, handler)
+
+
+def _signal_again_failpoint() -> None:
+    """With :data:`SIGNAL_AGAIN_ENV` set: a SIGTERM to this process, now."""
+    if os.environ.get(SIGNAL_AGAIN_ENV):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 # -- the live summary ----------------------------------------------------------------------
 
 class _Summary:
@@ -608,6 +682,7 @@ def _run_local(specs: Sequence[RunSpec], out: Path, call: Callable[..., dict[str
                 summary.done(rows[spec.name])
             summary.refresh()
     except KeyboardInterrupt:
+        _signal_again_failpoint()  # a second signal while the sweep stops: ignored
         stop.set()
         for f in futures:
             f.cancel()
@@ -706,7 +781,7 @@ def sweep(specs: Sequence[RunSpec], out: Path, steps: int, overrides: Sequence[s
                  # absolute: made relative to each run's results folder when its command is made
                  "tensorboard": Path(tensorboard).absolute() if tensorboard is not None else None}
     summary = _Summary(specs, out, steps, live)
-    with runs.locked(out, command_line(), name=SWEEP_LOCK, doing="written by a sweep"), interruptible():
+    with _stoppable(), runs.locked(out, command_line(), name=SWEEP_LOCK, doing="written by a sweep"):
         return _sweep_locked(specs, out, workers, executor, address, call_args, summary)
 
 
@@ -818,6 +893,9 @@ def sweep_command(
     from biped_bench.randomize import parse_ranges, solver_of
 
     err = make_console(stderr=True)
+    catch_stop_signals()  # a stop signal from here on exits 130, whenever it comes
+    if os.environ.get(SIGNAL_AT_START_ENV):
+        os.kill(os.getpid(), signal.SIGTERM)
 
     def fail(message: str) -> None:
         from rich.markup import escape
@@ -878,10 +956,11 @@ def sweep_command(
         fail(f"{exc}; nothing was started")
     except SweepRefusedError as exc:  # a folder of the grid holds another run: nothing was started or written
         fail(f"{exc}; nothing was started or written")
-    except KeyboardInterrupt:
-        err.print(f"[yellow]interrupted[/]: {out}/sweep.csv has what is known; every run folder is resumable: "
-                  "run the same command again to go on")
-        raise typer.Exit(130)
+    except KeyboardInterrupt as exc:  # SIGTERM, or SIGINT unless ignored; any later one is ignored
+        err.print(f"[yellow]interrupted[/] ({exc}): {out}/sweep.csv has what is known; every run folder is "
+                  "resumable: run the same command again to go on", highlight=False)
+        _signal_again_failpoint()  # where a second SIGTERM once ended the process with -15
+        raise typer.Exit(EXIT_INTERRUPTED)
     counts = collections.Counter(r["status"] for r in rows)
     console = make_console()
     console.print(results_table(rows, f"sweep: {len(rows)} runs in {time.perf_counter() - t0:.0f} s: "
