@@ -19,40 +19,36 @@ def raise_keyboard_interrupt(signum: int, frame: object) -> None:
 
 
 @contextlib.contextmanager
-def interruptible() -> Iterator[None]:
-    """SIGINT and SIGTERM raise KeyboardInterrupt inside the block, so that a command stops its
-    children and writes what it knows: a command started in the background inherits SIGINT
-    ignored, and SIGTERM would otherwise end it without either. Outside the main thread (where
-    signals never arrive) it does nothing."""
+def _handled(handler) -> Iterator[None]:
+    """SIGINT and SIGTERM go to ``handler`` inside the block, the previous handlers after it.
+    Outside the main thread (where signals never arrive) it does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {sig: signal.signal(sig, raise_keyboard_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[None]:
+    """SIGINT and SIGTERM raise KeyboardInterrupt inside the block, so that a command stops its
+    children and writes what it knows: a command started in the background inherits SIGINT
+    ignored, and SIGTERM would otherwise end it without either."""
+    with _handled(raise_keyboard_interrupt):
+        yield
 
 
 @contextlib.contextmanager
 def deferred() -> Iterator[None]:
     """Hold SIGINT and SIGTERM through the block (a checkpoint write: cut, it leaves no
     checkpoint), then raise KeyboardInterrupt at its end if one came, so the command stops
-    right after the block and not inside it. Outside the main thread it does nothing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    right after the block and not inside it."""
     pending: list[int] = []
-
-    def hold(signum: int, frame: object) -> None:
-        pending.append(signum)
-
-    previous = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with _handled(lambda signum, frame: pending.append(signum)):
         yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     if pending:  # only when the block ended normally: an error in it goes on as it was
         raise KeyboardInterrupt(f"signal {pending[0]} (held until the checkpoint was written)")
