@@ -43,6 +43,11 @@ to ``OUT/NAME/sweep.log``. A grid one of whose folders holds another run (anothe
 another ``--set``) or no run is refused before anything is started or written: a finished run
 is never trained over, nor called failed. At most :data:`MAX_SEEDS` seeds and :data:`MAX_RUNS`
 runs make a grid.
+
+The first SIGTERM (or SIGINT, unless the shell started the sweep with it ignored, as ``&`` does)
+stops the sweep: each run is stopped at its next step and stays resumable, sweep.csv is written
+and the command exits 130; any later signal is ignored, so the exit status does not depend on
+when they come.
 """
 
 from __future__ import annotations
@@ -882,7 +887,8 @@ def sweep_command(
     their last checkpoint. A failing run is retried (--retries, each a resume), then recorded
     as failed with its error while the others go on; the command exits with status 1 if any
     run failed. '--executor ray' runs one Ray task per run, on a local Ray instance or, with
-    --address, on a cluster whose nodes all mount OUT at the same path. --tensorboard DIR
+    --address, on a cluster whose nodes all mount OUT at the same path. SIGTERM (or Ctrl-C)
+    stops every run resumable and exits 130. --tensorboard DIR
     passes 'train --tensorboard DIR' to every run, new or resumed (see 'biped-bench train
     --help' for the tags).
     """
