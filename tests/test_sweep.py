@@ -150,6 +150,18 @@ def test_refused_grid_writes_nothing(tmp_path):
     assert len(read(out / "sweep.csv")) == 15
 
 
+def test_unreadable_sweep_csv_is_refused_not_rewritten(tmp_path):
+    """A sweep.csv that cannot be read (a row cut short) would be lost by rewriting it: refused."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "sweep.csv").write_text("name,backend,algo\nmujoco-ddpg-fast-s0,mujoco\n")
+    before = tree_state(out)
+    res = run_sweep("--backends", "mujoco", "--seeds", "0", "--steps", "100", "--out", str(out), *TINY, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert "row 2 has the wrong number of fields" in res.stderr and "move it away" in res.stderr, res.stderr
+    assert tree_state(out) == before
+
+
 def test_second_sweep_with_other_seeds_keeps_every_row(tmp_path):
     """A sweep of seed 0 into a folder whose sweep.csv lists 15 runs, then one of seed 1: every
     earlier row stays (in its place), the swept runs' rows are this sweep's."""
