@@ -1187,6 +1187,9 @@ def main() -> None:
     """``biped-bench``: the app, where a command's write that fails for the machine's sake (a full or
     read-only disk, a quota, no permission) is one line naming the file and why, exit status 1, in
     place of a traceback; in one place, not a try/except in every command."""
+    from biped_bench.interrupt import command_line_process
+
+    command_line_process()  # after a stop signal, the rest are ignored until the process ends
     try:
         app()
     except OSError as exc:

@@ -198,7 +198,7 @@ def test_bad_values_exit_2_with_a_message_before_anything_is_written(tmp_path):
     for argv in (["sweep", "--seeds", "0-100000000", "--out", str(out)],
                  ["transfer", str(tmp_path), "--train", "--seeds", "0-100000000", "--out", str(tmp_path / "t")]):
         res = run_cli(*argv, timeout=60)
-        assert res.returncode == 2 and "at most 10,000" in res.stderr, (argv, res.stderr)
+        assert res.returncode == 2 and "at most 1,000 " in res.stderr, (argv, res.stderr)
     assert not out.exists() and not (tmp_path / "t").exists()
 
 

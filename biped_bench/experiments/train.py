@@ -340,8 +340,8 @@ def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, 
         return int(model.num_timesteps) if model is not None else done_steps
 
     env, eval_envs, plan_env = None, [], None
-    # Ctrl-C and SIGTERM both end the run cleanly (a process started in the background by a
-    # non-interactive shell inherits SIGINT ignored): see biped_bench.interrupt.
+    # SIGTERM and Ctrl-C both end the run cleanly (SIGINT not where the process inherited it
+    # ignored, as a shell's '&' starts it), a second one changes nothing: see biped_bench.interrupt.
     signals = contextlib.ExitStack()
     signals.enter_context(interruptible())
     progress_rows: list[dict[str, Any]] = []
