@@ -69,7 +69,8 @@ def test_lower_friction_makes_a_pushed_walker_s_feet_slide_further(engine):
         drawing, base = WalkerDrawing(env.unwrapped.spec_), env.unwrapped
         before = drawing.link_poses(base.joint_state[0])
         for _ in range(15):
-            env.step(np.zeros(4, np.float32))
+            if env.step(np.zeros(4, np.float32))[2]:
+                break  # fell: how far the feet slid by then
         after = drawing.link_poses(base.joint_state[0])
         slide[friction] = np.mean([abs(after[f][0] - before[f][0]) for f in base.spec_.foot_links])
     assert slide[0.1] > 0.04 and slide[0.1] > 1.8 * slide[1.0], slide
@@ -118,8 +119,10 @@ def test_the_training_env_applies_each_episode_s_settings_and_a_restart_goes_on_
             engine, physics = info["backend"], env.env.physics
             trace = [obs]
             for a in actions:
-                obs, *_ = env.step(a)
+                obs, _, terminated, _, _ = env.step(a)
                 trace.append(obs)
+                if terminated:
+                    break
             out.append((engine, physics.friction, physics.mass_scale, env.env.perturb.torque_noise_nm,
                         np.array(trace)))
         return out
