@@ -330,7 +330,7 @@ def test_status_refuses_a_nan_in_status_json_naming_the_file(finished_run, tmp_p
     res = run_cli("status", str(run))
     # Was: a traceback (int(NaN)). An unreadable run is a row naming its file and fault; the rest go on.
     assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
-    assert "1 unreadable" in res.stdout and "NaN is not a JSON" in res.stdout
+    assert "1 unreadable" in res.stdout
     # The table wraps a long path: the row itself, as --json gives it, names the file.
     (row,) = json.loads(run_cli("status", str(run), "--json").stdout)["runs"]
     assert row["state"] == "unreadable" and f"{run / 'status.json'}: NaN is not a JSON number" in row["error"], row
