@@ -104,13 +104,19 @@ def test_reward_is_sum_of_terms(engine):
     env.close()
 
 
-def test_fall_terminates_with_penalty():
-    env = gym.make("BipedBench-v0", backend="mujoco")
+def collapse(env, steps: int = 300) -> tuple[bool, dict]:
+    """Zero torque from a reset at seed 0 until the walker falls: (terminated, the last info)."""
     env.reset(seed=0)
-    for _ in range(200):  # zero torque: the walker collapses
-        _, reward, term, trunc, info = env.step(np.zeros(4, np.float32))
+    for _ in range(steps):
+        _, _, term, _, info = env.step(np.zeros(4, np.float32))
         if term:
             break
+    return term, info
+
+
+def test_fall_terminates_with_penalty():
+    env = gym.make("BipedBench-v0", backend="mujoco")
+    term, info = collapse(env, 200)
     assert term and info["fell"] and info["reward_fall"] == -100.0
     assert info["z_position"] < 0.385 - 0.10
     env.close()
@@ -258,11 +264,7 @@ def test_step_after_a_fall_is_refused_until_reset(engine):
     env = gym.make("BipedBench-v0", backend=engine).unwrapped  # the env itself, not OrderEnforcing
     with pytest.raises(gymnasium.error.ResetNeeded, match="no reset"):
         env.step(np.zeros(4, np.float32))
-    env.reset(seed=0)
-    for _ in range(300):  # no torque: the walker collapses
-        _, reward, term, _, info = env.step(np.zeros(4, np.float32))
-        if term:
-            break
+    term, info = collapse(env)
     assert term and info["fell"] and info["reward_fall"] == -100.0
     before = env.joint_state[0].copy()
     with pytest.raises(gymnasium.error.ResetNeeded, match=r"episode ended \(fell\).*reset\(\)"):
