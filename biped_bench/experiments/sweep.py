@@ -71,6 +71,7 @@ from typing import Any, Optional
 import typer
 
 from biped_bench import placement, runs
+from biped_bench.agents import BOUNDS_HELP
 from biped_bench.paths import check_out_dir, command_line, default_out, relative_to
 
 SWEEP_COLUMNS = ("name", "backend", "algo", "preset", "seed", "status", "attempts", "wall_s", "timesteps",
@@ -870,7 +871,7 @@ def sweep_command(
     executor: str = typer.Option("local", help="'local' (subprocesses on this machine) or 'ray' (one Ray task per run)."),
     address: Optional[str] = typer.Option(None, help="Ray cluster to join, e.g. 'auto' or 'HEAD:6379' (default: start a local one). Needs a results folder shared by every node."),
     retries: int = typer.Option(2, min=0, help="Retries of a failed run, each resuming it from its last checkpoint."),
-    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run: --set batch_size=128 --set 'net_arch=[64,64]'."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run: --set batch_size=128 --set 'net_arch=[64,64]'. " + BOUNDS_HELP),
     eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
     eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
     checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (at the next episode end)."),
