@@ -496,8 +496,11 @@ _sweeping = threading.Event()
 def _stop_signals() -> list[signal.Signals]:
     """SIGTERM, and SIGINT unless it is ignored: a sweep started in the background (a shell's
     ``&``) inherits SIGINT ignored, and a Ctrl-C meant for the foreground must not stop it."""
-    ours = signal.getsignal(signal.SIGINT) is _on_stop_signal
-    return [signal.SIGTERM] + ([signal.SIGINT] if ours or signal.getsignal(signal.SIGINT) != signal.SIG_IGN else [])
+    from biped_bench.interrupt import stop_signals
+
+    if signal.getsignal(signal.SIGINT) is _on_stop_signal:  # installed already: both are ours
+        return [signal.SIGTERM, signal.SIGINT]
+    return stop_signals()
 
 
 def _on_stop_signal(signum: int, frame: object) -> None:
