@@ -13,8 +13,8 @@ import platform
 from pathlib import Path
 
 from biped_bench.backends import BACKEND_NAMES
-from biped_bench.experiments.speed import measure_env_vs_raw, pin_to_one_core
-from biped_bench.io import write_csv
+from biped_bench.experiments.engines.speed import measure_env_vs_raw, pin_to_one_core
+from biped_bench.store.io import write_csv
 
 
 def main() -> None:

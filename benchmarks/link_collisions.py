@@ -28,9 +28,9 @@ import numpy as np
 
 from biped_bench.backends import BACKEND_NAMES, make_backend, parse_backends
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.experiments.check import bent_start, open_loop_torques
-from biped_bench.experiments.speed import pin_to_one_core
-from biped_bench.io import write_csv, write_json
+from biped_bench.experiments.engines.check import bent_start, open_loop_torques
+from biped_bench.experiments.engines.speed import pin_to_one_core
+from biped_bench.store.io import write_csv, write_json
 from biped_bench.model.spec import DEFAULT_URDF, feet_only_urdf, load_spec
 
 def step_cost(engine: str, urdfs: dict[str, Path], steps: int, rounds: int) -> dict[str, float]:
@@ -66,8 +66,8 @@ def episodes_compared(runs: list[Path], urdfs: dict[str, Path], episodes: int,
     import gymnasium as gym
 
     import biped_bench  # noqa: F401  (registers the env)
-    from biped_bench import runs as runs_mod
-    from biped_bench.experiments.evaluate import policy_actor, run_episodes
+    from biped_bench.store import runs as runs_mod
+    from biped_bench.experiments.training.evaluate import policy_actor, run_episodes
 
     rows = []
     for run in runs:

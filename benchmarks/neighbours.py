@@ -20,7 +20,7 @@ import numpy as np
 
 import biped_bench  # noqa: F401  (registers the env)
 from biped_bench.backends import BACKEND_NAMES, registry
-from biped_bench.io import write_csv
+from biped_bench.store.io import write_csv
 
 VARIANTS = [(e, None) for e in BACKEND_NAMES] + [("dart", "dantzig-dart-detector")]
 if "drake" in registry():

@@ -34,16 +34,16 @@ from pathlib import Path
 
 import numpy as np
 
-from biped_bench.io import write_csv, write_json
-from biped_bench.paths import portable_arg
+from biped_bench.store.io import write_csv, write_json
+from biped_bench.store.paths import portable_arg
 
 CHILD = r"""
 import json, sys, time
 import gymnasium as gym
 import biped_bench
-from biped_bench import runs
-from biped_bench.experiments.speed import timed_training
-from biped_bench.randomize import make_training_env
+from biped_bench.store import runs
+from biped_bench.experiments.engines.speed import timed_training
+from biped_bench.env.randomize import make_training_env
 run, steps, warm = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 config = runs.read_config(run)
 env = make_training_env(config.backends, config.randomize_ranges(), 0, config.env_kwargs())
@@ -66,7 +66,7 @@ print(json.dumps(out))
 
 def setup_of(run: Path) -> str:
     """A run's training setup: what its training rate depends on (not its seed)."""
-    from biped_bench import runs
+    from biped_bench.store import runs
 
     c = runs.read_config(run)
     return " ".join([c.backend, c.algo, c.preset, *c.randomize, json.dumps(c.overrides, sort_keys=True)])
@@ -88,8 +88,8 @@ def evaluation_steps(progress: list[dict[str, str]]) -> float:
 
 
 def main() -> None:
-    from biped_bench.io import read_csv
-    from biped_bench.runs import find_runs, read_config, read_status
+    from biped_bench.store.io import read_csv
+    from biped_bench.store.runs import find_runs, read_config, read_status
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("recipes", nargs="+", help="NAME=RUNS_FOLDER[,RUNS_FOLDER...]")

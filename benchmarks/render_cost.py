@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from biped_bench.experiments.speed import pin_to_one_core
-from biped_bench.io import write_csv
+from biped_bench.experiments.engines.speed import pin_to_one_core
+from biped_bench.store.io import write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = """

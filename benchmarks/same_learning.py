@@ -21,7 +21,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
+from biped_bench.store.io import finish_out_dir, prepare_out_dir, write_csv
 
 IGNORED = {"wall_s", "backend"}  # the clock, and a column later versions add
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from biped_bench.backends import parse_backends
-from biped_bench.io import finish_out_dir, prepare_out_dir, write_csv
+from biped_bench.store.io import finish_out_dir, prepare_out_dir, write_csv
 
 DEFAULT_DT_S = 0.001  # the step every policy here was trained at
 COLUMNS = ("dt_s", "substeps", "train_backend", "eval_backend", "n_seeds", "episodes", "success_rate",
@@ -37,7 +37,7 @@ COLUMNS = ("dt_s", "substeps", "train_backend", "eval_backend", "n_seeds", "epis
 
 def physics_at(dt_s: float) -> dict | None:
     """The physics change for a step of ``dt_s`` at 50 Hz control (None: the default step)."""
-    from biped_bench.experiments.accuracy import substeps_for
+    from biped_bench.experiments.engines.accuracy import substeps_for
 
     return None if dt_s == DEFAULT_DT_S else {"dt_s": dt_s, "substeps": substeps_for(dt_s)}
 
@@ -45,7 +45,7 @@ def physics_at(dt_s: float) -> dict | None:
 def matrix_at(paths: list[str], engines: list[str], episodes: int, dt_s: float, workers: int) -> list[dict]:
     """The transfer matrix's rows with every engine stepping at ``dt_s``, ``workers``
     evaluations at a time."""
-    from biped_bench.experiments.transfer import transfer
+    from biped_bench.experiments.comparison.transfer import transfer
 
     _, matrix = transfer([Path(p) for p in paths], engines, episodes, physics=physics_at(dt_s), workers=workers)
     return matrix
@@ -158,7 +158,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="evaluations at a time")
     parser.add_argument("--out", type=Path, default=Path("out/benchmarks/step-size"))
     args = parser.parse_args()
-    from biped_bench.experiments.accuracy import parse_dts
+    from biped_bench.experiments.engines.accuracy import parse_dts
 
     engines, dts = parse_backends(args.backends), parse_dts(args.dt)
     errors = accuracy_at(args.accuracy)

@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from biped_bench.experiments.sweep import default_workers, expand_grid, sweep
-from biped_bench.io import write_csv
+from biped_bench.experiments.training.sweep import default_workers, expand_grid, sweep
+from biped_bench.store.io import write_csv
 
 
 def folder_bytes(folder: Path) -> int:

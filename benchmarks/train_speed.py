@@ -24,13 +24,13 @@ import sys
 import time
 from pathlib import Path
 
-from biped_bench.io import write_csv
+from biped_bench.store.io import write_csv
 
 CHILD = r"""
 import sys, time, numpy as np, torch, gymnasium as gym, biped_bench
 from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
-from biped_bench.experiments.speed import measure_training
+from biped_bench.experiments.engines.speed import measure_training
 kind, engine, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
 if kind in ("preset", "preset-sbx"):
     print(measure_training(engine, steps, preset="paper" if kind == "preset" else "paper-sbx"))

@@ -15,11 +15,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from biped_bench.io import write_csv
+from biped_bench.store.io import write_csv
 
 CHILD = r"""
 import json, sys
-from biped_bench.experiments.speed import measure_training
+from biped_bench.experiments.engines.speed import measure_training
 print(measure_training(sys.argv[1], int(sys.argv[2]), algo="td3", preset="sprint", overrides=json.loads(sys.argv[3])))
 """
 

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from biped_bench import runs
+from biped_bench.store import runs
 from biped_bench.backends import BACKEND_NAMES
-from biped_bench.experiments.evaluate import policy_actor
-from biped_bench.experiments.speed import pin_to_one_core
-from biped_bench.experiments.video import record_episode
-from biped_bench.io import write_csv
+from biped_bench.experiments.training.evaluate import policy_actor
+from biped_bench.experiments.engines.speed import pin_to_one_core
+from biped_bench.experiments.publishing.video import record_episode
+from biped_bench.store.io import write_csv
 from biped_bench.model.spec import load_spec
 from biped_bench.render.film import Film, FilmRow, Track, write_gif_within, write_mp4
 

@@ -23,9 +23,9 @@ ENGINE_ENV_IDS = {
 
 
 def _register() -> None:
-    from biped_bench.env import MAX_EPISODE_STEPS
+    from biped_bench.env.gym_env import MAX_EPISODE_STEPS
 
-    entry = "biped_bench.env:BipedBenchEnv"
+    entry = "biped_bench.env.gym_env:BipedBenchEnv"
     # The env passes gymnasium's and SB3's full check_env in the test suite, so the passive
     # checker wrapper (one more Python call on every step) is left out.
     common = {"entry_point": entry, "max_episode_steps": MAX_EPISODE_STEPS, "disable_env_checker": True}

@@ -70,7 +70,7 @@ def train_and_kill(args: list[str], out: Path, after_steps: int = 300, timeout: 
     once lost the race on a loaded machine, where the short run finished first)."""
     import signal
 
-    from biped_bench.experiments.train import KILL_AFTER_CHECKPOINT_ENV
+    from biped_bench.experiments.training.train import KILL_AFTER_CHECKPOINT_ENV
 
     env = {**os.environ, KILL_AFTER_CHECKPOINT_ENV: str(after_steps)}
     proc = subprocess.run([sys.executable, "-m", "biped_bench.cli", "train", *args], cwd=ROOT,

@@ -15,8 +15,8 @@ import pytest
 
 from biped_bench.backends import BACKEND_NAMES, backend_class, make_backend
 from biped_bench.backends.base import Backend, PhysicsConfig, check_solver
-from biped_bench.experiments import accuracy as acc
-from biped_bench.experiments.check import bent_start, open_loop_torques
+from biped_bench.experiments.engines import accuracy as acc
+from biped_bench.experiments.engines.check import bent_start, open_loop_torques
 from biped_bench.model.spec import load_spec
 from tests.conftest import run_cli
 

@@ -1,4 +1,4 @@
-"""Known-answer tests of biped_bench.analysis.gait on synthetic walking trajectories."""
+"""Known-answer tests of biped_bench.experiments.comparison.gait on synthetic walking trajectories."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biped_bench.analysis.gait import (
+from biped_bench.experiments.comparison.gait import (
     TRAJECTORY_COLUMNS,
     GaitFeatures,
     debounce_contact,

@@ -219,7 +219,7 @@ def test_video_refuses_a_seed_outside_0_to_2_31(tmp_path):
 
 @pytest.mark.parametrize("sig", ["TERM", "INT"])
 def test_an_interrupted_pack_removes_its_part_copy_and_exits_130(tmp_path, sig):
-    from biped_bench.experiments.pack import SIGNAL_AFTER_FIRST_FILE_ENV
+    from biped_bench.experiments.publishing.pack import SIGNAL_AFTER_FIRST_FILE_ENV
     from tests.test_train import tree_digest
 
     before = tree_digest(RUN)
@@ -232,7 +232,7 @@ def test_an_interrupted_pack_removes_its_part_copy_and_exits_130(tmp_path, sig):
 
 
 def test_the_part_copy_of_a_killed_pack_is_removed_by_the_next_pack(tmp_path):
-    from biped_bench.experiments.pack import SIGNAL_AFTER_FIRST_FILE_ENV
+    from biped_bench.experiments.publishing.pack import SIGNAL_AFTER_FIRST_FILE_ENV
 
     out = tmp_path / "packed"
     res = run_cli("pack", str(RUN), "--out", str(out), env={SIGNAL_AFTER_FIRST_FILE_ENV: "KILL"})

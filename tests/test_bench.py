@@ -95,7 +95,7 @@ def test_background_bench_stops_its_training_on_sigterm(tmp_path):
 
 
 def test_full_plan_is_the_papers_ddpg_on_jax_over_ten_seeds(tmp_path):
-    from biped_bench.experiments.bench import PLANS, steps_of
+    from biped_bench.experiments.training.bench import PLANS, steps_of
 
     sweep = dict(steps_of(PLANS["full"], tmp_path, None))["sweep"]
     flags = dict(zip(sweep[1::2], sweep[2::2]))  # "sweep", then --flag value pairs (and a lone flag)
@@ -104,8 +104,8 @@ def test_full_plan_is_the_papers_ddpg_on_jax_over_ten_seeds(tmp_path):
 
 
 def test_a_step_beats_while_it_runs_and_a_session_left_running_reads_as_killed(tmp_path):
-    from biped_bench.experiments.bench import BENCH_JSON, _run_step, read_sessions
-    from biped_bench.io import write_json
+    from biped_bench.experiments.training.bench import BENCH_JSON, _run_step, read_sessions
+    from biped_bench.store.io import write_json
 
     beats = []
     t0 = time.perf_counter()

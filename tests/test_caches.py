@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biped_bench.experiments.evaluate import parse_perturb, parse_physics
+from biped_bench.experiments.training.evaluate import parse_perturb, parse_physics
 from tests.conftest import ROOT, run_cli
 
 COMMITTED = ROOT / "results" / "time_to_walk" / "sprint-small" / "runs"
@@ -112,7 +112,7 @@ def test_own_evaluation_of_the_same_policy_is_used(tmp_path):
 def test_evaluation_cache_is_keyed_by_the_task(tmp_path):
     """A copy of a run (same name, same policy) whose config sets friction 0.05: its cell is a
     fresh evaluation on that ice, not the friction-1.0 evaluation cached for the original."""
-    from biped_bench.experiments.evaluate import walker_sha256
+    from biped_bench.experiments.training.evaluate import walker_sha256
 
     cache = {"BIPED_BENCH_OUT": str(tmp_path / "cache")}
     a = copy_run(RUN, tmp_path / "a" / RUN)
@@ -133,8 +133,8 @@ def test_evaluation_cache_is_keyed_by_the_task(tmp_path):
 
 
 def test_evaluation_key_holds_everything_that_defines_the_numbers(tmp_path):
-    from biped_bench import runs
-    from biped_bench.experiments.evaluate import evaluation_key
+    from biped_bench.store import runs
+    from biped_bench.experiments.training.evaluate import evaluation_key
 
     run = copy_run(RUN, tmp_path / RUN)
     key = evaluation_key(run, "mujoco", 2, 5, {"friction": 0.5, "perturb.push_ns": 0.2})

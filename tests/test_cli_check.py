@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
-from biped_bench.experiments.check import DIVERGENCE_COLUMNS, MODEL_COLUMNS, REPLAY_COLUMNS
+from biped_bench.experiments.engines.check import DIVERGENCE_COLUMNS, MODEL_COLUMNS, REPLAY_COLUMNS
 from tests.conftest import run_cli
 
 

@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from biped_bench.experiments.evaluate import default_eval_dir
+from biped_bench.experiments.training.evaluate import default_eval_dir
 
-from biped_bench.experiments.speed import SPEED_COLUMNS
-from biped_bench.experiments.transfer import MATRIX_COLUMNS, TRANSFER_COLUMNS
+from biped_bench.experiments.engines.speed import SPEED_COLUMNS
+from biped_bench.experiments.comparison.transfer import MATRIX_COLUMNS, TRANSFER_COLUMNS
 from tests.conftest import run_cli
 from tests.test_train import TINY, only_run
 
@@ -187,7 +187,7 @@ def test_transfer_with_changed_physics_evaluates_apart_and_says_so(runs, tmp_pat
 
 
 def test_transfer_improvement_known_answers():
-    from biped_bench.experiments.transfer import improvement_rows
+    from biped_bench.experiments.comparison.transfer import improvement_rows
 
     def seed_rows(trained: str, engine: str, rates: list[float]) -> list[dict]:
         return [{"train_backend": trained, "eval_backend": engine, "success_rate": r} for r in rates]
@@ -208,8 +208,8 @@ def test_transfer_improvement_known_answers():
 
 
 def test_power_says_how_many_seeds_a_width_needs(tmp_path):
-    from biped_bench.experiments.transfer import POWER_COLUMNS, TRANSFER_COLUMNS
-    from biped_bench.io import write_csv
+    from biped_bench.experiments.comparison.transfer import POWER_COLUMNS, TRANSFER_COLUMNS
+    from biped_bench.store.io import write_csv
 
     folder = tmp_path / "transfer"
     seed_rows = [{"kind": "seed", "train_backend": "mujoco", "eval_backend": e, "seed": s, "success_rate": v}

@@ -20,7 +20,7 @@ import pytest
 from biped_bench.backends import (BACKEND_NAMES, UnknownBackendError, backend_class, engine_names, parse_backends,
                                   parse_engine_set, registry)
 from biped_bench.backends.mujoco_backend import MujocoBackend
-from biped_bench.experiments.conformance import run_conformance
+from biped_bench.experiments.engines.conformance import run_conformance
 from tests.conftest import ROOT, run_cli
 from tests.test_train import TINY
 

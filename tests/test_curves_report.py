@@ -16,12 +16,12 @@ import typer
 from typer.testing import CliRunner
 
 from biped_bench.analysis.stats import bootstrap_ci, iqm
-from biped_bench.experiments import curves as cv
-from biped_bench.experiments.check import DIVERGENCE_COLUMNS, MODEL_COLUMNS
-from biped_bench.experiments.curves import CURVES_COLUMNS, FINAL_COLUMNS, FINAL_SEEDS_COLUMNS, curves_command
-from biped_bench.experiments.report import report, report_command
-from biped_bench.runs import PROGRESS_COLUMNS, TrainConfig
-from biped_bench.io import finish_out_dir, write_csv, write_json
+from biped_bench.experiments.comparison import curves as cv
+from biped_bench.experiments.engines.check import DIVERGENCE_COLUMNS, MODEL_COLUMNS
+from biped_bench.experiments.comparison.curves import CURVES_COLUMNS, FINAL_COLUMNS, FINAL_SEEDS_COLUMNS, curves_command
+from biped_bench.experiments.publishing.report import report, report_command
+from biped_bench.store.runs import PROGRESS_COLUMNS, TrainConfig
+from biped_bench.store.io import finish_out_dir, write_csv, write_json
 from tests.conftest import run_cli
 
 N_BOOT = 500
@@ -435,7 +435,7 @@ def fake_check(out: Path) -> None:
 
 
 def fake_transfer(out: Path) -> None:
-    from biped_bench.experiments.transfer import MATRIX_COLUMNS
+    from biped_bench.experiments.comparison.transfer import MATRIX_COLUMNS
 
     out.mkdir(parents=True)
     row = {c: "" for c in MATRIX_COLUMNS}
@@ -521,7 +521,7 @@ def test_a_saved_figure_is_the_same_picture_without_its_alpha_channel(tmp_path):
     import matplotlib.figure
     from PIL import Image
 
-    from biped_bench.io import save_figure
+    from biped_bench.store.io import save_figure
 
     fig = matplotlib.figure.Figure(figsize=(3, 2))
     ax = fig.subplots()

@@ -16,7 +16,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env  # n
 from biped_bench.backends import BACKEND_NAMES, make_backend  # noqa: E402
 from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError, check_solver  # noqa: E402
 from biped_bench.backends.drake_backend import DrakeBackend  # noqa: E402
-from biped_bench.experiments.conformance import airborne_spec as lift, drop, free_motion, random_configurations  # noqa: E402
+from biped_bench.experiments.engines.conformance import airborne_spec as lift, drop, free_motion, random_configurations  # noqa: E402
 from biped_bench.model.spec import load_spec  # noqa: E402
 from tests.conftest import assert_replays_from_saved_state  # noqa: E402
 from tests.test_env import rollout, walking_like_actions  # noqa: E402
@@ -79,7 +79,7 @@ def test_loaded_masses_inertias_and_coms_equal_the_urdf_and_mass_scale_doubles_t
     assert loaded.contact_geometry["kneeL_collision"].startswith("sphere size=[0.011]")
     assert loaded.contact_geometry["ground"].startswith("box size=[400.0, 400.0, 1.0]")
     # 'biped-bench check' finds every link's spheres in what Drake loaded, as in the other engines.
-    from biped_bench.experiments.check import compare_model
+    from biped_bench.experiments.engines.check import compare_model
 
     rows = compare_model("drake", SPEC)
     spheres = [r for r in rows if r.quantity == "collision_spheres"]
@@ -429,7 +429,7 @@ def test_friction_against_the_analytic_answers_within_saps_regularised_friction(
     mu 0.5 runs long by 4.5 % at 1 ms (measured; the rigid engines are within 1 %), and the slide
     above the stick threshold is 1.3 % slower than the analytic acceleration. Below the threshold
     it stays put (1e-5 m measured)."""
-    from biped_bench.experiments import accuracy as acc
+    from biped_bench.experiments.engines import accuracy as acc
 
     variants = acc.Variants.build(tmp_path)
     slide = acc.measure_slide("drake", "sap", 0.001, variants)
@@ -443,7 +443,7 @@ def test_a_setting_that_fails_to_solve_is_a_diverged_speed_row_not_a_crash():
     """Drake's deprecated TAMSI fails to converge on the speed gait at 5 ms (a RuntimeError inside
     Drake): its raw loop raises PhysicsDivergedError, as its step does, and the accuracy
     benchmark's speed test records the setting as diverged and times the others."""
-    from biped_bench.experiments import accuracy as acc
+    from biped_bench.experiments.engines import accuracy as acc
 
     out = acc.measure_speed([("drake", "tamsi", 0.005), ("drake", "sap", 0.001)], {"drake": "sap"}, n_steps=60,
                             rounds=1)
@@ -452,7 +452,7 @@ def test_a_setting_that_fails_to_solve_is_a_diverged_speed_row_not_a_crash():
     assert not good["diverged"] and good["steps_per_s"] > 0 and good["time_ratio_to_default_1ms"] == 1.0
     backend = make_backend("drake", physics=Physics(solver="tamsi", dt_s=0.005, substeps=4))
     with pytest.raises(PhysicsDivergedError, match="failed tamsi solve"):
-        from biped_bench.experiments.check import bent_start, open_loop_torques
+        from biped_bench.experiments.engines.check import bent_start, open_loop_torques
 
         step = backend.raw_loop()
         for k, tau in enumerate(open_loop_torques(50, 0)):

@@ -13,7 +13,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import biped_bench
 from biped_bench.backends import BACKEND_NAMES
-from biped_bench.env import OBSERVATION_NAMES, REWARD_TERMS, PhysicsDivergedError
+from biped_bench.env.gym_env import OBSERVATION_NAMES, REWARD_TERMS, PhysicsDivergedError
 from tests.conftest import assert_replays_from_saved_state
 
 STEPS = 120

@@ -1,4 +1,4 @@
-"""biped_bench.interrupt: one stop signal, one outcome, whatever the timing (real signals, in
+"""biped_bench.process.interrupt: one stop signal, one outcome, whatever the timing (real signals, in
 child processes of their own)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from tests.conftest import ROOT
 
 STOP_THEN_SIGNAL_AGAIN = r"""
 import os, signal, sys, time
-import biped_bench.interrupt as interrupt
+from biped_bench.process import interrupt
 if sys.argv[1] == "cli":
     interrupt.command_line_process()
 with interrupt.interruptible():

@@ -11,7 +11,7 @@ import pytest
 
 from biped_bench.backends import BACKEND_NAMES, make_backend
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.experiments.check import bent_start, open_loop_torques
+from biped_bench.experiments.engines.check import bent_start, open_loop_torques
 from biped_bench.model.spec import DEFAULT_URDF, feet_only_urdf, load_spec
 from biped_bench.render.frame import WalkerDrawing
 
@@ -63,7 +63,7 @@ def test_a_fall_lands_on_the_knees_instead_of_sinking_through_the_ground(engine,
 def test_runs_record_the_walker_so_a_replay_on_an_edited_urdf_says_so():
     import hashlib
 
-    from biped_bench import runs
+    from biped_bench.store import runs
 
     recorded = runs.versions()
     assert recorded[runs.WALKER_KEY] == hashlib.sha256(DEFAULT_URDF.read_bytes()).hexdigest()[:16]

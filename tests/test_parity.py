@@ -11,7 +11,7 @@ import pytest
 
 from biped_bench.backends import BACKEND_NAMES, make_backend
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.experiments.conformance import airborne_spec, drop, free_motion, random_configurations
+from biped_bench.experiments.engines.conformance import airborne_spec, drop, free_motion, random_configurations
 from biped_bench.model.spec import load_spec
 from tests.conftest import ENGINE_PAIRS
 

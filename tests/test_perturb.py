@@ -11,7 +11,7 @@ import pytest
 import biped_bench  # noqa: F401  (registers the envs)
 from biped_bench.backends import BACKEND_NAMES, PhysicsConfig, make_backend
 from biped_bench.model.spec import load_spec
-from biped_bench.perturb import Perturbations
+from biped_bench.env.perturb import Perturbations
 from tests.conftest import assert_replays_from_saved_state, run_cli
 
 ACTIONS = (0.5 * np.random.default_rng(1).uniform(-1, 1, (60, 4))).astype(np.float32)
@@ -146,7 +146,7 @@ def test_bad_perturbations_are_refused_naming_the_setting(tmp_path):
 def test_eval_perturb_disturbs_the_episodes_and_records_it(tmp_path):
     import json
 
-    from biped_bench.io import read_csv
+    from biped_bench.store.io import read_csv
     from tests.conftest import ROOT
 
     run = ROOT / "results" / "reference" / "runs" / "mujoco-ddpg-paper-s0"

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from biped_bench import placement
+from biped_bench.process import placement
 from tests.conftest import ROOT, run_cli
 
 CPUS = placement.allowed_cpus()
@@ -198,7 +198,7 @@ def test_a_cpu_another_run_holds_is_passed_over(private_locks):
 
 @needs_two_cpus
 def test_runs_started_at_once_take_different_cpus():
-    code = ("import time\nfrom biped_bench import placement\n"
+    code = ("import time\nfrom biped_bench.process import placement\n"
             "with placement.one_cpu() as cpu:\n    print(cpu, flush=True)\n    time.sleep(2)\n")
     # os.environ has this test's lock folder (private_locks): the two runs share it, and no other.
     procs = [subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True)

@@ -13,10 +13,10 @@ import pytest
 
 import biped_bench  # noqa: F401  (registers the envs)
 from biped_bench.backends import BACKEND_NAMES, PhysicsConfig
-from biped_bench.perturb import Perturbations
-from biped_bench.randomize import EpisodePlan, TrainingEnv, apply, parse_range, parse_ranges
+from biped_bench.env.perturb import Perturbations
+from biped_bench.env.randomize import EpisodePlan, TrainingEnv, apply, parse_range, parse_ranges
 from biped_bench.render.frame import WalkerDrawing
-from biped_bench.runs import first_walk
+from biped_bench.store.runs import first_walk
 from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 G = 9.81
@@ -250,7 +250,7 @@ def test_bad_settings_exit_2_before_anything_is_written(tmp_path, args, message)
 # -- robustness ----------------------------------------------------------------------------------
 
 def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_an_engine_lacks(tmp_path):
-    from biped_bench.experiments.robustness import point_seed
+    from biped_bench.experiments.comparison.robustness import point_seed
 
     out = tmp_path / "rob"
     res = run_cli("robustness", str(REFERENCE_RUN), "--param", "friction=0.6:1.0:2",
@@ -280,7 +280,7 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
     # Each point is kept as it is made (data, written atomically), so an interrupted grid goes on
     # where it stopped: with one point lost and one broken, as a kill can leave them, a second
     # run makes those two again, reuses the other four untouched, and writes the same numbers.
-    from biped_bench.experiments.robustness import point_cache
+    from biped_bench.experiments.comparison.robustness import point_cache
 
     kept = sorted((tmp_path / "default-out" / "robustness-cache").rglob("*.json"))
     assert len(kept) == 6
@@ -302,7 +302,7 @@ def test_robustness_evaluates_each_point_on_fresh_episodes_and_leaves_out_what_a
 
 def test_robustness_evaluates_the_point_that_changes_nothing_once_for_every_setting(tmp_path):
     # waist and shank scales of 1 are the run as trained: one evaluation serves both panels.
-    from biped_bench.experiments.robustness import point_cache, point_seed
+    from biped_bench.experiments.comparison.robustness import point_cache, point_seed
 
     out = tmp_path / "rob"
     res = run_cli("robustness", str(REFERENCE_RUN), "--param", "waist_mass_scale=1:1.5:2",
@@ -362,7 +362,7 @@ def test_a_randomised_multi_engine_run_repeats_bit_for_bit_from_its_seed(tmp_pat
 def test_a_setting_an_engine_has_only_with_some_solvers_is_left_out_with_the_others():
     # Drake's contact_timeconst_s is SAP's linear contact: with TAMSI it is left out of an
     # episode's draw, and the rest of the stream (friction, the reset seed) stays the same.
-    from biped_bench.randomize import EpisodePlan, engine_has, parse_ranges
+    from biped_bench.env.randomize import EpisodePlan, engine_has, parse_ranges
 
     assert engine_has("drake", "contact_timeconst_s") and engine_has("drake", "contact_timeconst_s", "sap")
     assert not engine_has("drake", "contact_timeconst_s", "tamsi") and engine_has("drake", "friction", "tamsi")

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from biped_bench.experiments.report import report
-from biped_bench.io import finish_out_dir, write_json
+from biped_bench.experiments.publishing.report import report
+from biped_bench.store.io import finish_out_dir, write_json
 from tests.test_curves_report import fake_check, invoke, tiny_png
 
 SECRET = b"SECRET-OUTSIDE-BYTES-7f3a9c"

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from biped_bench import runs
+from biped_bench.store import runs
 from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",

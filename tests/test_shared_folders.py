@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biped_bench import runs
-from biped_bench.experiments.train import TERM_AT_STEP_ENV, TERM_IN_CHECKPOINT_ENV
+from biped_bench.store import runs
+from biped_bench.experiments.training.train import TERM_AT_STEP_ENV, TERM_IN_CHECKPOINT_ENV
 from tests.conftest import assert_gap_free, run_cli
 from tests.faults import needs_mount_namespace, run_on_small_fs
 
@@ -158,7 +158,7 @@ def swap_on_import(monkeypatch):
 
 
 def test_a_model_zip_swapped_after_the_check_is_never_loaded(finished_run, tmp_path, swap_on_import):
-    from biped_bench.experiments.evaluate import policy_actor
+    from biped_bench.experiments.training.evaluate import policy_actor
     from tests.payloads import malicious_model_zip
 
     run = copy_run(finished_run, tmp_path / "r")
@@ -183,7 +183,7 @@ def test_a_model_zip_swapped_after_the_check_is_never_loaded(finished_run, tmp_p
 
 
 def test_a_replay_buffer_swapped_after_the_check_is_never_loaded(finished_run, tmp_path, swap_on_import):
-    from biped_bench.experiments.train import train
+    from biped_bench.experiments.training.train import train
     from tests.payloads import malicious_pickle
 
     run = resumable(finished_run, tmp_path / "r")

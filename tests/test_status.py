@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from biped_bench.io import write_csv, write_json
+from biped_bench.store.io import write_csv, write_json
 from tests.conftest import run_cli
 from tests.test_curves_report import make_run
 from tests.test_train import tree_digest

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from biped_bench.experiments.sweep import RunSpec, expand_grid, parse_seeds, run_one
-from biped_bench.experiments.train import KILL_AFTER_CHECKPOINT_ENV
+from biped_bench.experiments.training.sweep import RunSpec, expand_grid, parse_seeds, run_one
+from biped_bench.experiments.training.train import KILL_AFTER_CHECKPOINT_ENV
 from tests.conftest import ROOT, assert_gap_free
 
 TINY_SET = ["--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
@@ -98,7 +98,7 @@ def test_expand_grid_names_are_deterministic():
 
 def test_existing_folder_of_another_run_is_not_touched(tmp_path):
     """A folder with this grid point's name but another configuration: failed, nothing started."""
-    from biped_bench.runs import TrainConfig, create_run
+    from biped_bench.store.runs import TrainConfig, create_run
 
     spec = RunSpec("mujoco", "ddpg", "fast", 0)
     run = create_run(TrainConfig(backend="mujoco", preset="fast", seed=0, total_steps=999), tmp_path, spec.name)
@@ -116,8 +116,8 @@ def test_finished_run_that_stopped_on_success_within_both_budgets_is_skipped(tmp
     """A run that stopped at its first walk before either step budget counts as the grid
     point's finished run whatever its budget said; one that used more steps than the sweep
     allows, or did not stop on success, does not."""
-    from biped_bench.runs import TrainConfig, create_run
-    from biped_bench.io import write_json
+    from biped_bench.store.runs import TrainConfig, create_run
+    from biped_bench.store.io import write_json
 
     spec = RunSpec("mujoco", "ddpg", "fast", 0)
     run = create_run(TrainConfig(backend="mujoco", preset="fast", seed=0, total_steps=999), tmp_path, spec.name)
@@ -301,7 +301,7 @@ def test_background_sweep_stops_cleanly_on_sigterm(tmp_path):
     its run (marked interrupted, resumable), writes sweep.csv and exits 130, also when more
     SIGTERMs come while it stops and after it said "interrupted" (the failpoint sends them at
     those points: one there, meeting the default handler, once gave -15 on a loaded machine)."""
-    from biped_bench.experiments.sweep import SIGNAL_AGAIN_ENV
+    from biped_bench.experiments.training.sweep import SIGNAL_AGAIN_ENV
 
     out, name = tmp_path / "sweep", "mujoco-ddpg-fast-s4"
     proc = subprocess.Popen(sweep_cmd("--backends", "mujoco", "--seeds", "4", "--steps", "100000", "--out", str(out), *TINY),
@@ -332,7 +332,7 @@ def test_background_sweep_stops_cleanly_on_sigterm(tmp_path):
 def test_sweep_stopped_before_it_began_exits_130_having_made_nothing(tmp_path):
     """A stop signal while the sweep still checks its input (the failpoint sends it at the
     first check): exit 130, nothing made, not a death by signal."""
-    from biped_bench.experiments.sweep import SIGNAL_AT_START_ENV
+    from biped_bench.experiments.training.sweep import SIGNAL_AT_START_ENV
 
     res = run_sweep("--backends", "mujoco", "--seeds", "0", "--steps", "100", "--out", str(tmp_path / "out"), *TINY,
                     env={SIGNAL_AT_START_ENV: "1"}, timeout=120)
@@ -368,7 +368,7 @@ if any(os.environ["CRASH_RUN"] in arg for arg in sys.argv):
 @pytest.mark.slow
 def test_failed_runs_are_recorded_and_the_others_finish(tmp_path):
     from biped_bench import agents
-    from biped_bench.runs import TrainConfig, create_run
+    from biped_bench.store.runs import TrainConfig, create_run
 
     out = tmp_path / "sweep"
     # pybullet-s1: the engine raises inside training (exit code 1, error in status.json): retried once.

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from biped_bench import runs
-from biped_bench.experiments import train as tr
-from biped_bench.experiments.sweep import RunSpec, _train_command
+from biped_bench.store import runs
+from biped_bench.experiments.training import train as tr
+from biped_bench.experiments.training.sweep import RunSpec, _train_command
 from tests.conftest import run_cli
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",

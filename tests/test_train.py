@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from biped_bench.backends import BACKEND_NAMES
-from biped_bench.experiments.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS, default_eval_dir
-from biped_bench.experiments.train import PROGRESS_COLUMNS
+from biped_bench.experiments.training.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS, default_eval_dir
+from biped_bench.experiments.training.train import PROGRESS_COLUMNS
 from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",

@@ -1,4 +1,4 @@
-"""biped_bench.trust: this machine's record of the pickles it wrote; and the payloads are real."""
+"""biped_bench.store.trust: this machine's record of the pickles it wrote; and the payloads are real."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from biped_bench import trust
+from biped_bench.store import trust
 from biped_bench.agents.policy import sha256_file
-from biped_bench.trust import UntrustedFileError, is_trusted, record_path, record_written, require_trusted
+from biped_bench.store.trust import UntrustedFileError, is_trusted, record_path, record_written, require_trusted
 from tests.payloads import PAYLOAD_KEY, malicious_model_zip, malicious_pickle
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -112,7 +112,7 @@ def test_two_processes_recording_at_once_lose_nothing(tmp_path: Path, state_dir:
     script = textwrap.dedent(f"""
         import sys, time
         from pathlib import Path
-        from biped_bench.trust import record_written
+        from biped_bench.store.trust import record_written
         tag, folder = sys.argv[1], Path(sys.argv[2])
         files = []
         for i in range({n}):

@@ -14,7 +14,7 @@ import pytest
 
 from biped_bench import agents
 from biped_bench.backends.base import PHYSICS_RANGES, PhysicsConfig, check_physics
-from biped_bench.io import read_csv, write_csv
+from biped_bench.store.io import read_csv, write_csv
 from tests.conftest import ROOT, run_cli
 
 # -- physics -------------------------------------------------------------------------------

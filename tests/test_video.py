@@ -11,12 +11,12 @@ import av
 import gymnasium as gym
 import numpy as np
 
-from biped_bench import runs
+from biped_bench.store import runs
 from biped_bench.agents.policy import sha256_file
 from biped_bench.backends import BACKEND_NAMES
-from biped_bench.experiments.evaluate import policy_actor, run_episodes
-from biped_bench.io import read_csv
-from biped_bench.experiments.video import EVENT_COLUMNS
+from biped_bench.experiments.training.evaluate import policy_actor, run_episodes
+from biped_bench.store.io import read_csv
+from biped_bench.experiments.publishing.video import EVENT_COLUMNS
 from tests.conftest import ROOT, run_cli
 
 REFERENCE = ROOT / "results" / "reference" / "runs"

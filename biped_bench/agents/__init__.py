@@ -16,6 +16,7 @@ from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
+from biped_bench.values import is_number
 
 PRESETS_FILE = Path(__file__).with_name("presets.json")
 ALGORITHMS = ("ddpg", "td3", "sac")
@@ -71,10 +72,10 @@ def check_algo(algo: str) -> str:
 def parse_overrides(items: list[str] | None, option: str = "--set") -> dict[str, Any]:
     """``["batch_size=128", "net_arch=[64, 64]"]`` -> dict; values are JSON where they parse,
     the text itself where they do not (``reward=shaped``). JSON nested deeper than
-    :data:`biped_bench.io.MAX_JSON_DEPTH` is refused (PresetError naming ``option`` and the
+    :data:`biped_bench.store.io.MAX_JSON_DEPTH` is refused (PresetError naming ``option`` and the
     key): a 200,000-deep ``[[[...]]]`` raised RecursionError. NaN and Infinity parse, to be
     refused by the field's own check as not finite."""
-    from biped_bench.io import parse_json
+    from biped_bench.store.io import parse_json
 
     out: dict[str, Any] = {}
     for item in items or []:
@@ -185,10 +186,6 @@ def _shown(value: Any, limit: int = 120) -> str:
 
 
 # -- type checks of preset values -------------------------------------------------------------
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
 
 def _finite_json(value: Any) -> bool:
     """A JSON value (as --set parses it) with no NaN or infinity anywhere inside."""
@@ -306,7 +303,7 @@ def _accepts(value: Any, ann: Any) -> bool:
     if ann is int:
         return isinstance(value, int) and not isinstance(value, bool)
     if ann is float:  # an integer is a fine number
-        return _is_number(value) and math.isfinite(value)
+        return is_number(value) and math.isfinite(value)
     if ann is str:
         return isinstance(value, str)
     if origin is tuple and args:  # JSON has no tuples: a list of the right length
@@ -369,7 +366,7 @@ _RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "gamma": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     "target_policy_noise": (lambda v: v >= 0, "a number >= 0"),
     "target_noise_clip": (lambda v: v >= 0, "a number >= 0"),
-    "ent_coef": (lambda v: (isinstance(v, str) and (v == "auto" or v.startswith("auto_"))) or (_is_number(v) and v > 0),
+    "ent_coef": (lambda v: (isinstance(v, str) and (v == "auto" or v.startswith("auto_"))) or (is_number(v) and v > 0),
                  '"auto", "auto_<initial value>" or a number > 0'),
 }
 
@@ -406,7 +403,7 @@ def check_own_field(key: str, value: Any) -> str | None:
     if key == "noise":
         return _check_noise(value)
     if key == "reward":
-        from biped_bench.env import RewardConfig
+        from biped_bench.env.gym_env import RewardConfig
 
         if not isinstance(value, str):
             return "a reward name (a string)"
@@ -450,7 +447,7 @@ def _check_noise(value: Any) -> str | None:
     if value.get("type", "normal") not in NOISE_TYPES:
         return want
     for k, ok in (("sigma", lambda v: v >= 0), ("theta", lambda v: v >= 0), ("dt", lambda v: v > 0)):
-        if k in value and not (_is_number(value[k]) and math.isfinite(value[k]) and ok(value[k])):
+        if k in value and not (is_number(value[k]) and math.isfinite(value[k]) and ok(value[k])):
             return want
     return None
 
@@ -462,7 +459,7 @@ def _check_env(value: Any) -> str | None:
     import inspect
 
     from biped_bench.backends.base import check_physics
-    from biped_bench.env import BipedBenchEnv, RewardConfig
+    from biped_bench.env.gym_env import BipedBenchEnv, RewardConfig
 
     if not isinstance(value, dict):
         return "a JSON object of env keyword arguments"
@@ -485,7 +482,7 @@ def _check_env(value: Any) -> str | None:
 # XLA's CPU backend spreads even a 256x256 matmul over every core: slower for networks this
 # small, and unfair to runs beside it. (The often-quoted extra "intra_op_parallelism_threads=1"
 # is no XLA flag: XLA stops reading XLA_FLAGS at it. Its loops are still split by the number of
-# allowed CPUs, which changes results: see biped_bench.placement.)
+# allowed CPUs, which changes results: see biped_bench.process.placement.)
 ONE_THREAD_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 
 
@@ -581,7 +578,7 @@ def quiet_logger():
 
 def load_model(algo: str, impl: str, path: Path | bytes, policy: str = "mlp", **kwargs: Any):
     """The SB3 (or SBX) model saved in ``path``, or held in the bytes ``path`` (a pickle: pass
-    the bytes :func:`biped_bench.trust.read_trusted` checked, so that what is loaded is what
+    the bytes :func:`biped_bench.store.trust.read_trusted` checked, so that what is loaded is what
     was checked), on the CPU, with :func:`quiet_logger`; ``policy`` is the preset's (it picks
     the class for ``paper`` on SBX); ``kwargs`` go to ``load`` (e.g. ``env``)."""
     import io

@@ -20,7 +20,7 @@ Files (both in one folder):
 
 A policy comes from anyone: both files are opened without following a link (a link is
 refused, naming it, before anything is read), policy.json is parsed with
-:func:`biped_bench.io.parse_json` (no NaN, no crafted nesting), and every array's npy header
+:func:`biped_bench.store.io.parse_json` (no NaN, no crafted nesting), and every array's npy header
 is checked against the shape policy.json gives it before its data is allocated.
 
 Only numpy and the standard library are imported here; torch or jax when a policy is built.
@@ -42,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from biped_bench.io import LinkedFileError, atomic_write_bytes, parse_json, read_regular_file
+from biped_bench.store.io import LinkedFileError, atomic_write_bytes, parse_json, read_regular_file
+from biped_bench.values import is_number
 
 __all__ = ["FORMAT", "VERSION", "POLICY_NPZ", "POLICY_JSON", "Policy", "PolicyFileError",
            "export_policy", "load_policy", "sha256_file"]
@@ -464,12 +465,12 @@ def _read_description(path: Path) -> dict[str, Any]:
         raise fail(f"action dtype {action['dtype']!r} / unscale {action['unscale']!r}: expected 'float32' / {UNSCALE!r}")
     for key in ("low", "high"):
         v = action[key]
-        if not (isinstance(v, list) and len(v) == n and all(_is_number(x) and math.isfinite(x) for x in v)):
+        if not (isinstance(v, list) and len(v) == n and all(is_number(x, finite=True) and math.isfinite(x) for x in v)):
             raise fail(f"action {key} must be {n} finite numbers, got {v!r}")
     if not all(lo < hi for lo, hi in zip(action["low"], action["high"])):
         raise fail("action low must be below high in every dimension")
     clip = action["clip"]
-    if clip is not None and not (isinstance(clip, list) and len(clip) == 2 and all(_is_number(x) for x in clip)
+    if clip is not None and not (isinstance(clip, list) and len(clip) == 2 and all(is_number(x, finite=True) for x in clip)
                                  and clip[0] < clip[1]):
         raise fail(f"action clip must be null or [lo, hi], got {clip!r}")
     if (clip is not None) != (impl == "sbx"):
@@ -503,12 +504,12 @@ def _read_description(path: Path) -> dict[str, Any]:
                 raise fail(f"{where}: weight layout {layer['layout']!r}: impl {impl} stores {LAYOUT[impl]!r}")
             width = layer["out"]
         elif kind == "batch_norm":
-            if layer["size"] != width or not _is_number(layer["eps"]) or not layer["eps"] > 0 \
-                    or not (layer["momentum"] is None or _is_number(layer["momentum"])) \
+            if layer["size"] != width or not is_number(layer["eps"], finite=True) or not layer["eps"] > 0 \
+                    or not (layer["momentum"] is None or is_number(layer["momentum"], finite=True)) \
                     or not isinstance(layer["affine"], bool):
                 raise fail(f"{where}: batch_norm {layer} does not fit width {width} (or bad eps/momentum/affine)")
         elif kind == "hardtanh":
-            if not (_is_number(layer["min"]) and _is_number(layer["max"]) and layer["min"] < layer["max"]):
+            if not (is_number(layer["min"], finite=True) and is_number(layer["max"], finite=True) and layer["min"] < layer["max"]):
                 raise fail(f"{where}: hardtanh needs numbers min < max, got {layer}")
     if width != n:
         raise fail(f"the last layer gives {width} values, the action has {n}")
@@ -528,10 +529,6 @@ def _check_keys(fail: Callable[[str], PolicyFileError], where: str, d: Any, want
 
 def _is_size(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v > 0
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _array_names(layers: list[dict[str, Any]]) -> list[str]:

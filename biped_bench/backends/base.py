@@ -4,13 +4,12 @@ A backend is the dm_control-style "Physics" of biped-bench: it builds the walker
 :class:`~biped_bench.model.spec.WalkerSpec`, sets and reads the state in the canonical
 generalised coordinates ``q = (slide_x, slide_z, hipR, hipL, kneeR, kneeL)``, applies
 the four leg torques and advances one control step. Observation, reward and termination
-live above it, in :mod:`biped_bench.env`, and never in a backend.
+live above it, in :mod:`biped_bench.env.gym_env`, and never in a backend.
 """
 
 from __future__ import annotations
 
 import math
-import numbers
 import os
 import sys
 from abc import ABC, abstractmethod
@@ -22,6 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from biped_bench.model.spec import WalkerSpec
+from biped_bench.values import is_number
 
 
 @contextmanager
@@ -78,11 +78,6 @@ MASS_SCALES = ("mass_scale", "waist_mass_scale", "thigh_mass_scale", "shank_mass
 _POSITIVE = ("dt_s", "gravity_mps2", "ground_half_extent_m", *MASS_SCALES)
 
 
-def _is_number(value: Any) -> bool:
-    """A real number and not a bool (``True`` is an ``int`` in Python, and a typing error here)."""
-    return isinstance(value, (numbers.Real, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
 @dataclass(frozen=True)
 class PhysicsConfig:
     """The one physics configuration that every engine runs with.
@@ -137,7 +132,7 @@ class PhysicsConfig:
         object.__setattr__(self, "allow_upward_gravity", bool(self.allow_upward_gravity))
         for name in ("dt_s", "gravity_mps2", "friction", "ground_half_extent_m", *MASS_SCALES):
             value = getattr(self, name)
-            if not _is_number(value) or not math.isfinite(value):
+            if not is_number(value) or not math.isfinite(value):
                 raise ValueError(f"{name}={value!r}: expected a finite number, {self._range_text(name)}")
             object.__setattr__(self, name, float(value))
         if not (isinstance(self.substeps, (int, np.integer)) and not isinstance(self.substeps, (bool, np.bool_))):
@@ -152,7 +147,7 @@ class PhysicsConfig:
             tc = getattr(self, name)
             if tc is None:
                 continue
-            if not _is_number(tc) or not math.isfinite(tc):
+            if not is_number(tc) or not math.isfinite(tc):
                 raise ValueError(f"{name}={tc!r}: expected a finite number of seconds "
                                  "(at least 2 physics steps) or null for the engine's own contact")
             if not 2 * self.dt_s <= tc <= 1.0:

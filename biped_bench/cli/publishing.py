@@ -1,0 +1,144 @@
+"""Commands of the publishing group: what leaves the machine: video, export, pack, report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from biped_bench.store.paths import check_out_dir, command_line, default_out
+from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP
+
+PANEL = 'Publishing'
+
+
+@app.command(rich_help_panel=PANEL)
+def video(
+    paths: list[Path] = typer.Argument(..., help="Finished run folders (one row each), or a folder holding them (at most 6 runs)."),
+    backends: str = typer.Option("all", help="Engines to run each policy in (the columns), comma-separated, or 'all'."),
+    seed: int = typer.Option(0, min=0, max=2**31 - 1, help="Reset seed of the first episode, 0 to 2**31-1; episode i uses seed + i, as 'biped-bench eval --seed' numbers them."),
+    episodes: int = typer.Option(1, min=1, max=20, help="Episodes to film, one MP4 (and GIF) each."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps (50 Hz) of each episode (default: all of it, up to 1600)."),
+    gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser: for a page or a README)."),
+    gif_max_mb: float = typer.Option(5.0, min=0.1, help="Largest GIF (MB): fewer frames and smaller panels until it fits."),
+    panel_width: int = typer.Option(360, min=160, max=1920, help="Width of one engine's panel in the MP4 (pixels; 16:9)."),
+    out: Path = typer.Option(default_out("video"), help="Folder for video-seedS.mp4, video-seedS.gif, events.csv and manifest.json."),
+    overwrite: bool = typer.Option(False, help="Replace a finished video in --out."),
+    progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+) -> None:
+    """Film each run's policy in every engine, side by side and in step, from the same start.
+
+    One panel per engine (columns) and one row per run: pass one run trained on each engine
+    and the film is the transfer matrix (rows = trained on, columns = evaluated on). The frame
+    where a row's engines' waists first part by more than 5 cm is framed, each fall and goal is
+    marked in its panel and on the timeline, and events.csv lists them (step, time, distance,
+    return). Frames come from biped-bench's own renderer, drawn from each engine's state: the
+    same state gives the same pixels in every engine, so what differs is the physics.
+    MP4 (H.264, 50 frames/s, real time) through PyAV; the GIF at 12.5 frames/s.
+    """
+    from biped_bench.experiments.publishing import video as vid
+    from biped_bench.store.io import ResultExistsError
+    from biped_bench.render.frame import View
+
+    engines = engine_list(backends)
+    say_version_drift(paths)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    label = {"simulate": "simulating episodes", "film": "drawing and encoding frames"}
+    task: dict[str, int] = {}
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        TextColumn("left"), TimeRemainingColumn(), console=err,
+                        disable=not (progress_bar and err.is_terminal))
+
+    def on_step(phase: str, done: int, total: int) -> None:
+        if phase not in task or done == 1:  # one bar for the episodes, one per film
+            task[phase] = progress.add_task(label[phase], total=total)
+        progress.update(task[phase], completed=done)
+
+    try:
+        with progress:
+            result = vid.make_video(paths, engines, seed, episodes, out, overwrite, command_line(), max_steps,
+                                    trust, gif, View(panel_width, int(round(panel_width * 9 / 16))),
+                                    int(gif_max_mb * 1e6), on_step=on_step)
+    except (ValueError, ResultExistsError) as exc:  # no runs, unfinished, too many, untrusted, --out taken
+        fail(str(exc))
+    table = Table(title=f"Events (waists more than {vid.PART_THRESHOLD_M * 100:g} cm apart: the engines part)")
+    for col in ("seed", "policy", "engine", "event", "t (s)", "distance (m)"):
+        table.add_column(col, justify="left" if col in ("policy", "engine", "event") else "right")
+    for ev in result["events"]:
+        dist = ev["distance_m"]
+        table.add_row(str(ev["seed"]), ev["policy"], ev["engine"], ev["event"], f"{ev['t_s']:.2f}",
+                      "" if dist is None else f"{dist:.2f}")
+    console.print(table)
+    for film in result["films"]:
+        gif_note = f", {film['gif']} ({film['gif_bytes'] / 1e6:.1f} MB)" if "gif" in film else ""
+        console.print(f"wrote {result['out'] / film['mp4']} ({film['frames']} frames){gif_note}")
+
+
+@app.command("pack", rich_help_panel=PANEL)
+def pack_command(
+    src: Path = typer.Argument(..., help="A results folder: a bench's, a sweep's, a run's, or any folder of results."),
+    out: Path = typer.Option(..., "--out", help="The new folder for the copy (it must not exist: pack never writes over one)."),
+    policies: str = typer.Option("all", help="Whose policies to keep: 'all', 'none', or seeds ('0', '0-2', '0,3'). "
+                                 "The other runs keep their config, curves and evaluations, not their weights."),
+    trajectories: bool = typer.Option(False, "--trajectories/--no-trajectories",
+                                      help="Keep the evaluations' trajectory.csv (megabytes each; eval remakes them)."),
+    train_rows: bool = typer.Option(True, "--train-rows/--no-train-rows",
+                                    help="Keep the training episodes' rows of each run's progress.csv (about nine "
+                                    "tenths of its bytes; curves, time-to-walk and report read only the evaluation rows)."),
+) -> None:
+    """Copy a results folder as data only, to commit or share: CSV, JSON, PNG, Markdown, HTML,
+    policy weights and films; no checkpoints, model.zip, logs or locks, and no unfinished runs
+    (they could not be resumed without their checkpoints; a seeded run repeats when started
+    again).
+
+    Each kept run gets the evaluations 'transfer' cached for it (under out/eval/) in its own
+    eval/ folder, so the transfer matrix of the copy is rebuilt without its policies. The copy
+    is written beside --out and renamed into place when whole; pack.json lists what was left
+    out. To go on with a packed bench: copy it under out/ and run the same bench command there.
+    """
+    from biped_bench.experiments.publishing.pack import pack
+    from biped_bench.store.io import ResultExistsError
+    from biped_bench.store.paths import check_out_dir, command_line
+
+    from rich.markup import escape
+
+    try:
+        check_out_dir(out)
+        record = pack(src, out, policies=policies, trajectories=trajectories, command=command_line(),
+                      train_rows=train_rows, note=lambda text: err.print(f"[yellow]note:[/] {escape(text)}", highlight=False))
+    except ResultExistsError as exc:
+        fail(str(exc), code=1)
+    except ValueError as exc:  # a bad folder, --policies, or a broken manifest.json (named)
+        fail(str(exc))
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: pack removed its part-copy
+        err.print(f"[yellow]interrupted[/]: pack stopped; its part-copy is removed and {escape(str(out))} was not made",
+                  highlight=False)
+        raise typer.Exit(130)
+    left = record["runs_left_out"]
+    console.print(f"packed {len(record['runs_packed'])} finished runs and {record['files']} files into {out}"
+                  + (f"; {len(record['evaluations_added'])} cached evaluations added to their runs' eval/"
+                     if record["evaluations_added"] else ""))
+    if left:
+        console.print(f"[yellow]left out {len(left)} unfinished runs[/]: "
+                      + ", ".join(f"{r} ({s})" for r, s in left.items()))
+    if record["policies_left_out"]:
+        console.print(f"policies left out (--policies {policies}): {len(record['policies_left_out'])} runs")
+    if record["train_rows_left_out"]:
+        console.print(f"training rows left out of progress.csv (--no-train-rows): {record['train_rows_left_out']:,}")
+    if record["files_left_out"]:
+        console.print("not copied: " + ", ".join(f"{n} {k}" for k, n in record["files_left_out"].items()))
+
+
+def _register_report() -> None:
+    """`report`, whose typer function lives beside its experiment (that module imports nothing
+    heavy at import time, so --help stays quick)."""
+    from biped_bench.experiments.publishing.report import report_command
+
+    app.command("report", rich_help_panel=PANEL)(report_command)
+
+
+_register_report()

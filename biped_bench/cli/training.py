@@ -1,0 +1,345 @@
+"""Commands of the training group: train, evaluate, sweep, benchmark, status, export."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from biped_bench.agents import BOUNDS_HELP
+from biped_bench.store.paths import DEFAULT_OUT_ROOT, check_out_dir, command_line, default_out
+from biped_bench.cli.app import app, console, err, fail, engine_list, live_progress, say_version_drift, TENSORBOARD_HELP, TRUST_HELP
+
+PANEL = 'Training'
+
+
+RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every training episode, uniform on "
+                  "[LO, HI], from the run's seed (repeatable, and a resume goes on with the same sequence); "
+                  "evaluations stay on the nominal settings. Repeat it for several. Settings: friction, "
+                  "mass_scale, waist_mass_scale, thigh_mass_scale, shank_mass_scale (each body part's on top), "
+                  "contact_timeconst_s (s; pybullet, mujoco and drake with its sap solver only: left out of a multi-engine run's other episodes, refused by a run in none of them), "
+                  "gravity_mps2, action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s.")
+
+
+@app.command(rich_help_panel=PANEL)
+def train(
+    backend: str = typer.Option("mujoco", help="Engine: pybullet, mujoco or dart; or several, 'pybullet,mujoco,dart' (or 'all'): each training episode then runs in one of them, drawn from the seed, and every evaluation runs in each."),
+    algo: str = typer.Option("ddpg", help="Algorithm: ddpg (default), td3 or sac."),
+    preset: str = typer.Option("paper", help="Preset from biped_bench/agents/presets.json: 'paper' (the paper's DDPG), 'fast', ...; td3/sprint-small walks soonest."),
+    seed: int = typer.Option(0, help="Seed of the network, the noise and the env."),
+    steps: int = typer.Option(200_000, min=1, help="Environment steps (50 Hz control steps) to train for."),
+    out: Path = typer.Option(default_out("runs"), help="Folder in which the run folder is made."),
+    name: Optional[str] = typer.Option(None, help="Run folder name (default: engine-algo-preset-seed-time)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field: --set batch_size=128 --set 'net_arch=[64,64]' --set noise.sigma=0.2. " + BOUNDS_HELP),
+    eval_every: int = typer.Option(10_000, min=1, help="Steps between deterministic evaluations (at the next episode end)."),
+    eval_every_episodes: int = typer.Option(100, min=1, help="...or training episodes between evaluations, as the paper's Fig. 4."),
+    eval_episodes: int = typer.Option(5, min=1, help="Episodes per evaluation."),
+    checkpoint_every: int = typer.Option(20_000, min=1, help="Steps between checkpoints (taken between rollouts, inside an episode too; a resume records the episode it cut)."),
+    goal_distance: float = typer.Option(10.0, help="Goal distance (m): success = walking it without a fall."),
+    stop_on_success: bool = typer.Option(False, help="Stop once the run walks, by --success-rule."),
+    success_rule: str = typer.Option("eval", help="When a run walks: 'eval' (an evaluation's episodes all walk the goal without a fall) or 'robust' (then also at least 9 of 10 fresh episodes, in every training engine)."),
+    randomize: list[str] = typer.Option([], "--randomize", metavar="NAME=LO:HI", help=RANDOMIZE_HELP),
+    resume: Optional[Path] = typer.Option(None, help="Resume this interrupted run folder from its last checkpoint (other options are ignored)."),
+    progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
+    trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
+    tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help=TENSORBOARD_HELP),
+) -> None:
+    """Train DDPG (or TD3, SAC) on the walker in one engine, or several; writes a run folder.
+
+    --backend a,b trains in several engines (each episode in one, drawn from the seed; every
+    evaluation in each); --randomize varies physics or disturbances per episode. The run folder holds config.json (resolved configuration and versions), progress.csv
+    (one row per training episode and per evaluation), checkpoints/ and, when finished,
+    policy.json + policy.npz (the policy as data, to share) and model.zip (a pickle, to go on
+    training). Ctrl-C or a kill loses at most the steps since the last checkpoint:
+    'biped-bench train --resume RUN' goes on from there; one process trains a run at a time. An SBX preset (-sbx, td3/sprint,
+    td3/sprint-small) runs on one CPU, the idlest free one, so that a seed gives the same
+    curve anywhere; pin it yourself with taskset -c N.
+
+    --tensorboard DIR also logs the run for TensorBoard, into DIR/RUN-NAME ('tensorboard
+    --logdir DIR'): SB3's own scalars (rollout/ep_rew_mean, train/* losses, time/fps), each
+    training episode's rollout/ep_return, ep_distance_m, ep_speed_mps, ep_success, ep_fell and
+    time/steps_per_s, each evaluation's eval/return, distance_m, speed_mps, success_rate,
+    fall_rate, all against environment steps. The folder is not recorded in the run: give
+    --tensorboard DIR again with --resume to go on logging into it (the resume hint repeats it).
+    """
+    from biped_bench import agents
+    from biped_bench.store import runs
+
+    try:
+        if tensorboard is not None:
+            agents.require_tensorboard()  # before anything is made
+            check_out_dir(tensorboard, "--tensorboard")
+        if resume is not None:
+            run = resume
+            config = runs.read_config(run)
+        else:
+            from biped_bench.backends import parse_engine_set
+
+            config = runs.TrainConfig(
+                backend=parse_engine_set(backend), algo=agents.check_algo(algo), preset=preset, seed=seed,
+                total_steps=steps, overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
+                eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
+                checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
+                stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule)
+            run = runs.create_run(config, out, name, command=command_line())
+    except ValueError as exc:  # a bad engine, preset, field, value, physics setting or --out; not a run
+        fail(str(exc))
+    from biped_bench.experiments.training import train as tr  # after the checks: a refusal stays quick
+
+    console.print(f"run folder: [bold]{run}[/]")
+    progress, update = live_progress(config.total_steps, f"{config.backend} {config.algo}/{config.preset} s{config.seed}",
+                                  progress_bar and err.is_terminal)
+    try:
+        with progress:
+            final = tr.train(run, resume=resume is not None, on_update=update, trust=trust, command=command_line(),
+                             tensorboard=tensorboard)
+    except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
+        fail(str(exc))
+    except KeyboardInterrupt as exc:
+        from rich.markup import escape
+
+        again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
+        try:  # what a resume starts from, read back from the run: the truth, not a hope
+            at = runs.resume_point(run)
+            start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
+        except ValueError as why:
+            start = f"its checkpoint cannot be read ({why})"
+        unrecorded = ("" if getattr(exc, "status_recorded", True)
+                      else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
+        err.print(f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
+                  f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}", highlight=False)
+        raise typer.Exit(130)
+    except Exception as exc:
+        if getattr(exc, "status_recorded", False):
+            where = f"recorded in {run}/status.json"
+        elif hasattr(exc, "status_error"):
+            where = f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
+        else:
+            where = f"not recorded in {run}/status.json: it failed before training began"
+        fail(f"training failed: {type(exc).__name__}: {exc} ({where})", code=1)
+    fe = final["final_eval"]
+    console.print(f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
+                  f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "
+                  f"success {fe['success_rate']:.0%}")
+    if final["first_walk_timesteps"] is not None:
+        console.print(f"first walked the goal in every evaluation episode after {final['first_walk_timesteps']} steps "
+                      f"({final['first_walk_wall_s']:.0f} s)")
+    if final["robust_walk_timesteps"] is not None:
+        console.print(f"first walked robustly (at least 9 of 10 fresh episodes in every training engine) after "
+                      f"{final['robust_walk_timesteps']} steps ({final['robust_walk_wall_s']:.0f} s)")
+    if final.get("episodes_by_backend"):
+        console.print("episodes per engine: " + ", ".join(f"{b} {n}" for b, n in final["episodes_by_backend"].items()))
+
+
+@app.command("eval", rich_help_panel=PANEL)
+def evaluate(
+    run: Path = typer.Argument(..., help="A run folder made by 'biped-bench train'."),
+    backend: Optional[str] = typer.Option(None, help="One engine to evaluate on (default: the run's own); for several, 'biped-bench transfer RUN --backends a,b'."),
+    episodes: int = typer.Option(10, min=1, max=10_000, help="Deterministic episodes, at most 10,000."),
+    seed: int = typer.Option(0, min=0, max=2 ** 31 - 1, help="Seed of the first episode's reset noise (episode i uses seed + i, at most 2**31-1)."),
+    out: Optional[Path] = typer.Option(None, help=f"Output folder (default: {DEFAULT_OUT_ROOT}/eval/RUN-POLICY-TASK/ENGINE-seedS-nN); never a run folder or inside one, which eval never writes."),
+    overwrite: bool = typer.Option(False, help="Replace a finished evaluation in the output folder."),
+    physics: list[str] = typer.Option([], "--physics", help="Change a physics setting of the run's task, e.g. --physics mujoco_contact_timeconst_s=0.002 (null: the default); the default folder's name says so."),
+    perturb: list[str] = typer.Option([], "--perturb", help="Disturb the episodes, e.g. --perturb push_ns=0.2 --perturb push_at_s=2 (action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s); recorded in the manifest."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+) -> None:
+    """Evaluate a run's policy deterministically; writes eval.csv and trajectory.csv.
+
+    eval.csv has one row per episode (return, distance, speed, fall, success = walked the goal
+    distance without a fall); trajectory.csv one row per control step (time, waist x and z,
+    every joint angle and velocity, both foot contacts, the four torques).
+    """
+    from biped_bench.store import runs
+    from biped_bench.experiments.training import evaluate as ev
+    from biped_bench.store.io import ResultExistsError
+
+    if backend and len(backend.split(",")) > 1:  # it evaluated the first engine alone, saying nothing
+        fail(f"--backend {backend}: eval evaluates on one engine; for several, run "
+             f"'biped-bench transfer {run} --backends {backend}' (or one eval per engine)")
+    engine = engine_list(backend)[0] if backend else None
+    try:
+        ev.check_counts(episodes, seed)
+        config = runs.read_config(run)
+        engine = engine or config.backends[0]
+        changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
+        say_version_drift([run])
+        with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):
+            out, eps = ev.evaluate_run(run, engine, episodes, seed, out, overwrite,
+                                       command=command_line(), physics=changes, trust=trust)
+    except (ValueError, ResultExistsError) as exc:  # RunError, bad --physics or --out, an untrusted pickle
+        fail(str(exc))
+    files = [out / "eval.csv", out / "trajectory.csv"]
+    table = Table(title=f"{run.name}: trained on {config.backend}, evaluated on {engine}{ev.physics_tag(changes)}")
+    for col in ("episode", "return", "distance (m)", "speed (m/s)", "steps", "fell", "success"):
+        table.add_column(col, justify="right")
+    for e in eps:
+        table.add_row(str(e.episode), f"{e.ret:.1f}", f"{e.distance_m:.2f}", f"{e.mean_speed_mps:.3f}",
+                      str(e.steps), "yes" if e.fell else "no", "yes" if e.success else "no")
+    s = ev.summarize(eps)
+    table.add_row("mean", f"{s['return']:.1f}", f"{s['distance_m']:.2f}", f"{s['speed_mps']:.3f}", "",
+                  f"{s['fell']:.0%}", f"{s['success_rate']:.0%}")
+    console.print(table)
+    console.print(f"wrote {files[0]} and {files[1]}")
+
+
+@app.command(rich_help_panel=PANEL)
+def bench(
+    quick: bool = typer.Option(True, "--quick/--full", help="--quick (default): three seeds per engine, TD3 with the sprint-small preset (needs SBX), each stopped once it walks, under 10 minutes on 2 cores. --full: the reference benchmark, the paper's DDPG (ddpg/paper-jax, on SBX) with 10 seeds per engine; --full --preset paper --seeds 0-4 is SB3's, as in results/reference."),
+    out: Path = typer.Option(default_out("bench"), help="Results folder: runs/, curves/, speed/, transfer/, gait/, report.md."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Parallel training runs (default: one per core)."),
+    backends: Optional[str] = typer.Option(None, help="Engines (default: all three)."),
+    seeds: Optional[str] = typer.Option(None, help="Seeds, e.g. 0-4 (default: the plan's)."),
+    steps: Optional[int] = typer.Option(None, min=1, help="Training steps per run (default: the plan's)."),
+    preset: Optional[str] = typer.Option(None, help="The algorithm's preset (default: the plan's), e.g. --full --preset paper: the paper's DDPG on SB3 (torch)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run, as in 'biped-bench train'. " + BOUNDS_HELP),
+) -> None:
+    """The whole pipeline in one command: train every engine x seed, then curves, speed,
+    transfer, gait and the report.
+
+    Each step is the biped-bench command of its own name, run into a sub-folder of --out; an
+    interrupted bench (Ctrl-C, or SIGTERM, which reaches its training runs too), run again,
+    resumes its unfinished runs and keeps every finished step. bench.json records each session's
+    wall-clock and the total, which the report shows.
+    """
+    from biped_bench.experiments.training import bench as bn
+    from biped_bench.store.runs import RunLockedError
+
+    import dataclasses
+
+    plan = bn.PLANS["quick" if quick else "full"]
+    changes = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps), ("preset", preset))
+               if v is not None}
+    if set_:
+        changes["overrides"] = (*plan.overrides, *set_)
+    plan = dataclasses.replace(plan, **changes)
+    if backends:
+        engine_list(backends)
+    try:
+        check_out_dir(out)
+        if preset or set_:
+            from biped_bench import agents
+
+            # With --set, checked in full (the constructor's signature: SB3 or SBX is imported), so that
+            # a bad or out-of-bounds value is refused before bench.json or any run is written.
+            agents.resolve(plan.algo, plan.preset, agents.parse_overrides(list(plan.overrides)), check=bool(set_))
+        if seeds:
+            from biped_bench.experiments.training.sweep import parse_seeds
+
+            parse_seeds(seeds)
+    except ValueError as exc:
+        fail(str(exc))
+    try:
+        result = bn.bench(plan, out, workers, echo=lambda text: err.print(f"[bold cyan]{text}[/]"))
+    except RunLockedError as exc:  # another bench is writing this folder
+        fail(str(exc), code=1)
+    except RuntimeError as exc:  # a step failed
+        fail(f"{exc}; what finished is kept in {out}; run the same command again to go on", code=1)
+    except KeyboardInterrupt:
+        err.print(f"[yellow]interrupted[/]: every finished step and run is kept in {out}; "
+                  "run the same command again to go on")
+        raise typer.Exit(130)
+    sessions = f" ({result['sessions']} sessions)" if result["sessions"] > 1 else ""
+    console.print(f"bench {plan.name} finished: {result['total_s'] / 60:.1f} min of wall-clock in all{sessions}; "
+                  "this session: " + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()))
+    console.print(f"report: {out / 'report.md'} and {out / 'report.html'}")
+
+
+@app.command(rich_help_panel=PANEL)
+def status(
+    paths: list[Path] = typer.Argument(..., help="Run folders, or folders holding them: a sweep's or a bench's runs/, or the bench folder itself."),
+    as_json: bool = typer.Option(False, "--json", help="Print the rows and the summary as JSON (for scripts) instead of a table."),
+) -> None:
+    """Where the runs of a sweep or a bench stand: each run's state, steps, first and robust walk,
+    best and last evaluation and rate; then how many walked and the hours of one core the rest
+    needs at the runs' median rate (an upper bound: runs that stop at their first walk end
+    sooner).
+
+    It reads status.json and progress.csv and writes nothing, so it can watch a folder being
+    trained, from another shell. A run whose status says running but that no process holds is
+    "dead" (killed, or its machine lost): `train --resume` it, or run the sweep again.
+    """
+    import json
+
+    from rich.markup import escape
+
+    from biped_bench.experiments.training import status as st
+
+    try:
+        rows = st.statuses(paths)
+    except ValueError as exc:
+        fail(str(exc))
+    info = st.summary(rows)
+    if as_json:
+        print(json.dumps({"runs": st.as_dicts(rows), "summary": info}, indent=2))
+        return
+
+    def num(v: float | int | None, fmt: str = "{:,}") -> str:
+        return "-" if v is None else fmt.format(v)
+
+    colour = {"finished": "green", "running": "cyan", "not started": "dim", "dead": "red", "failed": "red", "unreadable": "red",
+              "interrupted": "yellow", "created": "white"}
+    table = Table(title=f"{len(rows)} runs")
+    for col in ("run", "state", "steps", "of", "first walk", "robust walk", "best eval", "at", "last eval",
+                "steps/s", "hours"):
+        table.add_column(col, justify="left" if col in ("run", "state") else "right")
+    for r in rows:
+        state = f"[{colour.get(r.state, 'white')}]{r.state}[/]" + (f": {escape(r.error)}" if r.error else "")
+        table.add_row(escape(r.run), state, num(r.steps), num(r.total_steps), num(r.first_walk_steps),
+                      num(r.robust_walk_steps), num(r.best_success, "{:.0%}"), num(r.best_at_steps),
+                      num(r.last_success, "{:.0%}"), num(r.steps_per_s, "{:.0f}"), f"{r.wall_s / 3600:.2f}")
+    console.print(table)
+    states = ", ".join(f"{n} {k}" for k, n in sorted(info["states"].items()))
+    line = (f"{states}; {info['walked']} of {info['runs']} walked (first walk), {info['walked_robustly']} robustly; "
+            f"{info['steps_done']:,} steps done, {info['steps_left']:,} to go")
+    if info["core_hours_left"] is not None and info["steps_left"]:
+        line += (f" at most, {info['core_hours_left']:.1f} h of one core at the runs' median "
+                 f"{info['median_steps_per_s']:.0f} steps/s")
+        if info["expected_core_hours_left"] is not None:
+            line += (f"; about {info['expected_core_hours_left']:.1f} h if each run takes the "
+                     f"{info['finished_mean_steps']:,.0f} steps the finished ones took on average")
+    console.print(line)
+
+
+@app.command("export", rich_help_panel=PANEL)
+def export(
+    paths: list[Path] = typer.Argument(..., help="Finished run folders, or folders holding them (searched recursively)."),
+    trust: bool = typer.Option(False, "--trust", help=TRUST_HELP),
+) -> None:
+    """Export each finished run's policy as data: policy.json (the network, observation and
+    action handling) and policy.npz (its weights), which eval, transfer and gait replay without
+    opening model.zip. Runs trained by this version export it themselves; this is for older
+    runs. Runs that have it already are skipped.
+    """
+    from biped_bench.store import runs
+
+    try:
+        found = runs.find_runs(paths)
+    except ValueError as exc:
+        fail(str(exc))
+    failed = 0
+    for run in found:
+        if runs.has_policy(run):
+            console.print(f"{run}: has policy.json already, skipped")
+            continue
+        try:
+            policy = runs.export_run_policy(run, trust)
+        except ValueError as exc:
+            err.print(f"[bold red]error:[/] {exc}", highlight=False)
+            failed += 1
+            continue
+        console.print(f"{run}: wrote policy.json and policy.npz (sha256 {policy['sha256'][:12]})")
+    if failed:
+        raise typer.Exit(2)
+
+
+def _register_sweep() -> None:
+    """`sweep`, whose typer function lives beside its experiment (that module imports nothing
+    heavy at import time, so --help stays quick)."""
+    from biped_bench.experiments.training.sweep import sweep_command
+
+    app.command("sweep", rich_help_panel=PANEL)(sweep_command)
+
+
+_register_sweep()

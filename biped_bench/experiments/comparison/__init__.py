@@ -1,0 +1,1 @@
+"""Across engines: transfer matrices, robustness to perturbations, learning curves, gait."""

@@ -1,0 +1,2 @@
+"""Do the engines agree: with the model (check, conformance), with a fine reference (accuracy),
+and how fast each runs (speed)?"""

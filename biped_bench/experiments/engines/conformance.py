@@ -1,0 +1,371 @@
+"""``biped-bench conformance``: does an engine run the same walker as the reference engines?
+
+The parity suite (tests/test_parity.py) as a tool that an engine author runs on a backend of
+their own (registered through the ``biped_bench.backends`` entry points), against PyBullet,
+MuJoCo and DART measured in the same run. Each check gives a measured number, a tolerance
+and a reason; ``conformance`` passes when every check does.
+
+Tolerances are of two kinds:
+
+- **exact**, where the reference engines agree to rounding: the loaded masses, inertias and
+  centres of mass against the URDF, the joint-space mass matrix and bias forces against every
+  reference engine (relative Frobenius norm 1e-9), a replay from the same state bit for bit;
+- **as the references**, where engines legitimately differ (contacts, joint limits): the
+  engine must land within the span of the three reference engines plus a stated margin, e.g.
+  its waist's rest height after a drop within 3 mm of their span, its worst joint-limit
+  overshoot under full torque no worse than the worst reference engine's (PyBullet's, about
+  0.1 rad: its limits give under 30 N m) plus 0.01 rad.
+
+Contact-free motion is compared on the walker lifted 10 m (its boom raised, the vertical
+slider's range widened), so 1 s of free fall with small torques touches neither the ground
+nor a limit: there every engine integrates the same equations, and the reference engines
+agree to 1e-6 rad.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from biped_bench.backends import BACKEND_NAMES, Backend, make_backend
+from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError, quiet_c_output
+from biped_bench.experiments.engines.check import bent_start, open_loop_torques
+from biped_bench.model.spec import DEFAULT_URDF, WalkerSpec, load_spec
+
+CONFORMANCE_COLUMNS = ("check", "passed", "measured", "tolerance", "unit", "compared_with", "detail")
+
+# The boom's height in the URDF, and the vertical slider's limit, replaced to lift the walker.
+_BOOM_ORIGIN = '<origin xyz="0 0 0.41" rpy="0 0 0"/>'
+_SLIDER_Z_LIMIT = '<limit lower="-0.5" upper="0.5" effort="0" velocity="100"/>'
+AIRBORNE_HEIGHT_M = 10.0
+
+
+@dataclass
+class CheckResult:
+    """One check: ``measured`` against ``tolerance`` (in ``unit``), and what it means."""
+
+    check: str
+    passed: bool
+    measured: float
+    tolerance: float
+    unit: str
+    compared_with: str
+    detail: str
+
+    def __post_init__(self) -> None:  # numpy's bool and float64 written as plain values
+        self.passed, self.measured, self.tolerance = bool(self.passed), float(self.measured), float(self.tolerance)
+
+    def as_row(self) -> dict:
+        return {k: getattr(self, k) for k in CONFORMANCE_COLUMNS}
+
+
+def airborne_spec(folder: Path, urdf: Path = DEFAULT_URDF) -> WalkerSpec:
+    """The walker with its boom raised ``AIRBORNE_HEIGHT_M`` and its vertical slider's range
+    widened to +-20 m, written into ``folder``: 1 s of free fall touches neither the ground
+    nor a slider limit."""
+    text = Path(urdf).read_text()
+    if _BOOM_ORIGIN not in text or _SLIDER_Z_LIMIT not in text:
+        raise ValueError(f"{urdf}: not the walker's URDF (its boom origin or vertical slider limit is not where "
+                         "biped-bench's model has them)")
+    text = text.replace(_BOOM_ORIGIN, f'<origin xyz="0 0 {AIRBORNE_HEIGHT_M}" rpy="0 0 0"/>')
+    text = text.replace(_SLIDER_Z_LIMIT, '<limit lower="-20" upper="20" effort="0" velocity="100"/>')
+    path = Path(folder) / "airborne.urdf"
+    path.write_text(text)
+    return load_spec(path)
+
+
+def random_configurations(spec: WalkerSpec, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` seeded states (q, qd) within the joint limits: x in +-1 m, z in +-0.3 m, qd in +-3."""
+    rng = np.random.default_rng(seed)
+    return [(np.concatenate([rng.uniform(-1, 1, 1), rng.uniform(-0.3, 0.3, 1),
+                             rng.uniform(spec.lower_limits, spec.upper_limits)]), rng.uniform(-3, 3, 6))
+            for _ in range(n)]
+
+
+def free_motion(backend: Backend, steps: int = 50, seed: int = 1) -> np.ndarray:
+    """Positions (steps, 6) of the lifted walker under small seeded torques (+-2 mN m) from a
+    bent pose, one row per control step; raises if a foot touches anything."""
+    rng = np.random.default_rng(seed)
+    torques = 0.002 * rng.standard_normal((steps, 4))
+    backend.set_state(np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7]), np.zeros(6))
+    out = []
+    for tau in torques:
+        backend.step(tau)
+        q, _, contacts = backend.read()
+        if contacts.sum():
+            raise AssertionError("a foot reports a contact 10 m above the ground")
+        out.append(q)
+    return np.array(out)
+
+
+def limit_overshoot(spec: WalkerSpec, q: np.ndarray) -> float:
+    """How far the worst leg joint is past its limit (rad; <= 0 when all are within)."""
+    return max(float(np.max(spec.lower_limits - q[2:])), float(np.max(q[2:] - spec.upper_limits)))
+
+
+def drop(backend: Backend, spec: WalkerSpec, steps: int = 100) -> tuple[np.ndarray, float]:
+    """Zero torque from a slightly bent pose 1 cm above the ground for ``steps`` control steps:
+    the waist height per step (m) and the worst joint-limit overshoot (rad)."""
+    q0 = np.array([0.0, spec.standing_height_m - spec.waist_origin_m[1] + 0.01, 0.05, -0.05, 0.1, 0.12])
+    backend.set_state(q0, np.zeros(6))
+    heights, worst = [], 0.0
+    for _ in range(steps):
+        backend.step(np.zeros(4))
+        q, _, _ = backend.read()
+        heights.append(spec.waist_origin_m[1] + float(q[1]))
+        worst = max(worst, limit_overshoot(spec, q))
+    return np.array(heights), worst
+
+
+def full_torque_overshoot(backend: Backend, spec: WalkerSpec) -> float:
+    """The worst joint-limit overshoot (rad) of the lifted walker with every leg joint driven
+    at its full effort towards a limit for 1 s, then towards the other for 1 s."""
+    effort = np.array([spec.joints[j].effort for j in spec.leg_joints])
+    worst = 0.0
+    for sign in (1.0, -1.0):
+        backend.set_state(np.array([0.0, 0.0, 0.0, 0.0, 0.7, 0.7]), np.zeros(6))
+        for _ in range(50):
+            backend.step(sign * effort * np.array([1.0, -1.0, 1.0, 1.0]))
+            worst = max(worst, limit_overshoot(spec, backend.read()[0]))
+    return worst
+
+
+def _rollout(backend: Backend, q0: np.ndarray, torques: np.ndarray) -> np.ndarray:
+    """(steps, 14): q, qd and contacts after each control step."""
+    backend.set_state(q0, np.zeros(6))
+    rows = []
+    for tau in torques:
+        backend.step(tau)
+        rows.append(np.concatenate(backend.read()))
+    return np.array(rows)
+
+
+def _bad_input_problems(env) -> list[str]:
+    """What goes wrong when ``env`` (a BipedBenchEnv) gets a NaN action, an out-of-range action
+    and a NaN state; [] when each has its defined outcome."""
+    problems = []
+    env.reset(seed=0)
+    before = env.backend.read()
+    try:
+        env.step(np.array([np.nan, 0, 0, 0], np.float32))
+        problems.append("a NaN action was accepted")
+    except ValueError:
+        pass
+    if any(not np.array_equal(x, y) for x, y in zip(before, env.backend.read())):
+        problems.append("a refused NaN action changed the state")
+    obs, *_ = env.step(np.full(4, 50.0, np.float32))  # out of range: clipped to 1
+    if not np.all(np.isfinite(obs)):
+        problems.append("an out-of-range action gave a non-finite observation")
+    try:
+        with quiet_c_output():  # an engine's own complaints about the NaN state, from C
+            env.backend.set_state(np.full(6, np.nan), np.zeros(6))
+            env.backend.step(np.zeros(4))
+        q, qd, _ = env.backend.read()
+        if np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):
+            problems.append("a NaN state went on as a finite one without an error")
+    except (PhysicsDivergedError, ValueError, RuntimeError):
+        pass
+    return problems
+
+
+@contextmanager
+def _engines(names: list[str], spec: WalkerSpec, physics: PhysicsConfig) -> Iterator[dict[str, Backend]]:
+    made: dict[str, Backend] = {}
+    try:
+        for name in names:
+            made[name] = make_backend(name, spec, physics)
+        yield made
+    finally:
+        for b in made.values():
+            b.close()
+
+
+def run_conformance(engine: str, physics: PhysicsConfig | None = None,
+                    progress: Callable[[str], None] = lambda name: None) -> list[CheckResult]:
+    """Every check of ``engine`` against the reference engines (those other than it), in order.
+
+    An exception inside a check is that check's failure (its message in ``detail``), never the
+    end of the run: an engine author sees every check's result at once.
+    """
+    physics = physics or PhysicsConfig()
+    spec = load_spec()
+    refs = [r for r in BACKEND_NAMES if r != engine]
+    results: list[CheckResult] = []
+
+    def record(name: str, fn: Callable[[], CheckResult]) -> None:
+        progress(name)
+        try:
+            result = fn()
+            result.check = name
+            results.append(result)
+        except Exception as exc:  # a check that crashes is a failed check, with its reason
+            where = traceback.extract_tb(exc.__traceback__)[-1]
+            results.append(CheckResult(name, False, math.nan, math.nan, "", "", f"raised {type(exc).__name__}: "
+                                       f"{exc} (at {Path(where.filename).name}:{where.lineno})"))
+
+    with tempfile.TemporaryDirectory() as tmp, _engines([engine, *refs], spec, physics) as be, \
+            _engines([engine, *refs], airborne_spec(Path(tmp)), physics) as air:
+        test = be[engine]
+        loaded = test.loaded_model()
+
+        def masses() -> CheckResult:
+            worst, where = 0.0, ""
+            for link in spec.moving_links:
+                want = spec.links[link]
+                pairs = [(loaded.link_mass_kg.get(link, math.nan), want.mass_kg, want.mass_kg, "mass"),
+                         *[(a, b, max(want.inertia_diag), f"inertia {i}") for i, (a, b) in
+                           enumerate(zip(loaded.link_inertia_diag.get(link, (math.nan,) * 3), want.inertia_diag))],
+                         *[(a, b, 1.0, f"com {i}") for i, (a, b) in
+                           enumerate(zip(loaded.link_com_m.get(link, (math.nan,) * 3), want.com_m))]]
+                for got, expected, scale, what in pairs:
+                    err = abs(got - expected) / scale if math.isfinite(got) else math.inf
+                    if err > worst:
+                        worst, where = err, f"{link} {what}: loaded {got:.9g}, URDF {expected:.9g}"
+            return CheckResult("loaded masses, inertias, COMs", worst <= 1e-9, worst, 1e-9, "relative", "URDF",
+                               where or "every moving link as the URDF gives it")
+
+        def dofs_and_limits() -> CheckResult:
+            bad = [f"{j}: {loaded.joint_limits.get(j)} vs URDF ({spec.joints[j].lower}, {spec.joints[j].upper})"
+                   for j in spec.dof_joints
+                   if not np.allclose(loaded.joint_limits.get(j, (math.nan, math.nan)),
+                                      (spec.joints[j].lower, spec.joints[j].upper), rtol=0, atol=1e-12)]
+            ok = loaded.n_dof == 6 and not bad
+            return CheckResult("degrees of freedom and joint limits", ok, float(len(bad)), 0.0, "joints wrong", "URDF",
+                               f"{loaded.n_dof} DOF" + ("; " + "; ".join(bad) if bad else ", every limit as the URDF"))
+
+        def dynamics(kind: str) -> Callable[[], CheckResult]:
+            def check() -> CheckResult:
+                worst, where = 0.0, ""
+                for q, qd in random_configurations(spec, 20):
+                    a = test.mass_matrix(q) if kind == "mass" else test.bias_forces(q, qd)
+                    for ref in refs:
+                        b = be[ref].mass_matrix(q) if kind == "mass" else be[ref].bias_forces(q, qd)
+                        err = float(np.linalg.norm(a - b) / np.linalg.norm(b))
+                        if not err <= worst:  # NaN counts as the worst
+                            worst, where = err, f"worst against {ref} at q={np.round(q, 3).tolist()}"
+                label = "mass matrix" if kind == "mass" else "bias forces (gravity, Coriolis)"
+                return CheckResult(label, worst <= 1e-9, worst, 1e-9, "relative (Frobenius)", "+".join(refs),
+                                   where + "; 20 seeded states")
+            return check
+
+        def free_motion_check() -> CheckResult:
+            mine = free_motion(air[engine])
+            worst, where = 0.0, ""
+            for ref in refs:
+                diff = np.abs(mine - free_motion(air[ref])).max(axis=0)
+                if not diff.max() <= worst:
+                    worst, where = float(diff.max()), f"{ref}, in {spec.dof_joints[int(np.argmax(diff))]}"
+            fell = mine[-1, 1]
+            ok = worst <= 1e-6 and abs(fell + 0.5 * physics.gravity_mps2) < 0.05
+            return CheckResult("contact-free motion, 1 s", ok, worst, 1e-6, "rad or m (max)", "+".join(refs),
+                               f"worst against {where}; fell {-fell:.4f} m in 1 s (g/2 = {physics.gravity_mps2 / 2:.4f})")
+
+        def rest_height() -> CheckResult:
+            heights, _ = drop(test, spec)
+            ref_rest = {r: drop(be[r], spec)[0][-1] for r in BACKEND_NAMES}
+            lo, hi = min(ref_rest.values()) - 0.003, max(ref_rest.values()) + 0.003
+            settled = float(np.ptp(heights[-10:]))
+            off = max(lo - heights[-1], heights[-1] - hi, 0.0)
+            ok = off == 0.0 and settled < 5e-4
+            return CheckResult("rest height after a drop", ok, float(heights[-1]), 0.003, "m (margin)", "+".join(BACKEND_NAMES),
+                               f"the waist rests at {heights[-1]:.4f} m, moved {settled * 1000:.2f} mm in the last 0.2 s; references "
+                               + ", ".join(f"{r} {h:.4f}" for r, h in ref_rest.items()) + f"; accepted [{lo:.4f}, {hi:.4f}]")
+
+        def limits_drop() -> CheckResult:
+            _, worst = drop(test, spec)
+            return CheckResult("joint limits in a drop", worst < 0.01, worst, 0.01, "rad past a limit", "fixed",
+                               "zero torque, landing from 1 cm with bent knees")
+
+        def limits_full_torque() -> CheckResult:
+            mine = full_torque_overshoot(air[engine], air[engine].spec)
+            ref = {r: full_torque_overshoot(air[r], air[r].spec) for r in BACKEND_NAMES}
+            tol = max(ref.values()) + 0.01
+            return CheckResult("joint limits under full torque", mine <= tol, mine, tol, "rad past a limit",
+                               "+".join(BACKEND_NAMES), "every leg joint at its effort limit for 1 s each way; references "
+                               + ", ".join(f"{r} {v:.4f}" for r, v in ref.items()) + " (+0.01 rad)")
+
+        def contacts() -> CheckResult:
+            test.set_state(bent_start(spec), np.zeros(6))
+            for _ in range(50):
+                test.step(np.zeros(4))
+            standing = test.read()[2]
+            air[engine].set_state(np.zeros(6), np.zeros(6))
+            air[engine].step(np.zeros(4))
+            flying = air[engine].read()[2]
+            ok = standing.tolist() == [1.0, 1.0] and flying.tolist() == [0.0, 0.0]
+            return CheckResult("foot contact sensors", ok, float(np.abs(standing - 1).sum() + flying.sum()), 0.0,
+                               "wrong readings", "fixed",
+                               f"standing reads {standing.tolist()}, 10 m up reads {flying.tolist()} (want [1, 1], [0, 0])")
+
+        def determinism() -> CheckResult:
+            torques = open_loop_torques(100, seed=3)
+            q0 = bent_start(spec)
+            first = _rollout(test, q0, torques)
+            with _engines([engine], spec, physics) as fresh:
+                second = _rollout(fresh[engine], q0, torques)
+            test.set_state(q0, np.zeros(6))
+            for tau in torques[:50]:
+                test.step(tau)
+            snap = test.snapshot()
+            tail = [np.concatenate(test.read())]
+            for tau in torques[50:]:
+                test.step(tau)
+                tail.append(np.concatenate(test.read()))
+            test.restore(snap)
+            replay = [np.concatenate(test.read())]
+            for tau in torques[50:]:
+                test.step(tau)
+                replay.append(np.concatenate(test.read()))
+            a = float(np.abs(first - second).max())
+            b = float(np.abs(np.array(tail) - np.array(replay)).max())
+            return CheckResult("determinism and state replay", a == 0.0 and b == 0.0, max(a, b), 0.0, "max difference",
+                               "itself", f"a fresh engine repeats 100 steps: {a:.3g}; snapshot/restore replays 50: {b:.3g}")
+
+        def env_checkers() -> CheckResult:
+            import warnings
+
+            from gymnasium.utils.env_checker import check_env as gym_check_env
+            from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+            from biped_bench.env.gym_env import BipedBenchEnv
+
+            env = BipedBenchEnv(backend=engine, physics=physics)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    gym_check_env(env, skip_render_check=True)
+                    sb3_check_env(env, warn=False)
+            finally:
+                env.close()
+            return CheckResult("gymnasium and SB3 env checkers", True, 0.0, 0.0, "", "fixed",
+                               "gymnasium.utils.env_checker.check_env and stable_baselines3 check_env pass")
+
+        def bad_inputs() -> CheckResult:
+            import warnings
+
+            from biped_bench.env.gym_env import BipedBenchEnv
+
+            env = BipedBenchEnv(backend=engine, physics=physics)
+            with warnings.catch_warnings():  # the engines' own warnings about the NaN state below
+                warnings.simplefilter("ignore")
+                problems = _bad_input_problems(env)
+            env.close()
+            return CheckResult("bad inputs", not problems, float(len(problems)), 0.0, "problems", "fixed",
+                               "; ".join(problems) or "NaN action refused, state unchanged; out-of-range clipped; "
+                               "a NaN state raises or stays NaN (the env then raises PhysicsDivergedError)")
+
+        for name, fn in (("loaded masses, inertias, COMs", masses), ("degrees of freedom and joint limits", dofs_and_limits),
+                         ("mass matrix", dynamics("mass")), ("bias forces (gravity, Coriolis)", dynamics("bias")),
+                         ("contact-free motion, 1 s", free_motion_check), ("rest height after a drop", rest_height),
+                         ("joint limits in a drop", limits_drop), ("joint limits under full torque", limits_full_torque),
+                         ("foot contact sensors", contacts), ("determinism and state replay", determinism),
+                         ("gymnasium and SB3 env checkers", env_checkers), ("bad inputs", bad_inputs)):
+            record(name, fn)
+    return results

@@ -1,0 +1,203 @@
+"""Simulation speed: each engine's raw loop against the env, measured in one run.
+
+The raw loop is written directly against the engine (set 4 torques, run the substeps,
+read 6 positions, 6 velocities and 2 foot contacts), with no env and no backend class.
+The env loop is ``gym.make`` with all its wrappers. Both replay the same episodes: the
+env runs first, recording where it reset and to which state, and the raw loop does the
+same resets at the same steps, so both simulate the very same motion. This machine is
+shared and noisy (the same loop varies by 15 % from one second to the next), so many short
+rounds alternate between the two loops (in alternating order), each timed in CPU time, and
+the overhead is the median over rounds of the ratio of the two times; the steps per second
+are each loop's best round. The ratio is what to read.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from biped_bench.process import placement
+from biped_bench.experiments.engines.check import open_loop_torques
+
+SPEED_COLUMNS = ("engine", "dt_s", "raw_steps_per_s", "env_steps_per_s", "env_overhead_pct",
+                 "train_steps_per_s", "n_steps", "rounds")
+
+
+def pin_to_one_core() -> int | None:
+    """Run on one CPU core, the idlest (the figures are per core); returns it, or None if not possible."""
+    try:
+        core, _lock = placement.choose_cpu()  # its lock, if any, is held until this process ends
+        os.sched_setaffinity(0, {core})
+        return core
+    except (AttributeError, OSError):
+        return None
+
+
+@dataclass
+class SpeedResult:
+    engine: str
+    dt_s: float
+    raw_steps_per_s: float
+    env_steps_per_s: float
+    n_steps: int
+    rounds: int
+    time_ratio: float  # median over rounds of env time / raw time
+
+    @property
+    def env_overhead_pct(self) -> float:
+        """How much longer an env step takes than a raw step (%), median over rounds."""
+        return 100.0 * (self.time_ratio - 1.0)
+
+    def as_row(self) -> dict:
+        return {"engine": self.engine, "dt_s": self.dt_s, "raw_steps_per_s": self.raw_steps_per_s,
+                "env_steps_per_s": self.env_steps_per_s, "env_overhead_pct": self.env_overhead_pct,
+                "n_steps": self.n_steps, "rounds": self.rounds}
+
+
+def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float = 0.001,
+                       seed: int = 0) -> SpeedResult:
+    """Control steps per second of the env and of the raw engine loop, same episodes."""
+    from biped_bench.backends.base import PhysicsConfig
+
+    physics = PhysicsConfig.for_control_rate(50.0, dt_s)
+    env = gym.make("BipedBench-v0", backend=engine, physics=physics)
+    # Each episode replays the gait-like torques from their start (about 1 s before a fall),
+    # a mix of stepping, contacts and resets like early training.
+    gait = open_loop_torques(n_steps, seed).astype(np.float32)
+    backend = env.unwrapped.backend
+
+    # Record the env's episodes once: the actions, where it resets, and to which state.
+    resets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    actions = np.empty_like(gait)
+    env.reset(seed=seed)
+    resets[0] = env.unwrapped.joint_state
+    t_episode = 0
+    for k in range(n_steps):
+        actions[k] = gait[t_episode]
+        _, _, term, trunc, _ = env.step(actions[k])
+        t_episode += 1
+        if term or trunc:
+            env.reset()
+            resets[k + 1] = env.unwrapped.joint_state
+            t_episode = 0
+    actions64 = actions.astype(np.float64)
+    raw_step = backend.raw_loop()
+
+    def run_env() -> float:
+        t0 = time.process_time()
+        env.reset(seed=seed)
+        step, reset = env.step, env.reset
+        for a in actions:
+            _, _, term, trunc, _ = step(a)
+            if term or trunc:
+                reset()
+        return time.process_time() - t0
+
+    def run_raw() -> float:
+        t0 = time.process_time()
+        set_state = backend.set_state
+        for k in range(n_steps):
+            if k in resets:
+                set_state(*resets[k])
+            raw_step(actions64[k])
+        return time.process_time() - t0
+
+    env_times, raw_times = [], []
+    run_env(), run_raw()  # warm-up
+    for k in range(rounds):
+        if k % 2:
+            raw_times.append(run_raw())
+            env_times.append(run_env())
+        else:
+            env_times.append(run_env())
+            raw_times.append(run_raw())
+    env.close()
+    ratio = float(np.median(np.array(env_times) / np.array(raw_times)))
+    return SpeedResult(engine, dt_s, n_steps / min(raw_times), n_steps / min(env_times), n_steps,
+                       rounds, ratio)
+
+
+def measure_training(engine: str, n_steps: int = 1000, algo: str = "ddpg", preset: str = "paper",
+                     warmup_steps: int = 300, seed: int = 0, overrides: dict | None = None) -> float:
+    """Training steps per second (env steps with one gradient step each) with a preset's
+    network and batch (``overrides`` applied), after ``warmup_steps`` of learning (so every
+    timed step trains)."""
+    from biped_bench import agents
+
+    config = agents.resolve(algo, preset, overrides or {})
+    env = gym.make("BipedBench-v0", backend=engine, reward=config.get("reward", "original"))
+    rate, _ = timed_training(env, algo, preset, overrides, n_steps, warmup_steps, seed)
+    env.close()
+    return rate
+
+
+def timed_training(env: gym.Env, algo: str, preset: str, overrides: dict | None, n_steps: int,
+                   warmup_steps: int, seed: int = 0) -> tuple[float, Any]:
+    """(training steps per second on one torch thread, the model) for ``algo``/``preset`` learning
+    in ``env``: ``warmup_steps`` first, half of them before learning starts, then ``n_steps``
+    timed, each with its gradient step."""
+    import torch
+
+    from biped_bench import agents
+
+    torch.set_num_threads(1)
+    config = agents.resolve(algo, preset, {**(overrides or {}), "learning_starts": warmup_steps // 2})
+    model = agents.build_model(algo, config, env, seed, warmup_steps + n_steps)
+    model.learn(warmup_steps)
+    t0 = time.perf_counter()
+    model.learn(n_steps, reset_num_timesteps=False)
+    return n_steps / (time.perf_counter() - t0), model
+
+
+def training_rate_of_run(run) -> float:
+    """Mean training steps per second of a finished run (wall clock, evaluations included)."""
+    from biped_bench.store.runs import read_status
+
+    status = read_status(run)
+    try:
+        rate = float(status["timesteps"]) / float(status["wall_s"])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        raise ValueError(f"{run}: status.json has no training time (state {status['state']})") from None
+    return rate
+
+
+HATCHES = ("", "//", "..")
+
+
+def plot_speed(rows: list[dict], out_png):
+    import matplotlib.figure
+
+    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.store.io import save_figure
+
+    apply_style()
+    fig = matplotlib.figure.Figure(figsize=(10, 4.8))
+    ax = fig.subplots()
+    kinds = [("raw_steps_per_s", "raw engine loop", 1.0), ("env_steps_per_s", "env (gym.make)", 0.7),
+             ("train_steps_per_s", "training (DDPG)", 0.4)]
+    labels = [f"{r['engine']}\n(dt {r['dt_s'] * 1000:g} ms)" for r in rows]
+    width = 0.26
+    for k, (key, name, alpha) in enumerate(kinds):
+        for i, r in enumerate(rows):
+            value = r.get(key)
+            if value in (None, ""):
+                continue
+            bar = ax.bar(i + (k - 1) * width, value, width, color=engine_color(r["engine"]), alpha=alpha,
+                         edgecolor="black", linewidth=0.6, hatch=HATCHES[k])
+            ax.bar_label(bar, [f"{value:,.0f}"], fontsize=8, padding=2)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(rows)), labels)
+    ax.set_ylabel("control steps per second (one core, log scale)")
+    ax.set_title("Simulation and training speed per engine, measured in one run")
+    from matplotlib.patches import Patch
+
+    # Bars take their engine's colour; the legend tells the three kinds apart by hatching.
+    ax.legend(handles=[Patch(facecolor="white", edgecolor="black", hatch=HATCHES[k], label=name)
+                       for k, (_, name, _) in enumerate(kinds)], loc="upper right")
+    fig.tight_layout()
+    return save_figure(fig, out_png)

@@ -1,0 +1,139 @@
+"""``biped-bench video``: one policy, the same start, every engine, side by side, in step.
+
+For each run (a row) and each engine (a column) the run's exported policy walks one
+deterministic episode from the same start state (the env reset with the same seed gives the
+same state in every engine). The panels run in step; a row's frame where its engines' waists
+first part by more than 5 cm is framed in vermillion, each fall and goal is badged, and the
+timeline under the grid shows every event. Several runs (say one trained on each engine)
+make the transfer matrix as a film: rows = trained on, columns = evaluated on.
+
+Episode ``i`` is reset with seed ``seed + i``, as ``biped-bench eval --seed`` numbers its
+episodes, so a film shows the very episodes of an evaluation with the same seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from biped_bench.store.io import finish_out_dir, prepare_out_dir, write_csv
+from biped_bench.render.film import GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
+from biped_bench.render.frame import View
+
+EVENT_COLUMNS = ("seed", "row", "policy", "engine", "event", "step", "t_s", "distance_m", "return")
+MAX_ROWS = 6  # a taller grid is no longer watchable (and its GIF no longer small)
+MAX_SEED = 2**31 - 1  # reset seeds 0 to 2**31-1 (gymnasium refuses a negative one with a traceback)
+
+
+@dataclass
+class Recorded:
+    """A track and the episode's totals."""
+
+    track: Track
+    distance_m: float
+    ret: float
+    cut: bool  # stopped by max_steps before the episode ended
+    step_s: float  # the control period (s)
+
+
+def record_episode(act: Callable[[np.ndarray], np.ndarray], engine: str, env_kwargs: dict[str, Any],
+                   seed: int, max_steps: int | None = None) -> Recorded:
+    """One deterministic episode of ``act`` in ``engine`` from the reset with ``seed`` (the
+    evaluation's own loop, :func:`~biped_bench.experiments.training.evaluate.run_episodes`): the state at
+    every control step, at most ``max_steps`` steps (the episode's own limit otherwise)."""
+    from biped_bench.experiments.training.evaluate import make_env, run_episodes
+
+    qs: list[np.ndarray] = []
+    cs: list[np.ndarray] = []
+
+    def keep(base) -> None:
+        q, _, c = base.backend.read()
+        qs.append(q.copy())
+        cs.append(c.copy())
+
+    env = make_env(engine, env_kwargs)
+    try:
+        (ep,) = run_episodes(act, env, 1, seed, max_steps=max_steps, on_state=keep)
+    finally:
+        env.close()
+    end = "fell" if ep.fell else "goal" if ep.reached_goal else ""
+    return Recorded(Track(engine, np.array(qs), np.array(cs), end), ep.distance_m, ep.ret, ep.cut, ep.dt_s)
+
+
+def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1,
+               out: Path | None = None, overwrite: bool = False, command: str = "",
+               max_steps: int | None = None, trust: bool = False, gif: bool = True,
+               panel: View = View(360, 202), gif_max_bytes: int = GIF_MAX_BYTES,
+               on_step: Callable[[str, int, int], None] | None = None) -> dict:
+    """Films of the runs in ``paths`` (rows) in ``backends`` (columns), one MP4 (and GIF) per
+    episode, ``events.csv`` and the manifest in ``out``. ``on_step(phase, done, total)``
+    reports progress ("simulate": episodes recorded; "film": frames drawn)."""
+    from biped_bench.store import runs
+    from biped_bench.experiments.training.evaluate import _require_finished, policy_actor, policy_sha256
+    from biped_bench.model.spec import load_spec
+    from biped_bench.store.paths import default_out, relative_to
+
+    # Runs named one by one keep their order (the rows); a folder's runs come sorted.
+    run_paths = [Path(p) for p in paths] if all(runs.is_run(Path(p)) for p in paths) else runs.find_runs(paths)
+    if len(run_paths) > MAX_ROWS:
+        raise ValueError(f"{len(run_paths)} runs found in {', '.join(map(str, paths))}: a film shows at most "
+                         f"{MAX_ROWS} (one row each); name the run folders you want to see")
+    configs = {r: runs.read_config(r) for r in run_paths}
+    for r in run_paths:
+        _require_finished(r)
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be at least 1, got {max_steps}")
+    if not (0 <= seed and seed + episodes - 1 <= MAX_SEED):
+        raise ValueError(f"--seed {seed} with --episodes {episodes}: the episodes' seeds (seed to seed + episodes - 1) "
+                         f"must lie in [0, {MAX_SEED}]")
+    out = Path(out) if out else default_out("video")
+    actors = {r: policy_actor(r, configs[r], trust) for r in run_paths}  # refusals before anything is written
+    prepare_out_dir(out, overwrite)
+    report = on_step or (lambda *a: None)
+    spec = load_spec()
+    events: list[dict] = []
+    files: list[Path] = []
+    films: list[dict] = []
+    total = episodes * len(run_paths) * len(backends)
+    done = 0
+    for e in range(episodes):
+        ep_seed = seed + e
+        rows, totals = [], {}
+        for i, r in enumerate(run_paths):
+            tracks = []
+            for engine in backends:
+                rec = record_episode(actors[r], engine, configs[r].env_kwargs(), ep_seed, max_steps)
+                tracks.append(rec.track)
+                totals[(i, engine)] = rec
+                done += 1
+                report("simulate", done, total)
+            rows.append(FilmRow(f"{r.name}  (trained in {configs[r].backend})", tracks))
+        film = Film(rows, spec, step_s=rec.step_s, goal_distance_m=configs[run_paths[0]].goal_distance_m, panel=panel,
+                    title=f"biped-bench video: same policy, same start (seed {ep_seed}), every engine")
+        mp4 = out / f"video-seed{ep_seed}.mp4"
+        n = write_mp4(film.frames(), mp4, fps=1 / film.step_s,
+                      on_frame=lambda k: report("film", k, film.n_frames))
+        info = {"seed": ep_seed, "mp4": mp4.name, "frames": n, "size": list(film.size)}
+        files.append(mp4)
+        if gif:
+            gif_path = out / f"video-seed{ep_seed}.gif"
+            info.update(gif=gif_path.name, **write_gif_within(film, gif_path, gif_max_bytes))
+            files.append(gif_path)
+        films.append(info)
+        for ev in film.events():
+            rec = totals.get((ev["row"], ev["engine"]))
+            if rec is not None and rec.cut:
+                ev["event"] = "cut"  # by --max-steps
+            events.append({"seed": ep_seed, **ev, "distance_m": rec.distance_m if rec else None,
+                           "return": rec.ret if rec else None})
+    files.append(write_csv(out / "events.csv", events, EVENT_COLUMNS))
+    finish_out_dir(out, command, files, {
+        "runs": [relative_to(r, out) for r in run_paths], "policy_sha256": [policy_sha256(r) for r in run_paths],
+        "backends": backends, "seed": seed, "episodes": episodes, "max_steps": max_steps,
+        "part_threshold_m": PART_THRESHOLD_M,
+        "films": films})
+    return {"out": out, "films": films, "events": events}

@@ -1,0 +1,1 @@
+"""Training and its bookkeeping: train, evaluate, sweeps and the benchmark, run status."""

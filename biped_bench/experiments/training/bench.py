@@ -1,0 +1,192 @@
+"""``biped-bench bench``: the whole pipeline in one command.
+
+Trains every engine x seed through the sweep runner, then runs curves, speed, transfer,
+gait and report, each as the real command line writes it, into one results folder. Every
+step is a ``biped-bench`` command of its own, so each sub-folder's manifest names the
+command that reproduces it, and a bench that was interrupted picks up where it stopped
+(the sweep resumes unfinished runs; finished steps are kept and skipped).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from biped_bench.store import runs
+from biped_bench.process.interrupt import interruptible
+from biped_bench.store.io import MANIFEST, write_json
+from biped_bench.store.paths import command_line
+from biped_bench.store.io import utc_timestamp
+
+
+@dataclass(frozen=True)
+class BenchPlan:
+    """What a bench trains and measures."""
+
+    name: str
+    algo: str
+    preset: str
+    seeds: str
+    steps: int
+    overrides: tuple[str, ...] = ()
+    eval_every: int = 5000
+    eval_episodes: int = 3
+    transfer_episodes: int = 5
+    stop_on_success: bool = True
+    speed_args: tuple[str, ...] = ("--steps", "300", "--rounds", "11", "--train-steps", "0")
+    backends: str = "all"
+    extra: dict = field(default_factory=dict)
+
+
+PLANS = {
+    # Under 10 minutes on this 2-core machine: three seeds per engine (enough for a band), the
+    # preset that walks soonest (TD3, velocity-shaped reward, small networks, on SBX), each run
+    # stopped once it walks.
+    "quick": BenchPlan("quick", algo="td3", preset="sprint-small", seeds="0-2", steps=50_000, eval_every=2500),
+    # The reference benchmark: the paper's DDPG, 10 seeds per engine, on JAX (ddpg/paper-jax: the
+    # paper's networks, batch norm and critic L2; it learns as SB3's ddpg/paper does, over 10 and
+    # 5 seeds, at 2.5-4 times the speed). `--preset paper --seeds 0-4` is the SB3 benchmark that
+    # results/reference holds.
+    "full": BenchPlan("full", algo="ddpg", preset="paper-jax", seeds="0-9", steps=250_000, eval_every=5000, eval_episodes=5,
+                      transfer_episodes=10, speed_args=("--steps", "500", "--rounds", "31", "--train-steps", "0")),
+}
+
+
+def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str, list[str]]]:
+    """The bench as a list of (step name, biped-bench arguments)."""
+    from biped_bench.experiments.training.sweep import sweep_args
+
+    runs_dir = out / "runs"
+    sweep = sweep_args(plan.backends, plan.algo, plan.preset, plan.seeds, plan.steps, runs_dir,
+                       eval_every=plan.eval_every, eval_episodes=plan.eval_episodes, workers=workers,
+                       stop_on_success=plan.stop_on_success, overrides=plan.overrides)
+    return [
+        ("sweep", sweep),
+        ("curves", ["curves", str(runs_dir), "--out", str(out / "curves")]),
+        ("speed", ["speed", "--backends", plan.backends, "--run", str(runs_dir), *plan.speed_args,
+                   "--out", str(out / "speed")]),
+        ("transfer", ["transfer", str(runs_dir), "--backends", plan.backends, "--episodes",
+                      str(plan.transfer_episodes), "--out", str(out / "transfer")]),
+        ("gait", ["gait", *[str(p) for p in sorted(runs_dir.glob("*-s0")) or [runs_dir]], "--out", str(out / "gait")]),
+        ("report", ["report", str(out), "--out", str(out)]),
+    ]
+
+
+BENCH_JSON = "bench.json"
+BENCH_LOCK = ".bench.lock"
+
+
+def sessions_of(data: dict) -> list[dict]:
+    """The sessions of a bench.json's contents. One written before sessions were recorded (it had
+    only its last session's ``timings_s`` and ``total_s``) is that one session."""
+    sessions = data.get("sessions")
+    if sessions is None and "total_s" in data:
+        return [{"started_utc": "?", "wall_s": float(data["total_s"]), "timings_s": data.get("timings_s", {}),
+                 "ended": "finished"}]
+    return [s for s in sessions if isinstance(s, dict)] if isinstance(sessions, list) else []
+
+
+def total_s(sessions: list[dict]) -> float:
+    """A bench's wall-clock: the sum of its sessions' (seconds)."""
+    return sum(float(s.get("wall_s") or 0.0) for s in sessions)
+
+
+def read_sessions(out: Path) -> list[dict]:
+    """The sessions recorded in ``out``'s bench.json so far (none where it is missing or broken:
+    it is rewritten whole at the next step). Call it holding the bench's lock: a session that
+    still says ``running`` then ended without a word (killed, or its machine lost), and is
+    returned as ``killed``, with the wall-clock of its last heartbeat."""
+    try:
+        sessions = sessions_of(json.loads((Path(out) / BENCH_JSON).read_text()))
+    except (OSError, ValueError, AttributeError, TypeError):
+        return []
+    return [{**s, "ended": "killed"} if s.get("ended") == "running" else s for s in sessions]
+
+
+HEARTBEAT_S = 60.0  # how often bench.json's wall-clock is brought up to date during a step
+
+
+def _run_step(argv: list[str], heartbeat: Callable[[], None] = lambda: None, every_s: float = HEARTBEAT_S) -> int:
+    """Run ``argv`` (a ``biped-bench`` step) as a child process and return its exit code, calling
+    ``heartbeat`` every ``every_s`` seconds while it runs (a killed bench then keeps its time up
+    to the last call). On KeyboardInterrupt (Ctrl-C, or SIGTERM through :func:`interruptible`)
+    the child is sent SIGTERM and waited for, so that it marks its runs interrupted instead of
+    going on alone; then the interrupt goes on up."""
+    proc = subprocess.Popen(argv)
+    try:
+        while True:
+            try:
+                return proc.wait(timeout=every_s)
+            except subprocess.TimeoutExpired:
+                heartbeat()
+    except KeyboardInterrupt:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # Ctrl-C reached it already (one process group); SIGTERM did not
+            try:
+                proc.wait(timeout=300)  # a sweep stops its training runs first
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        raise
+
+
+def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) -> dict:
+    """Run every step of ``plan`` into ``out``; returns this session's timings and the total wall-clock
+    over every session of the bench (seconds). Raises RuntimeError naming the step that failed (the
+    folder keeps every finished step) and KeyboardInterrupt on Ctrl-C or SIGTERM, after the step
+    running then has stopped.
+
+    bench.json records each session (each time the command ran on this folder): when it started,
+    its wall-clock, each step's seconds and how it ended. It is rewritten after every step and
+    every minute within one, so an interrupted or killed bench's time counts in the total, which
+    is what a bench resumed over days took."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with runs.locked(out, command_line(), name=BENCH_LOCK, doing="written by a bench"), interruptible():
+        earlier = read_sessions(out)
+        session = {"started_utc": utc_timestamp(), "wall_s": 0.0,
+                   "timings_s": {}, "ended": "running", "command": command_line()}
+        t_start = time.perf_counter()
+
+        def record(ended: str) -> float:
+            session.update(wall_s=time.perf_counter() - t_start, ended=ended)
+            total = total_s([*earlier, session])
+            write_json(out / BENCH_JSON, {"plan": plan.name, "algo": plan.algo, "preset": plan.preset,
+                                          "seeds": plan.seeds, "steps": plan.steps, "total_s": total,
+                                          "sessions": [*earlier, session]})
+            return total
+
+        record("running")
+        try:
+            for name, args in steps_of(plan, out, workers):
+                if name == "gait":  # the runs exist only now
+                    args = dict(steps_of(plan, out, workers))["gait"]
+                target = out / name if name not in ("sweep", "report") else None
+                if target is not None and (target / MANIFEST).exists():
+                    echo(f"[{name}] already finished in {target}: kept")
+                    continue
+                command = ["biped-bench", *args]
+                echo(f"[{name}] {shlex.join(command)}")
+                t0 = time.perf_counter()
+                try:
+                    rc = _run_step([sys.executable, "-m", "biped_bench.cli", *args], lambda: record("running"))
+                finally:  # an interrupted step counts for the time it ran
+                    session["timings_s"][name] = time.perf_counter() - t0
+                if rc != 0:
+                    raise RuntimeError(f"bench step {name!r} failed with exit code {rc}: {shlex.join(command)}")
+                record("running")
+        except KeyboardInterrupt:
+            record("interrupted")
+            raise
+        except BaseException:
+            record("failed")
+            raise
+        total = record("finished")
+    return {"timings_s": session["timings_s"], "total_s": total, "sessions": len(earlier) + 1}
