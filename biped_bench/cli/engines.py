@@ -12,6 +12,7 @@ from rich.table import Table
 
 from biped_bench.store.paths import command_line, default_out
 from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift
+from biped_bench.experiments.engines.result import InputError
 
 PANEL = 'Engines'
 
@@ -34,54 +35,18 @@ def check(
     Exits with status 1 if any loaded value differs from the URDF.
     """
     from biped_bench.experiments.engines import check as chk
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
 
     engines = engine_list(backends)
     try:
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
+        result = chk.run(engines, out, steps, seed, video, overwrite, command_line(), ready=say_version_drift,
+                         status=err.status)
+    except InputError as exc:
         fail(str(exc))
-    say_version_drift()
-    rows = []
-    for engine in engines:
-        rows += [r.as_dict() for r in chk.compare_model(engine)]
-    table = Table(title="Loaded model vs URDF (model.csv has every value)")
-    for col in ("engine", "quantity", "items", "max rel. diff", "status"):
-        table.add_column(col)
-    bad = [r for r in rows if not r["ok"]]
-    groups: dict[tuple[str, str], list[dict]] = {}
-    for r in rows:
-        if r["quantity"] != "contact_geometry":
-            groups.setdefault((r["engine"], r["quantity"]), []).append(r)
-    for (engine, quantity), grp in groups.items():
-        n_ok = sum(r["ok"] for r in grp)
-        status = "[green]match[/]" if n_ok == len(grp) else f"[bold red]{len(grp) - n_ok} DIFFER[/]"
-        table.add_row(engine, quantity, str(len(grp)), f"{max(r['rel_diff'] for r in grp):.1e}", status)
-    for r in bad:
-        table.add_row(r["engine"], r["quantity"], r["item"], f"URDF {r['urdf']}", f"[red]loaded {r['loaded']}[/]")
-    console.print(table)
-    files = [write_csv(out / "model.csv", rows, chk.MODEL_COLUMNS)]
-    runs = chk.replay(engines, steps, seed)
-    files.append(write_csv(out / "replay.csv", chk.replay_rows(runs), chk.REPLAY_COLUMNS))
-    div = chk.divergence_rows(runs)
-    files.append(write_csv(out / "divergence.csv", div, chk.DIVERGENCE_COLUMNS))
-    files.append(chk.plot_replay(runs, out / "replay.png"))
-    if video:
-        with err.status("filming the replay (replay.mp4, replay.gif)"):
-            files += chk.replay_film(runs, out)
-    summary = Table(title=f"Cross-engine replay: {steps} steps ({steps * 0.02:g} s), same torques, same start")
-    for col in ("pair", "max |dz| first 0.5 s (m)", "max |dz| (m)", "max |dq| first 0.5 s (rad)", "max |dq| (rad)"):
-        summary.add_column(col)
-    for pair in dict.fromkeys(r["pair"] for r in div):
-        prs = [r for r in div if r["pair"] == pair]
-        early = [r for r in prs if r["t_s"] <= 0.5 + 1e-9]
-        summary.add_row(pair, f"{max(r['dz_m'] for r in early):.2e}", f"{max(r['dz_m'] for r in prs):.2e}",
-                        f"{max(r['max_joint_rad'] for r in early):.2e}", f"{max(r['max_joint_rad'] for r in prs):.2e}")
-    console.print(summary)
-    finish_out_dir(out, command_line(), files)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
-    if bad:
-        err.print(f"[bold red]{len(bad)} loaded values differ from the URDF[/]")
+    console.print(chk.model_table(result.rows))
+    console.print(chk.divergence_table(result.summary["divergence"], steps))
+    console.print(f"wrote {', '.join(str(f) for f in result.files)}")
+    if result.summary["bad"]:
+        err.print(f"[bold red]{len(result.summary['bad'])} loaded values differ from the URDF[/]")
         raise typer.Exit(1)
 
 

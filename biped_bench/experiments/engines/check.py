@@ -11,13 +11,18 @@ Two parts:
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from rich.table import Table
 
 from biped_bench.backends import BACKEND_NAMES, make_backend
 from biped_bench.env.gym_env import LEG_LABELS
+from biped_bench.experiments.engines.result import Result, prepare
+from biped_bench.experiments.engines.torques import open_loop_torques
 from biped_bench.model.spec import WalkerSpec, load_spec
 
 MODEL_COLUMNS = ("engine", "quantity", "item", "urdf", "loaded", "rel_diff", "ok")
@@ -28,17 +33,6 @@ DIVERGENCE_COLUMNS = ("t_s", "pair", "dz_m", "dx_m", *(f"d_{n}_rad" for n in LEG
 PAIR_COLORS = ("#CC79A7", "#000000", "#56B4E9")
 PAIR_STYLES = ("-", "--", ":")
 REL_TOL = 1e-9  # loaded values must equal the URDF's to this relative tolerance
-
-
-def open_loop_torques(n_steps: int, seed: int = 0, scale_nm: float = 1.0) -> np.ndarray:
-    """A gait-like open-loop torque sequence (N m), (n_steps, 4): hips in antiphase, knees
-    at twice the hip frequency, plus seeded noise. Keeps the walker up for a few seconds."""
-    t = np.arange(n_steps) * 0.02
-    rng = np.random.default_rng(seed)
-    hip = 0.35 * np.sin(2 * np.pi * 1.2 * t)
-    knee = 0.2 * np.sin(2 * np.pi * 2.4 * t)
-    a = np.stack([hip, -hip, 0.3 + knee, 0.3 - knee], axis=1)
-    return np.clip(a + 0.05 * rng.standard_normal(a.shape), -1, 1) * scale_nm
 
 
 def bent_start(spec: WalkerSpec) -> np.ndarray:
@@ -224,3 +218,66 @@ def replay_film(runs: dict[str, np.ndarray], out: Path, gif: bool = True, dt_s: 
         files.append(out / "replay.gif")
         write_gif_within(film, files[1])
     return files
+
+
+# --- the experiment ---------------------------------------------------------------------------
+
+
+def run(engines: list[str], out: Path, steps: int = 150, seed: int = 0, video: bool = True,
+        overwrite: bool = False, command: str = "biped-bench check", ready: Callable[[], None] = lambda: None,
+        status: Callable[[str], AbstractContextManager] = lambda what: nullcontext()) -> Result:
+    """``biped-bench check`` in ``out``: model.csv, replay.csv, divergence.csv, replay.png (and with
+    ``video`` replay.mp4 and replay.gif), then the manifest. ``ready`` is called once ``out`` is
+    prepared (:class:`InputError` if it cannot be), ``status(what)`` wraps the filming.
+
+    Result: rows are model.csv's; summary has ``bad`` (the loaded values that differ from the URDF),
+    ``divergence`` (divergence.csv's rows) and ``steps``.
+    """
+    from biped_bench.store.io import finish_out_dir, write_csv
+
+    prepare(out, overwrite)
+    ready()
+    rows = [r.as_dict() for engine in engines for r in compare_model(engine)]
+    files = [write_csv(out / "model.csv", rows, MODEL_COLUMNS)]
+    runs = replay(engines, steps, seed)
+    files.append(write_csv(out / "replay.csv", replay_rows(runs), REPLAY_COLUMNS))
+    div = divergence_rows(runs)
+    files.append(write_csv(out / "divergence.csv", div, DIVERGENCE_COLUMNS))
+    files.append(plot_replay(runs, out / "replay.png"))
+    if video:
+        with status("filming the replay (replay.mp4, replay.gif)"):
+            files += replay_film(runs, out)
+    finish_out_dir(out, command, files)
+    return Result(rows, files, {"bad": [r for r in rows if not r["ok"]], "divergence": div, "steps": steps})
+
+
+def model_table(rows: list[dict]) -> Table:
+    """The loaded model against the URDF: one line per engine and quantity, then each difference."""
+    table = Table(title="Loaded model vs URDF (model.csv has every value)")
+    for col in ("engine", "quantity", "items", "max rel. diff", "status"):
+        table.add_column(col)
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        if r["quantity"] != "contact_geometry":
+            groups.setdefault((r["engine"], r["quantity"]), []).append(r)
+    for (engine, quantity), grp in groups.items():
+        n_ok = sum(r["ok"] for r in grp)
+        status = "[green]match[/]" if n_ok == len(grp) else f"[bold red]{len(grp) - n_ok} DIFFER[/]"
+        table.add_row(engine, quantity, str(len(grp)), f"{max(r['rel_diff'] for r in grp):.1e}", status)
+    for r in rows:
+        if not r["ok"]:
+            table.add_row(r["engine"], r["quantity"], r["item"], f"URDF {r['urdf']}", f"[red]loaded {r['loaded']}[/]")
+    return table
+
+
+def divergence_table(div: list[dict], steps: int) -> Table:
+    """Per pair of engines, the largest waist-height and joint-angle divergence: first 0.5 s and all."""
+    table = Table(title=f"Cross-engine replay: {steps} steps ({steps * 0.02:g} s), same torques, same start")
+    for col in ("pair", "max |dz| first 0.5 s (m)", "max |dz| (m)", "max |dq| first 0.5 s (rad)", "max |dq| (rad)"):
+        table.add_column(col)
+    for pair in dict.fromkeys(r["pair"] for r in div):
+        prs = [r for r in div if r["pair"] == pair]
+        early = [r for r in prs if r["t_s"] <= 0.5 + 1e-9]
+        table.add_row(pair, f"{max(r['dz_m'] for r in early):.2e}", f"{max(r['dz_m'] for r in prs):.2e}",
+                      f"{max(r['max_joint_rad'] for r in early):.2e}", f"{max(r['max_joint_rad'] for r in prs):.2e}")
+    return table
