@@ -64,61 +64,100 @@ def train(
     fall_rate, all against environment steps. The folder is not recorded in the run: give
     --tensorboard DIR again with --resume to go on logging into it (the resume hint repeats it).
     """
-    from biped_bench import agents
     from biped_bench.store import runs
 
-    try:
-        if tensorboard is not None:
-            agents.require_tensorboard()  # before anything is made
-            check_out_dir(tensorboard, "--tensorboard")
+    try:  # a bad engine, preset, field, value, physics setting or --out: refused, not a run
         if resume is not None:
-            run = resume
-            config = runs.read_config(run)
+            run, config = resume, _check_resume(resume, tensorboard)
         else:
-            from biped_bench.backends import parse_engine_set
-
-            config = runs.TrainConfig(
-                backend=parse_engine_set(backend), algo=agents.check_algo(algo), preset=preset, seed=seed,
-                total_steps=steps, overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
-                eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
-                checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
-                stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule)
+            config = _train_config(backend, algo, preset, seed, steps, set_, eval_every, eval_every_episodes,
+                                   eval_episodes, checkpoint_every, goal_distance, stop_on_success, randomize,
+                                   success_rule, tensorboard)
             run = runs.create_run(config, out, name, command=command_line())
-    except ValueError as exc:  # a bad engine, preset, field, value, physics setting or --out; not a run
+    except ValueError as exc:
         fail(str(exc))
     from biped_bench.experiments.training import train as tr  # after the checks: a refusal stays quick
 
     console.print(f"run folder: [bold]{run}[/]")
     progress, update = live_progress(config.total_steps, f"{config.backend} {config.algo}/{config.preset} s{config.seed}",
-                                  progress_bar and err.is_terminal)
+                                     progress_bar and err.is_terminal)
     try:
         with progress:
-            final = tr.train(run, resume=resume is not None, on_update=update, trust=trust, command=command_line(),
-                             tensorboard=tensorboard)
+            result = tr.resume(run, trust=trust, on_update=update, tensorboard=tensorboard, command=command_line(),
+                               fresh=resume is None)
     except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
         fail(str(exc))
     except KeyboardInterrupt as exc:
-        from rich.markup import escape
-
-        again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
-        try:  # what a resume starts from, read back from the run: the truth, not a hope
-            at = runs.resume_point(run)
-            start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
-        except ValueError as why:
-            start = f"its checkpoint cannot be read ({why})"
-        unrecorded = ("" if getattr(exc, "status_recorded", True)
-                      else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
-        err.print(f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
-                  f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}", highlight=False)
+        _say_interrupted(run, tensorboard, exc)
         raise typer.Exit(130)
     except Exception as exc:
-        if getattr(exc, "status_recorded", False):
-            where = f"recorded in {run}/status.json"
-        elif hasattr(exc, "status_error"):
-            where = f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
-        else:
-            where = f"not recorded in {run}/status.json: it failed before training began"
-        fail(f"training failed: {type(exc).__name__}: {exc} ({where})", code=1)
+        fail(f"training failed: {type(exc).__name__}: {exc} ({_fault_recorded(run, exc)})", code=1)
+    _say_finished(result.summary)
+
+
+def _check_tensorboard(tensorboard: Optional[Path]) -> None:
+    """ValueError for a --tensorboard folder that cannot be one, or the package missing."""
+    from biped_bench import agents
+
+    if tensorboard is not None:
+        agents.require_tensorboard()  # before anything is made
+        check_out_dir(tensorboard, "--tensorboard")
+
+
+def _check_resume(run: Path, tensorboard: Optional[Path]):
+    """The configuration of the run ``train --resume`` goes on with (ValueError: not a run)."""
+    from biped_bench.store import runs
+
+    _check_tensorboard(tensorboard)
+    return runs.read_config(run)
+
+
+def _train_config(backend: str, algo: str, preset: str, seed: int, steps: int, set_: list[str], eval_every: int,
+                  eval_every_episodes: int, eval_episodes: int, checkpoint_every: int, goal_distance: float,
+                  stop_on_success: bool, randomize: list[str], success_rule: str, tensorboard: Optional[Path]):
+    """The TrainConfig of ``train``'s options (ValueError for a bad one)."""
+    from biped_bench import agents
+    from biped_bench.backends import parse_engine_set
+    from biped_bench.store import runs
+
+    _check_tensorboard(tensorboard)
+    return runs.TrainConfig(
+        backend=parse_engine_set(backend), algo=agents.check_algo(algo), preset=preset, seed=seed,
+        total_steps=steps, overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
+        eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
+        checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
+        stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule)
+
+
+def _say_interrupted(run: Path, tensorboard: Optional[Path], exc: BaseException) -> None:
+    """The interrupted run's line on stderr: where a resume starts, and its command."""
+    from rich.markup import escape
+
+    from biped_bench.store import runs
+
+    again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
+    try:  # what a resume starts from, read back from the run: the truth, not a hope
+        at = runs.resume_point(run)
+        start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
+    except ValueError as why:
+        start = f"its checkpoint cannot be read ({why})"
+    unrecorded = ("" if getattr(exc, "status_recorded", True)
+                  else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
+    err.print(f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
+              f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}", highlight=False)
+
+
+def _fault_recorded(run: Path, exc: BaseException) -> str:
+    """Whether (and where) a training failure was recorded, for its message."""
+    if getattr(exc, "status_recorded", False):
+        return f"recorded in {run}/status.json"
+    if hasattr(exc, "status_error"):
+        return f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
+    return f"not recorded in {run}/status.json: it failed before training began"
+
+
+def _say_finished(final: dict) -> None:
+    """A finished run's lines: steps, final evaluation, first walks, episodes per engine."""
     fe = final["final_eval"]
     console.print(f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
                   f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "

@@ -66,7 +66,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, NoReturn, Optional
 
 import typer
 
@@ -845,6 +845,120 @@ def sweep_args(backends: str, algo: str, preset: str, seeds: str, steps: int, ou
     return args
 
 
+# -- the Python API ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A sweep as ``biped-bench sweep`` takes it: the grid's names as its options' texts
+    (engines, algorithms and presets comma-separated, engines of one run joined by ``+``; seeds
+    as ``0-4``, ``0,2,5`` or ``3``), and the options of every run."""
+
+    out: Path  # the results folder: one run folder per grid point, and sweep.csv
+    backends: str = "all"
+    algos: str = "ddpg"
+    presets: str = "paper"
+    seeds: str = "0-4"
+    steps: int = 200_000  # environment steps (50 Hz control steps) per run
+    workers: int | None = None  # runs at a time (default: the cores here; a Ray cluster's CPUs with address)
+    executor: str = "local"  # "local" (subprocesses here) or "ray" (one Ray task per run)
+    address: str | None = None  # the Ray cluster to join (default: start a local one)
+    retries: int = 2  # retries of a failed run, each a resume
+    overrides: tuple[str, ...] = ()  # "key=value" preset fields for every run (train --set)
+    eval_every: int = 10_000  # steps between evaluations
+    eval_episodes: int = 5
+    checkpoint_every: int = 20_000
+    stop_on_success: bool = False
+    success_rule: str = "eval"
+    randomize: tuple[str, ...] = ()  # "NAME=LO:HI" (train --randomize)
+    tensorboard: Path | None = None  # one TensorBoard sub-folder per run in it
+
+    def train_args(self) -> list[str]:
+        """The further ``biped-bench train`` options of every new run."""
+        from biped_bench.env.randomize import parse_ranges
+
+        randomized = [r.as_text() for r in parse_ranges(list(self.randomize))]
+        return ["--eval-every", str(self.eval_every), "--eval-episodes", str(self.eval_episodes),
+                "--checkpoint-every", str(self.checkpoint_every), *(["--stop-on-success"] if self.stop_on_success else []),
+                *(["--success-rule", self.success_rule] if self.success_rule != "eval" else []),
+                *[x for r in randomized for x in ("--randomize", r)]]
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A sweep's end: this grid's sweep.csv rows (grid order), the files written, the counts."""
+
+    out: Path
+    rows: list[dict[str, Any]]
+    files: list[Path]
+    counts: dict[str, int]  # status -> runs (finished, skipped, failed, interrupted)
+    wall_s: float  # this sweep's wall-clock (s)
+
+    @property
+    def failed(self) -> int:
+        """How many runs failed (the command then exits 1)."""
+        return self.counts.get("failed", 0)
+
+
+def plan(spec: SweepSpec) -> list[RunSpec]:
+    """Every input of ``spec`` checked, before anything is made or started; the grid's runs.
+
+    ValueError with the message the command prints (an unknown engine, algorithm, preset or
+    field; seeds that do not parse; an empty grid; a bad executor, ``--address`` or
+    ``--out``); :class:`SweepRefusedError` for a folder of the grid that holds another run."""
+    from biped_bench import agents
+    from biped_bench.backends import parse_backends
+    from biped_bench.env.randomize import parse_ranges, solver_of
+
+    if spec.tensorboard is not None:
+        agents.require_tensorboard()  # first: the checks below import SB3, which takes seconds
+        check_out_dir(spec.tensorboard, "--tensorboard")
+    backends, overrides = spec.backends, list(spec.overrides)
+    engines = parse_backends(backends) if "+" not in backends else parse_names(backends)
+    if spec.success_rule not in runs.SUCCESS_RULES:
+        raise ValueError(f"unknown success rule {spec.success_rule!r}: valid are {', '.join(runs.SUCCESS_RULES)}")
+    algo_list = list(agents.ALGORITHMS) if spec.algos.strip().lower() == "all" else parse_names(spec.algos)
+    parsed = agents.parse_overrides(overrides)
+    for algo, preset in itertools.product(algo_list, parse_names(spec.presets)):
+        agents.resolve(algo, preset, parsed)
+    specs = expand_grid(engines, algo_list, parse_names(spec.presets), parse_seeds(spec.seeds))
+    check_randomized(engines, parse_ranges(list(spec.randomize)), solver_of(parsed.get("env")))
+    _check_executor(spec, specs)
+    check_out_dir(spec.out)
+    check_grid(specs, Path(spec.out).resolve(), spec.steps, overrides)  # sweep() checks again, under the lock
+    _earlier_rows(Path(spec.out).resolve())
+    return specs
+
+
+def _check_executor(spec: SweepSpec, specs: Sequence[RunSpec]) -> None:
+    """ValueError for an empty grid, an unknown executor, an address without Ray or Ray missing."""
+    if not specs:
+        raise ValueError("the grid is empty: give at least one engine, algorithm, preset and seed")
+    if spec.executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {spec.executor!r}: valid executors are {', '.join(EXECUTORS)}")
+    if spec.address and spec.executor != "ray":
+        raise ValueError("--address is for --executor ray")
+    if spec.executor == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError("--executor ray needs Ray: pip install 'biped-bench[ray]'")
+
+
+def run(spec: SweepSpec, grid: Sequence[RunSpec] | None = None, live: bool = True) -> SweepResult:
+    """Bring every run of ``spec``'s grid to finished (see :func:`sweep`); the notebook's
+    ``biped-bench sweep``. ``grid``: the runs :func:`plan` returned (planned here if None).
+    Raises what :func:`plan` raises, :class:`~biped_bench.store.runs.RunLockedError` when
+    another sweep writes the folder, KeyboardInterrupt on a stop signal (sweep.csv written);
+    a failed run is a row, not an exception (see :attr:`SweepResult.failed`)."""
+    specs = list(grid) if grid is not None else plan(spec)
+    t0 = time.perf_counter()
+    rows = sweep(specs, spec.out, spec.steps, list(spec.overrides), spec.train_args(), spec.workers, spec.executor,
+                 spec.address, spec.retries, live=live, tensorboard=spec.tensorboard)
+    counts = dict(collections.Counter(r["status"] for r in rows))
+    return SweepResult(out=Path(spec.out), rows=rows, files=[Path(spec.out) / "sweep.csv"], counts=counts,
+                       wall_s=time.perf_counter() - t0)
+
+
 # -- the command ---------------------------------------------------------------------------
 
 def results_table(rows: Sequence[dict[str, Any]], title: str):
@@ -900,70 +1014,33 @@ def sweep_command(
     """
     from biped_bench.process.console import make_console
 
-    from biped_bench import agents
-    from biped_bench.backends import parse_backends
-    from biped_bench.env.randomize import parse_ranges, solver_of
-
     err = make_console(stderr=True)
     catch_stop_signals()  # a stop signal from here on exits 130, whenever it comes
     if os.environ.get(SIGNAL_AT_START_ENV):
         os.kill(os.getpid(), signal.SIGTERM)
 
-    def fail(message: str) -> None:
+    def fail(message: str) -> NoReturn:
         from rich.markup import escape
 
         # Escaped: rich would take "[ray]" in "pip install 'biped-bench[ray]'" for markup.
         err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
         raise typer.Exit(EXIT_BAD_INPUT)
 
-    # Every input is checked before anything is made or started.
-    if tensorboard is not None:
-        try:
-            agents.require_tensorboard()  # first: the checks below import SB3, which takes seconds
-            check_out_dir(tensorboard, "--tensorboard")
-        except ValueError as exc:
-            fail(str(exc))
-    try:
-        engines = parse_backends(backends) if "+" not in backends else parse_names(backends)
-        randomized = [r.as_text() for r in parse_ranges(randomize)]
-        if success_rule not in runs.SUCCESS_RULES:
-            raise ValueError(f"unknown success rule {success_rule!r}: valid are {', '.join(runs.SUCCESS_RULES)}")
-        algo_list = list(agents.ALGORITHMS) if algos.strip().lower() == "all" else parse_names(algos)
-        overrides = agents.parse_overrides(set_)
-        for algo, preset in itertools.product(algo_list, parse_names(presets)):
-            agents.resolve(algo, preset, overrides)
-        specs = expand_grid(engines, algo_list, parse_names(presets), parse_seeds(seeds))
-        check_randomized(engines, parse_ranges(randomize), solver_of(overrides.get("env")))
-    except ValueError as exc:  # unknown engine, algorithm, preset or field; seeds that do not parse
-        fail(str(exc))
-    if not specs:
-        fail("the grid is empty: give at least one engine, algorithm, preset and seed")
-    if executor not in EXECUTORS:
-        fail(f"unknown executor {executor!r}: valid executors are {', '.join(EXECUTORS)}")
-    if address and executor != "ray":
-        fail("--address is for --executor ray")
-    if executor == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            fail("--executor ray needs Ray: pip install 'biped-bench[ray]'")
-    try:
-        check_out_dir(out)
-        check_grid(specs, Path(out).resolve(), steps, set_)  # sweep() checks again, under the folder's lock
-        _earlier_rows(Path(out).resolve())
+    spec = SweepSpec(out=out, backends=backends, algos=algos, presets=presets, seeds=seeds, steps=steps,
+                     workers=workers, executor=executor, address=address, retries=retries, overrides=tuple(set_),
+                     eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
+                     stop_on_success=stop_on_success, success_rule=success_rule, randomize=tuple(randomize),
+                     tensorboard=tensorboard)
+    try:  # every input is checked before anything is made or started
+        grid = plan(spec)
     except SweepRefusedError as exc:
         fail(f"{exc}; nothing was started or written")
-    except ValueError as exc:
+    except ValueError as exc:  # unknown engine, algorithm, preset or field; seeds that do not parse
         fail(str(exc))
-    train_args = ["--eval-every", str(eval_every), "--eval-episodes", str(eval_episodes),
-                  "--checkpoint-every", str(checkpoint_every), *(["--stop-on-success"] if stop_on_success else []),
-                  *(["--success-rule", success_rule] if success_rule != "eval" else []),
-                  *[x for r in randomized for x in ("--randomize", r)]]
-    err.print(f"sweep: {len(specs)} run{'' if len(specs) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
+    err.print(f"sweep: {len(grid)} run{'' if len(grid) == 1 else 's'} x {steps:,} steps into {out} ({executor}, "
               f"{'cluster CPUs' if address else _plural(workers or default_workers(), 'worker')})", highlight=False)
-    t0 = time.perf_counter()
     try:
-        rows = sweep(specs, out, steps, set_, train_args, workers, executor, address, retries, tensorboard=tensorboard)
+        result = run(spec, grid)
     except runs.RunLockedError as exc:  # another sweep writes this folder
         fail(f"{exc}; nothing was started")
     except SweepRefusedError as exc:  # a folder of the grid holds another run: nothing was started or written
@@ -973,12 +1050,19 @@ def sweep_command(
                   "resumable: run the same command again to go on", highlight=False)
         _signal_again_failpoint()  # where a second SIGTERM once ended the process with -15
         raise typer.Exit(EXIT_INTERRUPTED)
-    counts = collections.Counter(r["status"] for r in rows)
+    _print_result(result, err)
+
+
+def _print_result(result: SweepResult, err) -> None:
+    """The sweep's table on stdout; exit status 1 (said on stderr) if a run failed."""
+    from biped_bench.process.console import make_console
+
+    rows, counts = result.rows, result.counts
     console = make_console()
-    console.print(results_table(rows, f"sweep: {len(rows)} runs in {time.perf_counter() - t0:.0f} s: "
+    console.print(results_table(rows, f"sweep: {len(rows)} runs in {result.wall_s:.0f} s: "
                                       + ", ".join(f"{n} {s}" for s, n in counts.items())))
-    console.print(f"wrote {out / 'sweep.csv'}", highlight=False)
-    if counts.get("failed"):
-        err.print(f"[bold red]{counts['failed']} run(s) failed[/]; see the error column of sweep.csv and each "
+    console.print(f"wrote {result.out / 'sweep.csv'}", highlight=False)
+    if result.failed:
+        err.print(f"[bold red]{result.failed} run(s) failed[/]; see the error column of sweep.csv and each "
                   f"run's {LOG_NAME}; rerun the same command to retry them")
         raise typer.Exit(1)

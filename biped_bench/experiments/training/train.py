@@ -29,6 +29,8 @@ import contextlib
 import os
 import signal
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -310,6 +312,91 @@ def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, 
             return _train(run, config, ckpt, status, on_update, board, resume_hint, blobs=blobs)
         with placement.one_cpu() as cpu:
             return _train(run, config, ckpt, status, on_update, board, resume_hint, cpu, blobs=blobs)
+
+
+# -- the Python API ------------------------------------------------------------------------
+
+# on_update(steps, wall_s, last_eval): called every 25 steps (steps done, training seconds so
+# far, the last evaluation's means or None), e.g. to move a progress bar.
+OnUpdate = Callable[[int, float, "dict[str, Any] | None"], None]
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """A trained run: its folder, its final state and what it wrote."""
+
+    run: Path  # the run folder
+    state: str  # status.json's state: "finished"
+    steps: int  # environment steps trained (50 Hz control steps)
+    first_walk: int | None  # steps at the first evaluation whose episodes all walked (None: never)
+    files: list[Path] = field(default_factory=list)  # the run folder's files (config.json, progress.csv, ...)
+    summary: dict[str, Any] = field(default_factory=dict)  # status.json's final fields (final_eval, wall_s, ...)
+
+
+def create(config: TrainConfig, out: Path, name: str | None = None, command: str | None = None) -> Path:
+    """Make the run folder of ``config`` under ``out`` (named ``name``, default
+    ENGINE-ALGO-PRESET-sSEED-TIME); ValueError (nothing written) for a bad configuration.
+    ``command``: what config.json records as the command that made it (default: the
+    ``biped-bench train`` command line that makes the same run, see :func:`train_argv`)."""
+    if command is None:
+        command = command_line(train_argv(config, out, name))
+    return runs.create_run(config, out, name, command=command)
+
+
+def train_argv(config: TrainConfig, out: Path, name: str | None = None) -> list[str]:
+    """The ``biped-bench train`` arguments (without ``biped-bench``) that make ``config``'s run
+    in ``out``: every field as its option, so that config.json's command makes the same run."""
+    argv = ["train", "--backend", config.backend, "--algo", config.algo, "--preset", config.preset,
+            "--seed", str(config.seed), "--steps", str(config.total_steps), "--out", str(out)]
+    if name is not None:
+        argv += ["--name", name]
+    argv += [x for item in _set_items(config.overrides) for x in ("--set", item)]
+    argv += ["--eval-every", str(config.eval_every_steps), "--eval-every-episodes", str(config.eval_every_episodes),
+             "--eval-episodes", str(config.eval_episodes), "--checkpoint-every", str(config.checkpoint_every_steps),
+             "--goal-distance", str(config.goal_distance_m)]
+    argv += ["--stop-on-success"] if config.stop_on_success else []
+    argv += ["--success-rule", config.success_rule] if config.success_rule != "eval" else []
+    return argv + [x for r in config.randomize for x in ("--randomize", r)]
+
+
+def _set_items(overrides: dict[str, Any]) -> list[str]:
+    """``--set`` items of parsed overrides (``key=JSON``): each parses back to the same value."""
+    import json
+
+    return [f"{key}={json.dumps(value)}" for key, value in overrides.items()]
+
+
+def run(config: TrainConfig, out: Path, name: str | None = None, *, on_update: OnUpdate | None = None,
+        tensorboard: Path | None = None, command: str | None = None) -> TrainResult:
+    """Make a new run of ``config`` under ``out`` and train it to its end (``config.total_steps``
+    steps, or its first walk with ``stop_on_success``); the notebook's ``biped-bench train``.
+
+    ValueError (nothing written) for a bad configuration or ``out``; a failure during training
+    is recorded in the run's status.json and raised (see :func:`train`); Ctrl-C leaves the run
+    resumable with :func:`resume`."""
+    if tensorboard is not None:
+        agents.require_tensorboard()  # before the folder is made
+    folder = create(config, out, name, command)
+    return resume(folder, on_update=on_update, tensorboard=tensorboard, command=command, fresh=True)
+
+
+def resume(run_dir: Path, *, trust: bool = False, on_update: OnUpdate | None = None, tensorboard: Path | None = None,
+           command: str | None = None, fresh: bool = False) -> TrainResult:
+    """Train the run in ``run_dir`` on from its last checkpoint (from step 0 with ``fresh``, or
+    where it has none) to its end; returns its :class:`TrainResult`. ``trust``: open a
+    checkpoint this machine did not write (see :func:`train`)."""
+    run_dir = Path(run_dir)
+    argv = ["train", "--resume", str(run_dir)] + (["--tensorboard", str(tensorboard)] if tensorboard else [])
+    final = train(run_dir, resume=not fresh, on_update=on_update, trust=trust,
+                  command=command if command is not None else command_line(argv), tensorboard=tensorboard)
+    return result_of(run_dir, final)
+
+
+def result_of(run_dir: Path, final: dict[str, Any]) -> TrainResult:
+    """The :class:`TrainResult` of a run that :func:`train` finished with status ``final``."""
+    files = sorted(p for p in Path(run_dir).iterdir() if p.is_file() and not p.name.startswith("."))
+    return TrainResult(run=Path(run_dir), state="finished", steps=int(final["timesteps"]),
+                       first_walk=final.get("first_walk_timesteps"), files=files, summary=dict(final))
 
 
 def _refuse_finished(run: Path) -> dict[str, Any]:
