@@ -1,6 +1,6 @@
 """Env steps per second against each engine's raw loop, in one run, on one core.
 
-    .venv/bin/python benchmarks/env_speed.py [--steps 500] [--rounds 31] [--out results/benchmarks]
+    .venv/bin/python benchmarks/env_speed.py [--steps 500] [--rounds 31] [--out results/speed/benchmarks]
 
 Target: the env (as gym.make returns it, wrappers included) costs at most 10 % over the
 raw loop on every engine.

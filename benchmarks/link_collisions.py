@@ -11,7 +11,7 @@ with the hip and knee spheres taken out (feet only, as biped-bench had it before
    every engine with both walkers, the same seeded episodes: how many episodes differ at all
    (return, distance, steps), and the success rate with each.
 
-    python benchmarks/link_collisions.py --out results/issue14/link-collisions
+    python benchmarks/link_collisions.py --out results/leg-spheres/link-collisions
 """
 
 from __future__ import annotations

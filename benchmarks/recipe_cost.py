@@ -1,9 +1,9 @@
 """Seconds to walk on one core, for each training recipe (issue 12): its runs' steps, priced at
 rates measured in one run of this script.
 
-    .venv/bin/python benchmarks/recipe_cost.py plain=results/time_to_walk/sprint-small/runs \
-        randomized=results/issue12/randomized/runs,results/issue12/randomized2/mujoco-runs,results/issue12/randomized2/dart-runs \
-        all-three=results/issue12/all3/runs leave-one-out=results/issue12/loo/runs --core 1 --out results/issue12/recipe-cost
+    .venv/bin/python benchmarks/recipe_cost.py plain=results/time-to-walk/sprint-small/runs \
+        randomized=results/recipes/randomized/runs,results/recipes/randomized2/mujoco-runs,results/recipes/randomized2/dart-runs \
+        all-three=results/recipes/all3/runs leave-one-out=results/recipes/loo/runs --core 1 --out results/recipes/cost
 
 The recipes' runs shared this 2-core machine with tests and other runs, so their own clocks say
 more about the machine than about the recipe. Here each distinct training setup of a recipe (its

@@ -1,6 +1,6 @@
 """What rendering costs an env that does not render: env steps/s before and after, in one run.
 
-    .venv/bin/python benchmarks/render_cost.py [--base REV] [--rounds 11] [--steps 4000] [--out results/benchmarks]
+    .venv/bin/python benchmarks/render_cost.py [--base REV] [--rounds 11] [--steps 4000] [--out results/speed/benchmarks]
 
 Target: an env made without ``render_mode`` steps as fast as before rendering existed (the
 ratio within noise of 1). Each round runs, in turn and on one core, a fresh process of the

@@ -7,8 +7,8 @@ which each stopped (its first walk, with ``--stop-on-success``).
 Writes same_learning.csv (one row per run) and, in manifest.json, the identical runs per engine and
 each engine's steps to walk before and after.
 
-    python benchmarks/same_learning.py results/time_to_walk/sprint-small/runs out/issue14/sprint4/runs \
-        --out results/issue14/same-learning
+    python benchmarks/same_learning.py results/time-to-walk/sprint-small/runs out/issue14/sprint4/runs \
+        --out results/leg-spheres/same-learning
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ whose policies walk elsewhere, success would rise where the error falls.
 Writes step_size.csv (one row per step, training engine and evaluation engine: success with
 its 95 % interval over seeds and episodes), step_size.png and step_size.md.
 
-    python benchmarks/step_size.py out/issue14/sprint4/runs --accuracy results/issue14/accuracy \
-        --out results/issue14/step-size
+    python benchmarks/step_size.py out/issue14/sprint4/runs --accuracy results/accuracy/engines \
+        --out results/accuracy/step-size
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """How a sweep scales with workers, and what one run needs (CPU, memory, disk).
 
     .venv/bin/python benchmarks/sweep_scaling.py [--runs 4] [--steps 2000] [--workers 1,2]
-                                                 [--backend mujoco] [--out results/benchmarks]
+                                                 [--backend mujoco] [--out results/speed/benchmarks]
 
 Runs the same ``--runs`` short runs (one engine, seeds 0..runs-1, a small network) once per
 worker count, each time in a fresh folder, with the local executor, and prints Markdown tables:

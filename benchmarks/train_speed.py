@@ -2,7 +2,7 @@
 and batch, biped-bench's paper preset against plain SB3 DDPG, in one run; and the TD3 presets
 behind the time-to-walk figures, SB3 against SBX.
 
-    .venv/bin/python benchmarks/train_speed.py [--engine mujoco] [--steps 1000] [--out results/benchmarks]
+    .venv/bin/python benchmarks/train_speed.py [--engine mujoco] [--steps 1000] [--out results/speed/benchmarks]
 
 Rows (all on one core, after 300 warm-up steps so that every timed step trains):
 - plain SB3 DDPG, MlpPolicy 400-300, batch 64, torch's default thread count;

@@ -1,7 +1,7 @@
 """Where td3/sprint's training time goes: its steps per second with one setting changed at a
-time (the probe behind td3/sprint-small; results/time_to_walk/tuning/README.md).
+time (the probe behind td3/sprint-small; results/time-to-walk/tuning/README.md).
 
-    .venv/bin/python benchmarks/update_cost.py [--engine mujoco] [--steps 3000] [--core 1] [--out results/benchmarks]
+    .venv/bin/python benchmarks/update_cost.py [--engine mujoco] [--steps 3000] [--core 1] [--out results/speed/benchmarks]
 
 Each row in a fresh process pinned to one core, after 300 warm-up steps (so every timed step
 trains), best of ``--rounds`` alternating rounds.

@@ -1,6 +1,6 @@
 """How long a side-by-side film of a 1,600-step episode in the three engines takes, on one core.
 
-    .venv/bin/python benchmarks/video_speed.py [--run RUN] [--seed 0] [--out results/benchmarks]
+    .venv/bin/python benchmarks/video_speed.py [--run RUN] [--seed 0] [--out results/speed/benchmarks]
 
 Target: under 60 s on one core for the whole film (simulation, drawing, MP4 and GIF) of an
 episode of 1,600 control steps (32 s) in PyBullet, MuJoCo and DART side by side.

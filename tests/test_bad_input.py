@@ -17,11 +17,12 @@ from pathlib import Path
 import pytest
 
 from biped_bench import agents
-from tests.conftest import ROOT, run_cli
+from tests.committed import committed
+from tests.conftest import run_cli
 from tests.faults import needs_mount_namespace, run_on_small_fs
 
 # A committed run with its policy (td3/sprint-small, a 128x128 net: replayed from policy.json).
-RUN = ROOT / "results" / "time_to_walk" / "sprint-small" / "runs" / "mujoco-td3-sprint-small-s0"
+RUN = committed("time-to-walk/sprint-small/runs", "mujoco-td3-sprint-small-s0")
 
 
 def one_line_error(res, *needles: str) -> str:
@@ -116,7 +117,7 @@ def test_a_deeply_nested_set_value_is_refused_with_a_message(tmp_path):
 
 # -- 1. a full or read-only disk: one line naming the file, nothing finished changed ------------
 
-SPEED = ROOT / "results" / "speed"  # a small finished result (manifest.json, speed.csv, speed.png)
+SPEED = committed("speed/engines")  # a small finished result (manifest.json, speed.csv, speed.png)
 
 
 def disk_args(command: str, mount: Path) -> list[str]:
@@ -161,7 +162,7 @@ def test_a_full_or_read_only_disk_is_one_line_naming_the_file(tmp_path, earlier_
         assert "reads as unfinished" in line
         assert not (left / "new" / "manifest.json").exists()  # unfinished, as a half-written folder must read
     # What was finished before is byte for byte what it was.
-    assert tree_digest(left / "speed") == tree_digest(SPEED)
+    assert tree_digest(left / SPEED.name) == tree_digest(SPEED)
     assert tree_digest(left / "earlier-report") == tree_digest(earlier)
 
 
@@ -186,7 +187,7 @@ def test_pack_names_a_broken_manifest(tmp_path, manifest, problem):
 
 def test_report_names_a_config_json_whose_train_is_a_list(tmp_path):
     src = tmp_path / "results"
-    good = ROOT / "results" / "time_to_walk" / "runs" / "dart-td3-sprint-s0"
+    good = committed("time-to-walk/runs", "dart-td3-sprint-s0")
     shutil.copytree(good, src / "bad-run")
     shutil.copytree(good, src / "good-run")
     config = json.loads((src / "bad-run" / "config.json").read_text())

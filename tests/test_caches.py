@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from biped_bench.experiments.training.evaluate import parse_perturb, parse_physics
-from tests.conftest import ROOT, run_cli
+from tests.committed import committed
+from tests.conftest import run_cli
 
-COMMITTED = ROOT / "results" / "time_to_walk" / "sprint-small" / "runs"
+COMMITTED = committed("time-to-walk/sprint-small/runs")
 RUN = "pybullet-td3-sprint-small-s0"  # falls in its first PyBullet episode (seed 0) at 4.10 m
 OTHER = "mujoco-td3-sprint-small-s0"  # walks it in PyBullet (10.01 m)
 

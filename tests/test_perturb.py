@@ -12,6 +12,7 @@ import biped_bench  # noqa: F401  (registers the envs)
 from biped_bench.backends import BACKEND_NAMES, PhysicsConfig, make_backend
 from biped_bench.model.spec import load_spec
 from biped_bench.env.perturb import Perturbations
+from tests.committed import committed
 from tests.conftest import assert_replays_from_saved_state, run_cli
 
 ACTIONS = (0.5 * np.random.default_rng(1).uniform(-1, 1, (60, 4))).astype(np.float32)
@@ -147,9 +148,8 @@ def test_eval_perturb_disturbs_the_episodes_and_records_it(tmp_path):
     import json
 
     from biped_bench.store.io import read_csv
-    from tests.conftest import ROOT
 
-    run = ROOT / "results" / "reference" / "runs" / "mujoco-ddpg-paper-s0"
+    run = committed("reference/runs", "mujoco-ddpg-paper-s0")
     plain = run_cli("eval", str(run), "--episodes", "1", "--out", str(tmp_path / "plain"))
     pushed = run_cli("eval", str(run), "--episodes", "1", "--perturb", "push_ns=-0.4", "--perturb", "push_at_s=1")
     assert plain.returncode == 0 and pushed.returncode == 0, plain.stderr + pushed.stderr

@@ -21,7 +21,7 @@ import biped_bench  # noqa: F401  (registers BipedBench-v0)
 from biped_bench import agents
 from biped_bench.agents.policy import (FORMAT, POLICY_JSON, POLICY_NPZ, VERSION, PolicyFileError, export_policy,
                                        load_policy, sha256_file)
-from tests.conftest import ROOT
+from tests.committed import committed
 from tests.payloads import payload_object
 
 torch.set_num_threads(1)  # two shared cores on the test machine
@@ -354,7 +354,7 @@ def test_a_policy_acts_the_same_on_any_number_of_torch_threads():
 
     from biped_bench.agents.policy import load_policy
 
-    policy = load_policy(ROOT / "results" / "reference" / "runs" / "mujoco-ddpg-paper-s0")
+    policy = load_policy(committed("reference/runs", "mujoco-ddpg-paper-s0"))
     obs = np.random.default_rng(0).normal(size=(300, 12)).astype(np.float32)
     before = torch.get_num_threads()
     try:

@@ -17,13 +17,14 @@ from biped_bench.env.perturb import Perturbations
 from biped_bench.env.randomize import EpisodePlan, TrainingEnv, apply, parse_range, parse_ranges
 from biped_bench.render.frame import WalkerDrawing
 from biped_bench.store.runs import first_walk
-from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
+from tests.committed import committed
+from tests.conftest import assert_gap_free, run_cli, train_and_kill
 
 G = 9.81
 TINY = ["--algo", "ddpg", "--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]",
         "--set", "batch_size=32", "--eval-every", "100", "--eval-episodes", "1", "--checkpoint-every", "100",
         "--no-progress"]
-REFERENCE_RUN = ROOT / "results" / "time_to_walk" / "sprint-small" / "runs" / "pybullet-td3-sprint-small-s0"
+REFERENCE_RUN = committed("time-to-walk/sprint-small/runs", "pybullet-td3-sprint-small-s0")
 
 
 def read(path: Path) -> list[dict[str, str]]:
@@ -318,8 +319,8 @@ def test_robustness_evaluates_the_point_that_changes_nothing_once_for_every_sett
 
 
 def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_path):
-    plain = ROOT / "results" / "time_to_walk" / "sprint-small" / "transfer"
-    stiff = ROOT / "results" / "time_to_walk" / "mujoco-stiff" / "transfer"
+    plain = committed("time-to-walk/sprint-small/transfer")
+    stiff = committed("time-to-walk/mujoco-stiff/transfer")
     out = tmp_path / "recipes"
     res = run_cli("recipes", f"plain={plain}", f"stiff={stiff}", "--out", str(out))
     assert res.returncode == 0, res.stderr
@@ -332,7 +333,7 @@ def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_pa
         np.mean([v for (t, e), v in rates.items() if t != e]))
     assert summary["stiff"]["cells"] == "3" and len(read(out / "recipes.csv")) == 12
     # One recipe from two folders: the rows of each, and a cell given twice is refused.
-    randomized = ROOT / "results" / "issue12" / "randomized" / "transfer"
+    randomized = committed("recipes/randomized/transfer")
     res = run_cli("recipes", f"joined={randomized},{stiff}", "--out", str(tmp_path / "joined"))
     assert res.returncode == 0, res.stderr
     joined = read(tmp_path / "joined" / "recipes.csv")

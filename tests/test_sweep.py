@@ -17,6 +17,7 @@ import pytest
 
 from biped_bench.experiments.training.sweep import RunSpec, expand_grid, parse_seeds, run_one
 from biped_bench.experiments.training.train import KILL_AFTER_CHECKPOINT_ENV
+from tests.committed import committed
 from tests.conftest import ROOT, assert_gap_free
 
 TINY_SET = ["--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32"]
@@ -130,7 +131,7 @@ def test_finished_run_that_stopped_on_success_within_both_budgets_is_skipped(tmp
     assert tree_state(run) == before
 
 
-COMMITTED = ROOT / "results" / "time_to_walk" / "sprint-small" / "runs"  # 15 finished runs, with policies
+COMMITTED = committed("time-to-walk/sprint-small/runs")  # 15 finished runs, with policies
 # The grid the committed runs were swept with (their config.json's; only these fields are compared).
 COMMITTED_GRID = ["--backends", "pybullet", "--algos", "td3", "--presets", "sprint-small", "--steps", "50000"]
 

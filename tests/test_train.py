@@ -16,6 +16,7 @@ import pytest
 from biped_bench.backends import BACKEND_NAMES
 from biped_bench.experiments.training.evaluate import EVAL_COLUMNS, TRAJECTORY_COLUMNS, default_eval_dir
 from biped_bench.experiments.training.train import PROGRESS_COLUMNS
+from tests.committed import committed
 from tests.conftest import ROOT, assert_gap_free, run_cli, train_and_kill
 
 TINY = ["--preset", "fast", "--set", "learning_starts=50", "--set", "net_arch=[16,16]", "--set", "batch_size=32",
@@ -205,7 +206,7 @@ def test_bad_algorithm_and_preset(tmp_path):
 def test_a_shared_finished_run_without_its_policy_says_so_and_writes_nothing(tmp_path):
     """results/ keeps some finished runs without their policies (their curves are the evidence):
     eval says the run is finished but its policy files are not there, rather than 'not finished'."""
-    run = ROOT / "results" / "time_to_walk" / "runs" / "pybullet-td3-sprint-s0"
+    run = committed("time-to-walk/runs", "pybullet-td3-sprint-s0")
     assert json.loads((run / "status.json").read_text())["state"] == "finished" and not (run / "policy.npz").exists()
     res = run_cli("eval", str(run), "--episodes", "1", "--out", str(tmp_path / "e"))
     assert res.returncode == 2 and "finished, but its policy files" in res.stderr, res.stderr

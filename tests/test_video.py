@@ -17,9 +17,10 @@ from biped_bench.backends import BACKEND_NAMES
 from biped_bench.experiments.training.evaluate import policy_actor, run_episodes
 from biped_bench.store.io import read_csv
 from biped_bench.experiments.publishing.video import EVENT_COLUMNS
-from tests.conftest import ROOT, run_cli
+from tests.committed import committed
+from tests.conftest import run_cli
 
-REFERENCE = ROOT / "results" / "reference" / "runs"
+REFERENCE = committed("reference/runs")
 RUNS = [REFERENCE / "mujoco-ddpg-paper-s0", REFERENCE / "pybullet-ddpg-paper-s0"]
 STEPS = 40
 
