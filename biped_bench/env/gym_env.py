@@ -1,14 +1,15 @@
-"""The biped-bench gymnasium env: observation, reward and termination, written once.
+"""The biped-bench gymnasium env: the adapter between gymnasium and one backend running one task.
 
-Everything engine-specific sits below, in :mod:`biped_bench.backends`; this module only
-talks to a backend through ``set_state``, ``step`` and ``read``.
+Everything engine-specific sits below, in :mod:`biped_bench.backends`; what the robot is asked
+to do (observation, reward, termination, the starting state) in :mod:`biped_bench.env.task`.
+This module holds what gymnasium asks for (spaces, seeding, the step and reset protocol) and
+what is the same for every task: disturbances, rendering and engine rebuilds.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -18,70 +19,15 @@ from gymnasium import spaces
 
 from biped_bench.backends import Backend, PhysicsConfig, check_backend_name, make_backend
 from biped_bench.backends.base import PhysicsDivergedError
-from biped_bench.model.spec import DEFAULT_URDF, load_spec
 from biped_bench.env.perturb import Perturbations
-from biped_bench.values import is_number
+from biped_bench.env.task import (LEG_LABELS, MAX_GOAL_DISTANCE_M, OBSERVATION_NAMES, REWARD_TERMS, RewardConfig,
+                                  WalkerTask)
+from biped_bench.model.spec import DEFAULT_URDF
 
 MAX_EPISODE_STEPS = 1600  # 32 s at 50 Hz, as the original training script
-OBSERVATION_NAMES = (
-    "x_velocity_mps", "z_velocity_mps",
-    "hipR_rad", "hipR_radps", "hipL_rad", "hipL_radps",
-    "kneeR_rad", "kneeR_radps", "kneeL_rad", "kneeL_radps",
-    "contact_footR", "contact_footL",
-)
-# Short names of the four leg joints, in action and observation order (hipR, hipL, kneeR, kneeL).
-LEG_LABELS = ("hipR", "hipL", "kneeR", "kneeL")
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """Weights of the reward terms; each term is reported in ``info`` as ``reward_<term>``.
-
-    ``original`` is the paper's task; ``shaped`` rewards forward speed for faster walking.
-    """
-
-    time_penalty: float = 0.1  # subtracted every step
-    progress_weight: float = 10.0  # times the forward progress of the step (m)
-    # Progress counts only when a step moves forward by more than this (m). The original
-    # script used 0.09 m per 20 ms step (4.5 m/s), which no walking gait reaches, so its
-    # progress term was in effect never paid; 0 pays every forward step.
-    progress_threshold_m: float = 0.0
-    velocity_weight: float = 0.0  # times the forward velocity (m/s)
-    ctrl_cost_weight: float = 0.0  # times the sum of squared normalised actions
-    fall_penalty: float = 100.0  # subtracted once, on a fall
-    goal_bonus: float = 100.0  # added once, on reaching the goal distance
-
-    @classmethod
-    def preset(cls, name: str, **overrides: float | None) -> "RewardConfig":
-        presets = {
-            "original": {},
-            "shaped": {"time_penalty": 0.0, "progress_weight": 0.0, "velocity_weight": 1.0,
-                       "ctrl_cost_weight": 0.01},
-        }
-        if name not in presets:
-            raise ValueError(f"unknown reward {name!r}: valid rewards are {', '.join(presets)}")
-        values = {**presets[name], **{k: v for k, v in overrides.items() if v is not None}}
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
-        if unknown:
-            raise ValueError(f"unknown reward weights {sorted(unknown)}: valid are {sorted(known)}")
-        return cls(**values)
-
-
-REWARD_TERMS = ("time", "progress", "velocity", "ctrl", "fall", "goal")
-MAX_GOAL_DISTANCE_M = 1000.0  # m: 100 times the paper's 10 m, the bound a run's goal_distance_m has
-
-
-def _check_range(name: str, value: Any, low: float, high: float, unit: str, low_open: bool = False,
-                 high_open: bool = False) -> None:
-    """ValueError naming ``name`` unless ``value`` is a finite number in the range (``*_open``:
-    that end excluded)."""
-    ok = is_number(value) and math.isfinite(value)
-    if ok:
-        ok = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
-    if not ok:
-        span = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
-        raise ValueError(f"{name} must be a number in {span} {unit}, got {value!r}")
+# Re-exported from biped_bench.env.task, where they live now: other modules import them from here.
+__all__ = ["LEG_LABELS", "MAX_EPISODE_STEPS", "MAX_GOAL_DISTANCE_M", "OBSERVATION_NAMES", "REWARD_TERMS",
+           "BipedBenchEnv", "PhysicsDivergedError", "RewardConfig"]
 
 
 class BipedBenchEnv(gym.Env):
@@ -196,35 +142,16 @@ class BipedBenchEnv(gym.Env):
                  render_width: int = 480, render_height: int = 270,
                  perturb: Perturbations | dict | None = None, **reward_weights: float) -> None:
         self.backend_name = check_backend_name(backend)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}: valid are None and "
-                             f"{', '.join(map(repr, self.metadata['render_modes']))}")
-        for name, value in (("render_width", render_width), ("render_height", render_height)):
-            if not (isinstance(value, int) and 64 <= value <= 4096):
-                raise ValueError(f"{name} must be an integer in [64, 4096] pixels, got {value!r}")
-        if not (is_number(torque_scale_nm) and torque_scale_nm > 0 and math.isfinite(torque_scale_nm)):
-            raise ValueError(f"torque_scale_nm must be a positive number, got {torque_scale_nm!r}")
-        _check_range("goal_distance_m", goal_distance_m, 0.0, MAX_GOAL_DISTANCE_M, "m", low_open=True)
-        _check_range("reset_noise_scale", reset_noise_scale, 0.0, 1.0, "rad, rad/s")
-        self.spec_ = load_spec(urdf_path)  # gym.Env.spec is the registration spec
-        _check_range("fall_drop_m", fall_drop_m, 0.0, self.spec_.standing_height_m, "m", low_open=True,
-                     high_open=True)
-        efforts = [self.spec_.joints[j].effort for j in self.spec_.leg_joints]
-        if torque_scale_nm > min(efforts):
-            raise ValueError(f"torque_scale_nm {torque_scale_nm} exceeds the URDF's effort limit {min(efforts)} N m")
+        self._check_render(render_mode, render_width, render_height)
+        self.task = WalkerTask(urdf_path, torque_scale_nm=torque_scale_nm, reward=reward,
+                               goal_distance_m=goal_distance_m, fall_drop_m=fall_drop_m,
+                               reset_noise_scale=reset_noise_scale, **reward_weights)
+        self.spec_ = self.task.spec  # gym.Env.spec is the registration spec
         self.physics = PhysicsConfig.from_dict(physics) if isinstance(physics, dict) else (physics or PhysicsConfig())
-        self.perturb = Perturbations.from_dict(perturb) if isinstance(perturb, dict) else (perturb or Perturbations())
-        # Disturbances cost step() one test when there are none.
-        self._perturbed = self.perturb.any
-        self._delayed: deque[tuple[float, float, float, float]] = deque()
+        self.task.dt = self.physics.control_dt_s  # set_physics keeps it
+        self.set_perturb(Perturbations.from_dict(perturb) if isinstance(perturb, dict) else (perturb or Perturbations()))
+        self._delayed: deque[tuple[float, ...]] = deque()
         self._steps = 0
-        self._push_step = int(round(self.perturb.push_at_s / self.physics.control_dt_s))
-        self.rewards = RewardConfig.preset(reward, **reward_weights)
-        self.reward_name = reward
-        self.torque_scale_nm = float(torque_scale_nm)
-        self.goal_distance_m = float(goal_distance_m)
-        self.fall_drop_m = float(fall_drop_m)
-        self.reset_noise_scale = float(reset_noise_scale)
         self.dt = self.physics.control_dt_s  # control period (s)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt, 6)}
         self.render_mode = render_mode
@@ -234,121 +161,108 @@ class BipedBenchEnv(gym.Env):
         self._trail: list[tuple[float, float]] | None = None
         self._drawing = None
         self._ended = ""
-
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (12,), np.float32)
-
+        self.action_space = spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.observation_size,), np.float32)
         self.backend: Backend = make_backend(self.backend_name, self.spec_, self.physics)
-        spec = self.spec_
-        self._lower, self._upper = spec.lower_limits, spec.upper_limits
-        self._x0, self._z0 = spec.waist_origin_m
-        self._z_fall = spec.standing_height_m - self.fall_drop_m
-        # The vertical slider's value that puts the feet of straight legs on the ground.
-        self._q_stand = np.zeros(6)
-        self._q_stand[1] = spec.standing_height_m - self._z0
-        self._x = self._z = 0.0
-        self._x_start = 0.0
         # Why step() refuses to go on ("" while an episode runs): no reset yet, a termination,
         # a divergence. Gymnasium's OrderEnforcing only knows about the first.
         self._ended_by = "no reset() yet"
 
-    # -- state -------------------------------------------------------------------------
-    @staticmethod
-    def _observation(ql: list[float], vl: list[float], c_r: float, c_l: float,
-                     vx: float, vz: float) -> np.ndarray:
-        """The paper's 12 values, in its order, as a fresh float32 array (consecutive
-        observations share no memory)."""
-        return np.array((vx, vz, ql[2], vl[2], ql[3], vl[3], ql[4], vl[4], ql[5], vl[5], c_r, c_l),
-                        np.float32)
+    def _check_render(self, render_mode: str | None, width: int, height: int) -> None:
+        """ValueError for a render mode gymnasium's metadata lacks or a frame size out of range."""
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}: valid are None and "
+                             f"{', '.join(map(repr, self.metadata['render_modes']))}")
+        for name, value in (("render_width", width), ("render_height", height)):
+            if not (isinstance(value, int) and 64 <= value <= 4096):
+                raise ValueError(f"{name} must be an integer in [64, 4096] pixels, got {value!r}")
 
+    # -- the walker task's parameters, as the env has always had them ----------------------
+    @property
+    def rewards(self) -> RewardConfig:
+        return self.task.rewards
+
+    @property
+    def reward_name(self) -> str:
+        return self.task.reward_name
+
+    @property
+    def torque_scale_nm(self) -> float:
+        return self.task.torque_scale_nm
+
+    @property
+    def goal_distance_m(self) -> float:
+        return self.task.goal_distance_m
+
+    @property
+    def fall_drop_m(self) -> float:
+        return self.task.fall_drop_m
+
+    @property
+    def reset_noise_scale(self) -> float:
+        return self.task.reset_noise_scale
+
+    # -- the episode ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        s = self.reset_noise_scale
-        q, qd = self._q_stand.copy(), np.zeros(6)
-        if s > 0:
-            q[2:] = np.clip(self.np_random.uniform(-s, s, 4), self._lower, self._upper)
-            qd[2:] = self.np_random.uniform(-s, s, 4)
-        self.backend.set_state(q, qd)
+        self.backend.set_state(*self.task.initial_state(self.np_random))
         self._ended_by = ""
-        q, qd, contacts = self.backend.read()
+        obs, info = self.task.begin(*self.backend.read())
         if self._perturbed:
             self._steps = 0
-            self._delayed = deque([(0.0, 0.0, 0.0, 0.0)] * self.perturb.action_delay_steps)
-        self._x, self._z = self._x0 + float(q[0]), self._z0 + float(q[1])
-        self._x_start = self._x
+            self._delayed = deque([(0.0,) * self.task.action_size] * self.perturb.action_delay_steps)
         if self.render_mode is not None:
-            self._trail, self._ended = [(self._x, self._z)], ""
-        ql, vl, (c_r, c_l) = q.tolist(), qd.tolist(), contacts.tolist()
-        obs = self._observation(ql, vl, c_r, c_l, vl[0], vl[1])
-        info = {"x_position": self._x, "z_position": self._z, "x_velocity": float(qd[0]),
-                "z_velocity": float(qd[1]), "distance_m": 0.0,
-                "contact_footR": bool(contacts[0]), "contact_footL": bool(contacts[1])}
+            self._trail, self._ended = [(self.task.x, self.task.z)], ""
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        # This is the hot path: plain Python floats for the 4 actions and the scalar terms
-        # are several times cheaper than small numpy operations.
         if self._ended_by:
             raise gym.error.ResetNeeded(f"{self._ended_by}: call reset() before step()")
-        if getattr(action, "shape", None) != (4,):
-            try:  # a list or tuple of 4 numbers is an action too
-                action = np.asarray(action, dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"action must be 4 numbers (hipR, hipL, kneeR, kneeL), got {action!r}: {exc}") from None
-            if action.shape != (4,):
-                raise ValueError(f"action must have shape (4,) (hipR, hipL, kneeR, kneeL), got shape {action.shape}")
-        a0, a1, a2, a3 = action.tolist()
-        if not math.isfinite(a0 + a1 + a2 + a3) and not all(map(math.isfinite, (a0, a1, a2, a3))):
-            raise ValueError(f"action must be finite, got {[a0, a1, a2, a3]}: refused, the state is unchanged")
-        a = [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in (a0, a1, a2, a3)]  # clip
-        s = self.torque_scale_nm
-        torque = (a[0] * s, a[1] * s, a[2] * s, a[3] * s)
+        a = self._clipped(action)
+        torque = self.task.torques(a)
         if self._perturbed:
             torque = self._disturb(torque)
         self.backend.step(torque)
-        q, qd, contacts = self.backend.read()
-        ql, vl = q.tolist(), qd.tolist()
-        x, z = self._x0 + ql[0], self._z0 + ql[1]
-        if not math.isfinite(x + z + sum(vl)):  # NaN or inf anywhere in the state
+        try:
+            obs, reward, end, info = self.task.after_step(*self.backend.read(), a)
+        except PhysicsDivergedError as exc:
             self._ended_by = "the simulation diverged"
-            raise PhysicsDivergedError(
-                f"{self.backend_name}: non-finite state after a step (q={ql}, qd={vl})")
-        dt = self.dt
-        dx, dz = x - self._x, z - self._z
-        self._x, self._z = x, z
-        vx, vz = dx / dt, dz / dt
-
-        w = self.rewards
-        distance = x - self._x_start
-        fell = z < self._z_fall
-        reached = distance >= self.goal_distance_m
-        r_time = -w.time_penalty
-        r_progress = w.progress_weight * dx if dx > w.progress_threshold_m else 0.0
-        r_velocity = w.velocity_weight * vx
-        r_ctrl = -w.ctrl_cost_weight * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
-        r_fall = -w.fall_penalty if fell else 0.0
-        r_goal = w.goal_bonus if reached and not fell else 0.0
-        reward = r_time + r_progress + r_velocity + r_ctrl + r_fall + r_goal
+            raise PhysicsDivergedError(f"{self.backend_name}: {exc}") from None
         if self._trail is not None:
-            self._trail.append((x, z))
-            if (fell or reached) and not self._ended:
-                from biped_bench.render.frame import end_badge  # Pillow only for an env that renders
-
-                self._ended = end_badge("fell" if fell else "goal", (len(self._trail) - 1) * dt)
-
-        c_r, c_l = contacts.tolist()
-        obs = self._observation(ql, vl, c_r, c_l, vx, vz)
+            self._draw_trail(end)
         if self._perturbed and self.perturb.obs_noise > 0:
-            obs[:10] += self.np_random.normal(0.0, self.perturb.obs_noise, 10).astype(np.float32)
-        info = {"x_position": x, "z_position": z, "x_velocity": vx, "z_velocity": vz,
-                "distance_m": distance, "contact_footR": c_r > 0, "contact_footL": c_l > 0,
-                "fell": fell, "reached_goal": reached,
-                "reward_time": r_time, "reward_progress": r_progress, "reward_velocity": r_velocity,
-                "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
-        if fell or reached:
-            self._ended_by = f"the episode ended ({'fell' if fell else 'reached the goal'})"
-        return obs, reward, fell or reached, False, info
+            n = self.task.noised_observations
+            obs[:n] += self.np_random.normal(0.0, self.perturb.obs_noise, n).astype(np.float32)
+        if end:
+            self._ended_by = f"the episode ended ({self.task.END_TEXT[end]})"
+        return obs, reward, bool(end), False, info
+
+    def _clipped(self, action: Any) -> list[float]:
+        """The action as plain floats clipped to [-1, 1]; ValueError (the state unchanged) for one
+        of the wrong shape or with a NaN or infinite value."""
+        # The hot path: plain Python floats are several times cheaper than small numpy operations.
+        n = self.task.action_size
+        if getattr(action, "shape", None) != (n,):
+            labels = ", ".join(self.task.action_labels)
+            try:  # a list or tuple of numbers is an action too
+                action = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action must be {n} numbers ({labels}), got {action!r}: {exc}") from None
+            if action.shape != (n,):
+                raise ValueError(f"action must have shape ({n},) ({labels}), got shape {action.shape}")
+        values = action.tolist()
+        if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+            raise ValueError(f"action must be finite, got {values}: refused, the state is unchanged")
+        return [-1.0 if v < -1.0 else 1.0 if v > 1.0 else v for v in values]
+
+    def _draw_trail(self, end: str) -> None:
+        """Keep the waist's position for render() and, on the step that ends the episode, its badge."""
+        self._trail.append((self.task.x, self.task.z))
+        if end and not self._ended:
+            from biped_bench.render.frame import end_badge  # Pillow only for an env that renders
+
+            self._ended = end_badge(end, (len(self._trail) - 1) * self.dt)
 
     # -- settings changed between episodes (domain randomisation) ---------------------------
     def set_physics(self, physics: PhysicsConfig) -> None:
@@ -366,11 +280,11 @@ class BipedBenchEnv(gym.Env):
     def set_perturb(self, perturb: Perturbations) -> None:
         """Other disturbances from the next ``reset`` on."""
         self.perturb = perturb
-        self._perturbed = perturb.any
-        self._push_step = int(round(perturb.push_at_s / self.dt))
+        self._perturbed = perturb.any  # disturbances cost step() one test when there are none
+        self._push_step = int(round(perturb.push_at_s / self.physics.control_dt_s))
 
     # -- disturbances (biped_bench.env.perturb) ----------------------------------------------
-    def _disturb(self, torque: tuple[float, float, float, float]) -> tuple[float, ...]:
+    def _disturb(self, torque: tuple[float, ...]) -> tuple[float, ...]:
         """The torque that acts this step (N m): the one given ``action_delay_steps`` ago, plus
         noise; and the push, if this step starts at its time."""
         p = self.perturb
@@ -378,7 +292,7 @@ class BipedBenchEnv(gym.Env):
             self._delayed.append(torque)
             torque = self._delayed.popleft()
         if p.torque_noise_nm > 0:
-            torque = tuple(np.asarray(torque) + self.np_random.normal(0.0, p.torque_noise_nm, 4))
+            torque = tuple(np.asarray(torque) + self.np_random.normal(0.0, p.torque_noise_nm, len(torque)))
         if p.push_ns != 0.0 and self._steps == self._push_step:
             self.push(p.push_ns)
         self._steps += 1
@@ -389,8 +303,8 @@ class BipedBenchEnv(gym.Env):
         M(q)^-1 J^T impulse, and the waist only translates, so J^T = (1, 0, 0, 0, 0, 0): the
         robot's forward momentum grows by exactly ``impulse_ns``."""
         q, qd, _ = self.backend.read()
-        kick = np.zeros(6)
-        kick[0] = impulse_ns
+        kick = np.zeros(len(qd))
+        kick[self.task.forward_dof] = impulse_ns
         self.backend.set_state(q, qd + np.linalg.solve(self.backend.mass_matrix(q), kick))
 
     # -- rendering -----------------------------------------------------------------------
@@ -414,14 +328,13 @@ class BipedBenchEnv(gym.Env):
         width, height = self._render_size
         text = FrameText(status=self._ended)
         return draw_frame(self._drawing, q, contacts, (len(self._trail) - 1) * self.dt, np.asarray(self._trail),
-                          step_s=self.dt, x_start_m=self._x_start, goal_distance_m=self.goal_distance_m,
+                          step_s=self.dt, x_start_m=self.task.x_start, goal_distance_m=self.goal_distance_m,
                           view=View(width, height), text=text)
 
     # -- exact save and replay ---------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
         """A snapshot of the episode (engine state included) for :meth:`set_state`."""
-        state = {"backend": self.backend.snapshot(), "x": self._x, "z": self._z, "x_start": self._x_start,
-                 "ended_by": self._ended_by}
+        state = {"backend": self.backend.snapshot(), **self.task.get_state(), "ended_by": self._ended_by}
         if self._perturbed:  # the delayed torques, the step count (the push's clock), the noise stream
             state["perturb"] = {"delayed": list(self._delayed), "steps": self._steps,
                                 "rng": self.np_random.bit_generator.state}
@@ -433,7 +346,7 @@ class BipedBenchEnv(gym.Env):
         """Return to a :meth:`get_state` snapshot; the same actions then replay exactly (and,
         when rendering, the same frames are drawn)."""
         self.backend.restore(state["backend"])
-        self._x, self._z, self._x_start = state["x"], state["z"], state["x_start"]
+        self.task.set_state(state)
         self._ended_by = state.get("ended_by", "")
         if self._perturbed and "perturb" in state:
             self._delayed, self._steps = deque(state["perturb"]["delayed"]), state["perturb"]["steps"]
