@@ -19,7 +19,8 @@ from biped_bench.analysis.stats import bootstrap_ci, iqm
 from biped_bench.experiments.comparison import curves as cv
 from biped_bench.experiments.engines.check import DIVERGENCE_COLUMNS, MODEL_COLUMNS
 from biped_bench.experiments.comparison.curves import CURVES_COLUMNS, FINAL_COLUMNS, FINAL_SEEDS_COLUMNS, curves_command
-from biped_bench.experiments.publishing.report import report, report_command
+from biped_bench.cli.publishing import report_command
+from biped_bench.experiments.publishing.report import report
 from biped_bench.store.runs import PROGRESS_COLUMNS, TrainConfig
 from biped_bench.store.io import finish_out_dir, write_csv, write_json
 from tests.conftest import run_cli
@@ -466,7 +467,7 @@ def test_report_sections_and_self_contained_html(tmp_path):
                  "## Runs: configurations and versions", "biped-bench check --out results/check --steps 3",
                  "biped-bench curves results/runs", "![", "curves/curves.png", "check/replay.png"):
         assert text in md, text
-    assert "| mujoco | dart | 4 | 40 | 0.5 [0.2, 0.8] | 7.25 [5, 9.5] | 100 [80, 120] | - | - |" in md
+    assert "| mujoco | dart | 4 | 40 | 50% [20%, 80%] | 7.25 [5, 9.5] | 100 [80, 120] | - | - |" in md
     for kind in ("speed", "gait"):
         assert f"not in this folder: no finished {kind} result" in md
         assert f"({kind}): not in this folder" in md
@@ -476,6 +477,10 @@ def test_report_sections_and_self_contained_html(tmp_path):
     assert "| mujoco-dart | 0.75 | 5.00e-04 | 3.00e-02 |" in md
     # The curves table: the mujoco IQM of 30 and its walks; the runs table with versions.
     assert "| mujoco ddpg/paper | 4 | 30 [" in md and "3/4" in md
+    # Rates as whole percentages, their intervals at the same precision: the mean final success
+    # rate (mujoco 1, 1, 0.6, 1 -> 90 %; dart 0, 0, 0.4, 0 -> 10 %) and each seed's.
+    assert " | 90% | 3/4 |" in md and " | 10% | 0/4 |" in md
+    assert "| mujoco ddpg/paper | 2 | 20 | 12 | 60% |" in md and "| dart ddpg/paper | 2 | 3 | 10.3 | 40% |" in md
     assert "All 8 runs: Python 3.11.7, SB3 2.9.2, torch 2.13.0+cpu, gymnasium ?, pybullet 3.2.7" in md
     assert "runs/dart-ddpg-paper-s3" in md and "| 2.9.2 |" not in md
     assert "Unfinished results (no manifest.json), not shown: half" in md

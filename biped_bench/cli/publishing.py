@@ -133,12 +133,30 @@ def pack_command(
         console.print("not copied: " + ", ".join(f"{n} {k}" for k, n in record["files_left_out"].items()))
 
 
-def _register_report() -> None:
-    """`report`, whose typer function lives beside its experiment (that module imports nothing
-    heavy at import time, so --help stays quick)."""
-    from biped_bench.experiments.publishing.report import report_command
+@app.command("report", rich_help_panel=PANEL)
+def report_command(
+    folder: Path = typer.Argument(..., metavar="FOLDER", help="A results folder: searched recursively for finished results and run folders."),
+    out: Path = typer.Option(default_out("report"), help="Folder for report.md and report.html; the figures are linked relative to it. Pass FOLDER itself to keep the report beside the results (as bench does)."),
+    embed: bool = typer.Option(False, "--embed/--link", help="--link (default): report.html links the figures by relative paths, so keep it where it was written. --embed: the figures inside report.html (base64), one self-contained file to send on its own."),
+) -> None:
+    """One Markdown page and one HTML page for a results folder.
 
-    app.command("report", rich_help_panel=PANEL)(report_command)
+    Gathers every finished result under FOLDER (check, curves, speed, transfer, gait: each
+    recognised by its manifest.json) with its figures, main tables and the command that made
+    it, and a table of the runs' configurations and versions. Absent sections are listed as
+    not in this folder. Only regular files inside FOLDER are read: a manifest entry that is
+    absolute, has a '..' or is a symlink is refused, with a warning. The report is a derived
+    view: an earlier report.md and report.html are overwritten.
+    """
+    from biped_bench.experiments.publishing import report
 
-
-_register_report()
+    try:
+        check_out_dir(out)
+        result = report.run(folder, out, embed=embed)
+    except ValueError as exc:
+        fail(str(exc))
+    if result.summary["drift"]:
+        err.print(f"[yellow]note:[/] {result.summary['drift']}", highlight=False)
+    found = ", ".join(f"{row['section']} {row['results']}" for row in result.rows if row["results"])
+    console.print(f"found: {found}")
+    console.print(f"wrote {result.summary['md']} and {result.summary['html']}")
