@@ -1,5 +1,5 @@
 # Two commands do all of the set-up themselves on a fresh machine with Python 3.11:
-#   make demo   - create .venv, install, run the main job (the quick benchmark, < 10 min)
+#   make demo   - create .venv, install, run the main job (the quick benchmark, about 7-8 min after the install)
 #   make test   - create .venv, install, run the test suite
 # Both install the exact versions of requirements.lock (the ones results/ was made with).
 #   make lock   - regenerate requirements.lock in a fresh venv (see the target below)
@@ -27,8 +27,13 @@ $(BIN)/biped-bench: pyproject.toml $(LOCK)
 install: $(BIN)/biped-bench
 
 demo: install
+	@echo "make demo: biped-bench check, then the quick benchmark (biped-bench bench --quick) into $(OUT);"
+	@echo "  about 7-8 minutes on an idle 2-core machine after the install (measured: 7 min 24 s)."
 	$(BIN)/biped-bench check --out $(OUT)/check --overwrite
 	$(BIN)/biped-bench bench --quick --out $(OUT)
+	@echo "make demo: done. The report: $(OUT)/report.md and $(OUT)/report.html (the check: $(OUT)/check)."
+	@echo "  The full benchmark (the paper's DDPG on JAX, 10 seeds per engine, about 2 hours on 2 cores):"
+	@echo "  $(BIN)/biped-bench bench --full --preset paper-jax --seeds 0-9 --workers 2 --out out/bench-full"
 
 # Two workers (pytest-xdist): the suite is CPU-bound, and this machine has two cores.
 TEST_WORKERS ?= 2
