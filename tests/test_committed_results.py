@@ -83,3 +83,14 @@ def test_every_name_in_the_map_is_a_committed_folder():
     assert not absent, f"tests/committed.py names folders not in results/: {absent}"
     top = sorted({p.relative_to(RESULTS).parts[0] for p in files if len(p.relative_to(RESULTS).parts) > 1})
     assert [t for t in top if t not in COMMITTED] == [], top
+
+
+def test_every_top_folder_says_its_question_in_a_readme():
+    """One folder per question, each with a README (question, answer, commands, walker), and the
+    index's links to them lead somewhere."""
+    files = set(committed_files())
+    top = sorted({p.relative_to(RESULTS).parts[0] for p in files if len(p.relative_to(RESULTS).parts) > 1})
+    assert [t for t in top if RESULTS / t / "README.md" not in files] == []
+    index = (RESULTS / "README.md").read_text()
+    links = re.findall(r"\]\(([^)#]+)\)", index)
+    assert links and [link for link in links if RESULTS / link not in files] == []
