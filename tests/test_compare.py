@@ -208,7 +208,8 @@ def test_transfer_improvement_known_answers():
 
 
 def test_power_says_how_many_seeds_a_width_needs(tmp_path):
-    from biped_bench.experiments.comparison.transfer import POWER_COLUMNS, TRANSFER_COLUMNS
+    from biped_bench.experiments.comparison.power import POWER_COLUMNS
+    from biped_bench.experiments.comparison.transfer import TRANSFER_COLUMNS
     from biped_bench.store.io import write_csv
 
     folder = tmp_path / "transfer"

@@ -3,18 +3,47 @@ curves."""
 
 from __future__ import annotations
 
-import os
-import sys
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
-from rich.table import Table
+from rich.markup import escape
 
-from biped_bench.store.paths import command_line, default_out
+from biped_bench.store.paths import default_out
 from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP
+from biped_bench.experiments.comparison.common import prepare
 
 PANEL = 'Comparison'
+
+
+@contextlib.contextmanager
+def _failing(out: Path) -> Iterator[None]:
+    """An experiment's errors as the command says them: bad input (InputError, found before any
+    work) as it is, exit status 2; a failed training with its own status; a failure during the
+    work (ValueError: runs not finished, an untrusted pickle, an engine refusing a setting) with
+    "nothing written to OUT"."""
+    from biped_bench.experiments.comparison.common import InputError
+    from biped_bench.experiments.comparison.transfer import TrainingFailed
+
+    try:
+        yield
+    except InputError as exc:
+        fail(str(exc))
+    except TrainingFailed as exc:
+        fail(str(exc), code=exc.code)
+    except ValueError as exc:
+        fail(f"{exc} (nothing written to {out})")
+
+
+def _note(text: str) -> None:
+    """A note for the user (a run trained on another walker, the training command run) on stderr."""
+    err.print(escape(text), highlight=False)
+
+
+def _wrote(result: Any) -> None:
+    console.print(f"wrote {', '.join(str(f) for f in result.files)}")
 
 
 @app.command(rich_help_panel=PANEL)
@@ -49,71 +78,27 @@ def transfer(
     keyed by policy, walker, task and physics) and reused. With --train,
     the runs (ENGINE-ALGO-PRESET-sSEED) are first trained into PATH by the sweep runner.
     """
-    import subprocess
-
     from biped_bench.experiments.comparison import transfer as tf
-    from biped_bench.experiments.training.evaluate import check_counts, parse_perturb, parse_physics, physics_tag
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
 
     engines = engine_list(backends)
-    try:
-        check_counts(episodes, seed)
-        changes = {**parse_physics(physics), **parse_perturb(perturb)}
-    except ValueError as exc:
-        fail(str(exc))
-    if train and len(paths) != 1:
-        fail(f"--train trains into one folder: give exactly one PATH (got {len(paths)})")
-    try:
-        if train:
-            from biped_bench.experiments.training.sweep import parse_seeds
-
-            parse_seeds(seeds)
+    training = tf.Training(seeds, algo, preset, steps, workers, tuple(set_)) if train else None
+    with _failing(out):
+        changes = tf.parse_changes(episodes, seed, physics, perturb)
+        if training:
+            tf.check_training(paths, training)
         else:
             say_version_drift(paths)
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
-    if train:
-        from biped_bench.experiments.training.sweep import sweep_args
-
-        argv = sweep_args(",".join(engines), algo, preset, seeds, steps, paths[0], eval_every=5000,
-                          workers=workers, overrides=set_)
-        err.print(f"[transfer --train] biped-bench {' '.join(argv)}", highlight=False)
-        rc = subprocess.run([sys.executable, "-m", "biped_bench.cli", *argv]).returncode
-        if rc != 0:
-            fail(f"training the missing runs failed (biped-bench sweep exited with {rc}); nothing written to {out}",
-                 code=rc if rc in (1, 2) else 1)
-    try:
-        import contextlib
-
+        prepare(out, overwrite)
+        if training:
+            tf.train_missing(paths[0], engines, training, out, note=_note)
         with err.status("evaluating") if progress_bar else contextlib.nullcontext() as status:
-            per_seed, matrix = tf.transfer(paths, engines, episodes, seed, physics=changes, trust=trust,
-                                           progress=(lambda text: status.update(f"evaluated {text}")) if status else None,
-                                           workers=workers or os.cpu_count() or 1)
-    except ValueError as exc:
-        fail(f"{exc} (nothing written to {out})")
-    improvement = tf.improvement_rows(per_seed)
-    files = [write_csv(out / "transfer.csv", per_seed + matrix, tf.TRANSFER_COLUMNS),
-             write_csv(out / "transfer_matrix.csv", matrix, tf.MATRIX_COLUMNS),
-             write_csv(out / "improvement.csv", improvement, tf.IMPROVEMENT_COLUMNS),
-             tf.plot_transfer(matrix, engines, out / "transfer.png", episodes, changes)]
-    finish_out_dir(out, command_line(), files, {"physics": changes} if changes else None)
-    table = Table(title=f"Transfer: success rate [95 % CI], mean distance; {episodes} episodes per policy and engine"
-                        f"{physics_tag(changes)}")
-    table.add_column("trained on \\ evaluated on")
-    for e in engines:
-        table.add_column(e, justify="center")
-    for trained in dict.fromkeys(m["train_backend"] for m in matrix):
-        cells = {m["eval_backend"]: m for m in matrix if m["train_backend"] == trained}
-        table.add_row(f"{trained} (n={cells[next(iter(cells))]['n_seeds']})", *[
-            (f"{c['success_rate']:.0%} [{c['success_low']:.0%}, {c['success_high']:.0%}]  {c['distance_m']:.2f} m"
-             if (c := cells.get(e)) else "") for e in engines])
-    console.print(table)
-    for row in improvement:
-        settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
-        console.print(f"P({row['x']} beats {row['y']}) = {row['probability']:.2f} [{row['low']:.2f}, {row['high']:.2f}] "
-                      f"over {row['tasks']}{settled}", highlight=False)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
+            result = tf.run(paths, engines, episodes, seed, out=out, overwrite=overwrite, changes=changes, trust=trust,
+                            workers=workers, note=_note,
+                            progress=(lambda text: status.update(f"evaluated {text}")) if status else None)
+    console.print(tf.table(result))
+    for line in tf.improvement_lines(result.summary["improvement"]):
+        console.print(line, highlight=False)
+    _wrote(result)
 
 
 @app.command(rich_help_panel=PANEL)
@@ -130,26 +115,12 @@ def power(
     assumes the spread seen is the spread there is). Policies either walk or they do not, so
     seeds vary a lot and intervals shrink only as 1/sqrt(n).
     """
-    from biped_bench.experiments.comparison import transfer as tf
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
-    from biped_bench.store.paths import relative_to
+    from biped_bench.experiments.comparison import power as pw
 
-    try:
-        rows = tf.power_rows(folder, width)
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
-    files = [write_csv(out / "power.csv", rows, tf.POWER_COLUMNS)]
-    finish_out_dir(out, command_line(), files, {"transfer": relative_to(Path(folder), out), "width": width})
-    table = Table(title=f"Seeds for a 95 % interval at most {width:.0%} wide (success rate)")
-    for col in ("trained on", "evaluated on", "seeds", "seed s.d.", "width now", "seeds needed"):
-        table.add_column(col, justify="left" if col in ("trained on", "evaluated on") else "right")
-    for r in rows:
-        table.add_row(r["train_backend"], r["eval_backend"], str(r["n_seeds"]),
-                      "-" if r["seed_sd"] != r["seed_sd"] else f"{r['seed_sd']:.2f}", f"{r['width_now']:.0%}",
-                      str(r["seeds_needed"]) if r["seeds_needed"] != "" else "any (no spread)")
-    console.print(table)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
+    with _failing(out):
+        result = pw.run(folder, width, out=out, overwrite=overwrite)
+    console.print(pw.table(result))
+    _wrote(result)
 
 
 @app.command(rich_help_panel=PANEL)
@@ -166,41 +137,13 @@ def recipes(
     ('away': every other column, the held-out engine for leave-one-out), and how many cells reach
     90 %.
     """
-    from biped_bench.experiments.comparison import transfer as tf
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+    from biped_bench.experiments.comparison import recipes as rc
 
     engines = engine_list(backends)
-    matrices: dict[str, list[dict]] = {}
-    sources: dict[str, str] = {}
-    try:
-        for item in recipes_:
-            name, sep, folder = item.partition("=")
-            if not sep or not name.strip() or not folder.strip():
-                raise ValueError(f"{item!r}: expected NAME=TRANSFER_FOLDER")
-            if name in matrices:
-                raise ValueError(f"recipe {name!r} given twice")
-            matrices[name] = tf.merge_matrices([Path(f) for f in folder.split(",")])
-            sources[name] = folder.split(",")
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
-    cells, summary = tf.recipe_rows(matrices)
-    files = [write_csv(out / "recipes.csv", cells, tf.RECIPE_COLUMNS),
-             write_csv(out / "recipes_summary.csv", summary, tf.RECIPE_SUMMARY_COLUMNS),
-             tf.plot_recipes(matrices, engines, out / "recipes.png")]
-    from biped_bench.store.paths import relative_to
-
-    finish_out_dir(out, command_line(), files,
-                   {"recipes": {n: [relative_to(Path(f), out) for f in fs] for n, fs in sources.items()}})
-    table = Table(title="Recipes: success rate of their policies in every engine")
-    for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %"):
-        table.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")
-    for r in summary:
-        table.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"], f"{r['worst_success']:.0%}",
-                      "-" if r["mean_home"] == "" else f"{r['mean_home']:.0%}",
-                      "-" if r["mean_away"] == "" else f"{r['mean_away']:.0%}", f"{r['cells_at_90']}/{r['cells']}")
-    console.print(table)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
+    with _failing(out):
+        result = rc.run(recipes_, engines, out=out, overwrite=overwrite)
+    console.print(rc.table(result))
+    _wrote(result)
 
 
 @app.command(rich_help_panel=PANEL)
@@ -227,44 +170,22 @@ def robustness(
     where it stopped.
     """
     from biped_bench.experiments.comparison import robustness as rb
-    from biped_bench.experiments.training.sweep import default_workers
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
-    from biped_bench.env.randomize import parse_ranges
-
-    engines = engine_list(backends)
-    try:
-        params = parse_ranges(param, grid=True)
-        rb.check_grid(params, engines)
-        say_version_drift(paths)
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    engines = engine_list(backends)
     progress = Progress(TextColumn("[bold]evaluating grid points"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
                         disable=not (progress_bar and err.is_terminal))
     task = progress.add_task("grid", total=None)
-    try:
+    with _failing(out):
+        params = rb.parse_params(param, engines)
+        say_version_drift(paths)
+        prepare(out, overwrite)
         with progress:
-            rows = rb.robustness(paths, params, engines, episodes, seed, workers or default_workers(), trust=trust,
-                                 progress=lambda done, total: progress.update(task, completed=done, total=total))
-    except ValueError as exc:  # no runs, unfinished, untrusted, an engine refusing a setting
-        fail(f"{exc} (nothing written to {out})")
-    files = [write_csv(out / "robustness.csv", rows, rb.ROBUSTNESS_COLUMNS),
-             rb.plot_robustness(rows, params, engines, out / "robustness.png", episodes)]
-    finish_out_dir(out, command_line(), files, {"params": [p.as_text() for p in params], "backends": engines,
-                                                "episodes": episodes, "seed": seed})
-    table = Table(title=f"Robustness: success rate per grid point ({episodes} episodes per policy)")
-    for col in ("trained on", "setting", "value", *engines):
-        table.add_column(col, justify="left" if col in ("trained on", "setting") else "right")
-    points = [r for r in rows if r["kind"] == "point"]
-    for key in dict.fromkeys((r["train_backend"], r["param"], r["value"]) for r in points):
-        cells = {r["eval_backend"]: r for r in points if (r["train_backend"], r["param"], r["value"]) == key}
-        table.add_row(key[0], key[1], f"{key[2]:g}",
-                      *[f"{c['success_rate']:.0%}" if (c := cells.get(e)) else "-" for e in engines])
-    console.print(table)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
+            result = rb.run(paths, params, engines, episodes, seed, out=out, overwrite=overwrite, workers=workers,
+                            trust=trust, progress=lambda done, total: progress.update(task, completed=done, total=total))
+    console.print(rb.table(result))
+    _wrote(result)
 
 
 @app.command(rich_help_panel=PANEL)
@@ -286,57 +207,63 @@ def gait(
     --perturb the episode runs with those changes (recorded in the manifest).
     """
     from biped_bench.experiments.comparison import gait as ga
-    from biped_bench.experiments.training import evaluate as ev
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
-    from biped_bench.store.runs import find_runs, read_config
+
+    with _failing(out):
+        configs = ga.runs_of(runs)
+        changes = ga.parse_changes(physics, perturb)
+        ref = ga.reference_of(reference)
+        say_version_drift(list(configs))
+        prepare(out, overwrite)
+        result = ga.run(list(configs), ref, seed, out=out, overwrite=overwrite, changes=changes, trust=trust,
+                        status=lambda text: err.status(text), note=_note)
+    console.print(ga.table(result))
+    _wrote(result)
+
+
+@app.command("curves", rich_help_panel=PANEL)
+def curves_command(
+    paths: list[Path] = typer.Argument(..., metavar="RUNS_OR_FOLDER...",
+                                       help="Run folders, or folders searched recursively for run folders."),
+    out: Path = typer.Option(default_out("curves"), help="Folder for curves.csv, curves.png, final.csv, final_seeds.csv, improvement.csv and profiles.png."),
+    metric: str = typer.Option("return", help="Evaluation metric: return, distance_m or success_rate."),
+    n_boot: int = typer.Option(2000, "--n-boot", min=1, help="Bootstrap resamples (over seeds) for the bands and intervals."),
+    seed: int = typer.Option(0, help="Seed of the bootstrap: the same seed gives the same files."),
+    allow_mixed: bool = typer.Option(False, "--allow-mixed", help="Compare runs of different tasks or settings (e.g. one engine with two contact settings): each setting becomes a group of its own, labelled by what differs."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished curves result in --out."),
+) -> None:
+    """Learning curves and final performance over seeds, per engine, algorithm and preset.
+
+    Groups the runs by (engine, algorithm, preset) and, from their periodic deterministic
+    evaluations, plots the mean over seeds with a 95 % bootstrap band against environment
+    steps and against wall-clock time (curves.png, curves.csv). final.csv summarises each
+    group's final evaluation by its interquartile mean over seeds with a bootstrap interval,
+    and counts the seeds that walked the goal distance, with the median steps and time it
+    took over all seeds (a seed that never walked counts as the slowest, so the median is
+    empty when half or more never walked); final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
+    last evaluation to the end of the group's largest step budget. improvement.csv has, for
+    each pair of groups, the probability that a seed of one beats a seed of the other (on the
+    final metric, and on steps to the first walk) with a 95 % interval (rliable's probability of
+    improvement: an interval that holds 0.5 does not tell them apart); profiles.png the
+    performance profiles (fraction of seeds above each final value; seeds walked by each step).
+    """
+    from biped_bench.experiments.comparison import curves as cv
+    from biped_bench.store.io import ResultExistsError
 
     try:
-        found = find_runs(runs)
-        configs = {run: read_config(run) for run in found}
-        changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
-        ref = ga.read_reference(reference) if reference else None
-        say_version_drift(found)
-        prepare_out_dir(out, overwrite)
+        result = cv.curves(paths, out, metric=metric, n_boot=n_boot, seed=seed, allow_mixed=allow_mixed,
+                           overwrite=overwrite)
     except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
-    trajectories, rows = {}, []
-    for run in found:
-        config = configs[run]
-        try:
-            with err.status(f"evaluating {run.name}"):
-                folder = ev.evaluation_dir(run, config.backend, 1, seed, changes, trust=trust)
-            traj = ga.read_trajectory(folder / "trajectory.csv")
-        except ValueError as exc:  # an unfinished run, an untrusted pickle, a broken trajectory
-            fail(f"{exc} (nothing written to {out})")
-        label = config.backend if sum(c.backend == config.backend for c in configs.values()) == 1 \
-            else f"{config.backend} s{config.seed}"
-        trajectories[label] = traj
-        rows.append({"label": label, "backend": config.backend, "run": run.name, **ga.gait_features(traj).as_row()})
-    columns = ["label", "backend", "run", *[k for k in rows[0] if k not in ("label", "backend", "run")]]
-    files = [write_csv(out / "gait.csv", rows, columns), ga.plot_gait(trajectories, out / "gait.png", reference=ref)]
-    physics_changes, perturb_changes = ev.split_changes(changes)
-    finish_out_dir(out, command_line(), files, {**({"physics": physics_changes} if physics_changes else {}),
-                                                **({"perturb": perturb_changes} if perturb_changes else {})})
-    table = Table(title="Learned gait vs the paper's (hips about 180 deg apart, knees at 2x the hip frequency)"
-                        + ev.physics_tag(changes))
-    for col in ("", "hip phase (deg)", "knee/hip freq", "stride (m)", "cadence (steps/min)", "duty factor",
-                "speed (m/s)", "paper-like"):
-        table.add_column(col, justify="right")
-    table.add_row("paper", "~180", "~2", "", "", "", "0.83 (run)", "")
-    for r in rows:
-        table.add_row(r["label"], f"{r['hip_phase_diff_deg']:.0f}", f"{r['knee_to_hip_freq_ratio']:.2f}",
-                      f"{r['stride_length_m']:.3f}", f"{r['cadence_spm']:.0f}", f"{r['duty_factor']:.2f}",
-                      f"{r['speed_mps']:.3f}", "yes" if r["paper_like"] else "no")
-    console.print(table)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
-
-
-def _register_curves() -> None:
-    """`curves`, whose typer function lives beside its experiment (that module imports nothing
-    heavy at import time, so --help stays quick)."""
-    from biped_bench.experiments.comparison.curves import curves_command
-
-    app.command("curves", rich_help_panel=PANEL)(curves_command)
-
-
-_register_curves()
+        err.print(f"[bold red]error:[/] {exc}")
+        if not isinstance(exc, ResultExistsError):
+            err.print(cv.nothing_finished(out))
+        raise typer.Exit(2)
+    except Exception as exc:
+        err.print(f"[bold red]error:[/] curves failed: {type(exc).__name__}: {exc}; {cv.nothing_finished(out)}")
+        raise typer.Exit(1)
+    if unfinished := cv.unfinished_runs(result):
+        err.print(f"[yellow]note:[/] {len(unfinished)} run(s) not finished; their last evaluation "
+                  f"counts as final: {', '.join(unfinished)}")
+    console.print(cv.final_table(result["final"], metric))
+    for line in cv.improvement_lines(result["improvement"]):
+        console.print(line, highlight=False)
+    console.print(f"wrote {', '.join(str(f) for f in result['files'])}")

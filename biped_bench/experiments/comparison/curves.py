@@ -26,11 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import typer
-from biped_bench.process.console import make_console
 from rich.table import Table
 
-from biped_bench.store.paths import default_out
 from biped_bench.store.runs import find_runs
 
 METRICS: dict[str, str] = {
@@ -57,9 +54,6 @@ ENGINE_ORDER = ("pybullet", "mujoco", "dart")
 LINE_STYLES = ("-", "--", ":", "-.")
 # Columns of progress.csv this command reads.
 _NEEDED = ("kind", "timesteps", "wall_s", "return", "distance_m", "success_rate")
-
-out_console = make_console()
-err_console = make_console(stderr=True)
 
 
 @dataclass
@@ -195,13 +189,6 @@ def _split_by_setting(base: str, runs: list[RunCurves]) -> dict[str, list[RunCur
 
 # -- statistics ---------------------------------------------------------------------------
 
-def _iqm(x: np.ndarray, axis: int | None = None) -> Any:
-    """Interquartile mean (as stats.iqm), vectorised along ``axis`` for the bootstrap."""
-    from scipy import stats as sps
-
-    return sps.trim_mean(np.asarray(x, float), 0.25, axis=axis)
-
-
 def _curve(r: RunCurves, axis: str, metric: str, hold_to: float | None) -> tuple[np.ndarray, np.ndarray]:
     x = r.steps if axis == "steps" else r.wall_s
     y = r.values[metric]
@@ -286,10 +273,10 @@ def _median_of_all(seeds: list[dict], key: str) -> float | str:
 def final_row(label: str, runs: Sequence[RunCurves], seeds: list[dict], metric: str, n_boot: int,
               seed: int) -> dict[str, Any]:
     """Per group: IQM over seeds of the final metric with its bootstrap interval, and more."""
-    from biped_bench.analysis.stats import bootstrap_ci
+    from biped_bench.analysis.stats import bootstrap_ci, iqm
 
     final = np.array([float(r.values[metric][-1]) for r in runs])
-    point, low, high = bootstrap_ci(final, _iqm, n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
+    point, low, high = bootstrap_ci(final, iqm, n_boot=n_boot, confidence=CONFIDENCE, seed=seed)
     walked = [s for s in seeds if s["first_walk_steps"] is not None]
     robust = [s for s in seeds if s["robust_walk_steps"] is not None]
     r0 = runs[0]
@@ -544,56 +531,35 @@ def final_table(final: list[dict], metric: str) -> Table:
     return table
 
 
-def curves_command(
-    paths: list[Path] = typer.Argument(..., metavar="RUNS_OR_FOLDER...",
-                                       help="Run folders, or folders searched recursively for run folders."),
-    out: Path = typer.Option(default_out("curves"), help="Folder for curves.csv, curves.png, final.csv, final_seeds.csv, improvement.csv and profiles.png."),
-    metric: str = typer.Option("return", help="Evaluation metric: return, distance_m or success_rate."),
-    n_boot: int = typer.Option(2000, "--n-boot", min=1, help="Bootstrap resamples (over seeds) for the bands and intervals."),
-    seed: int = typer.Option(0, help="Seed of the bootstrap: the same seed gives the same files."),
-    allow_mixed: bool = typer.Option(False, "--allow-mixed", help="Compare runs of different tasks or settings (e.g. one engine with two contact settings): each setting becomes a group of its own, labelled by what differs."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished curves result in --out."),
-) -> None:
-    """Learning curves and final performance over seeds, per engine, algorithm and preset.
+def nothing_finished(out: Path) -> str:
+    """What a failed :func:`curves` left in ``out``: bad input is found before it is touched."""
+    from biped_bench.store.io import MANIFEST
 
-    Groups the runs by (engine, algorithm, preset) and, from their periodic deterministic
-    evaluations, plots the mean over seeds with a 95 % bootstrap band against environment
-    steps and against wall-clock time (curves.png, curves.csv). final.csv summarises each
-    group's final evaluation by its interquartile mean over seeds with a bootstrap interval,
-    and counts the seeds that walked the goal distance, with the median steps and time it
-    took over all seeds (a seed that never walked counts as the slowest, so the median is
-    empty when half or more never walked); final_seeds.csv has the numbers per seed. Runs that stopped on success hold their
-    last evaluation to the end of the group's largest step budget. improvement.csv has, for
-    each pair of groups, the probability that a seed of one beats a seed of the other (on the
-    final metric, and on steps to the first walk) with a 95 % interval (rliable's probability of
-    improvement: an interval that holds 0.5 does not tell them apart); profiles.png the
-    performance profiles (fraction of seeds above each final value; seeds walked by each step).
-    """
-    from biped_bench.store.io import MANIFEST, ResultExistsError
+    if (Path(out) / MANIFEST).exists():
+        return f"nothing was written: {out} still holds its earlier finished result"
+    return f"no manifest.json was written: {out} holds no finished curves result"
 
-    def nothing_finished() -> str:
-        if (out / MANIFEST).exists():  # bad input is found before --out is touched
-            return f"nothing was written: {out} still holds its earlier finished result"
-        return f"no manifest.json was written: {out} holds no finished curves result"
 
-    try:
-        result = curves(paths, out, metric=metric, n_boot=n_boot, seed=seed, allow_mixed=allow_mixed,
-                        overwrite=overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        err_console.print(f"[bold red]error:[/] {exc}")
-        if not isinstance(exc, ResultExistsError):
-            err_console.print(nothing_finished())
-        raise typer.Exit(2)
-    except Exception as exc:
-        err_console.print(f"[bold red]error:[/] curves failed: {type(exc).__name__}: {exc}; {nothing_finished()}")
-        raise typer.Exit(1)
-    unfinished = [s["run"] for rows in result["seeds"].values() for s in rows if s["run_state"] != "finished"]
-    if unfinished:
-        err_console.print(f"[yellow]note:[/] {len(unfinished)} run(s) not finished; their last evaluation "
-                          f"counts as final: {', '.join(unfinished)}")
-    out_console.print(final_table(result["final"], metric))
-    for row in result["improvement"]:
+def unfinished_runs(result: dict[str, Any]) -> list[str]:
+    """The runs of a :func:`curves` result that are not finished (their last evaluation counts)."""
+    return [s["run"] for rows in result["seeds"].values() for s in rows if s["run_state"] != "finished"]
+
+
+def improvement_lines(improvement: Sequence[dict]) -> list[str]:
+    """One line per probability of improvement, "(settled: 0.5 outside)" where its interval says."""
+    lines = []
+    for row in improvement:
         settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
-        out_console.print(f"P({row['group_x']} beats {row['group_y']} on {row['score']}) = {row['probability']:.2f} "
-                          f"[{row['low']:.2f}, {row['high']:.2f}]{settled}", highlight=False)
-    out_console.print(f"wrote {', '.join(str(f) for f in result['files'])}")
+        lines.append(f"P({row['group_x']} beats {row['group_y']} on {row['score']}) = {row['probability']:.2f} "
+                     f"[{row['low']:.2f}, {row['high']:.2f}]{settled}")
+    return lines
+
+
+def __getattr__(name: str) -> Any:
+    """``curves_command``, the typer command, lives in :mod:`biped_bench.cli.comparison` (an
+    experiment holds no typer code); the old name here still finds it."""
+    if name == "curves_command":
+        from biped_bench.cli.comparison import curves_command
+
+        return curves_command
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

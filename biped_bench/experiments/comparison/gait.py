@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager as ContextManager, nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -543,3 +545,114 @@ def plot_gait(
                      fontsize=13, fontweight="bold")  # fmt: skip
         fig.savefig(out_png, dpi=120)
     return out_png
+
+
+# --------------------------------------------------------------------------- the experiment
+
+
+def runs_of(paths: Sequence[Path]) -> dict[Path, Any]:
+    """The run folders under ``paths`` and their configs; InputError naming a bad one."""
+    from biped_bench.experiments.comparison.common import InputError
+    from biped_bench.store.runs import find_runs, read_config
+
+    try:
+        return {run: read_config(run) for run in find_runs(list(paths))}
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+
+
+def parse_changes(physics: Sequence[str] = (), perturb: Sequence[str] = ()) -> dict[str, Any]:
+    """The episode's changes of ``--physics`` and ``--perturb`` texts; InputError naming a bad one."""
+    from biped_bench.experiments.comparison.common import InputError
+    from biped_bench.experiments.training.evaluate import parse_perturb, parse_physics
+
+    try:
+        return {**parse_physics(list(physics)), **parse_perturb(list(perturb))}
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+
+
+def reference_of(path: Path | None) -> dict[str, np.ndarray] | None:
+    """:func:`read_reference` of ``path`` (None for none); InputError naming a malformed one."""
+    from biped_bench.experiments.comparison.common import InputError
+
+    try:
+        return read_reference(path) if path else None
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+
+
+def labels(configs: dict[Path, Any]) -> dict[Path, str]:
+    """Each run's label in the table and figure: its engine, and its seed where several runs
+    share the engine ("mujoco s2")."""
+    engines = [c.backend for c in configs.values()]
+    return {run: c.backend if engines.count(c.backend) == 1 else f"{c.backend} s{c.seed}"
+            for run, c in configs.items()}
+
+
+def run(paths: Sequence[Path], reference: Path | dict[str, np.ndarray] | None = None, seed: int = 0, *,
+        out: Path | None = None, overwrite: bool = False, changes: dict[str, Any] | None = None,
+        trust: bool = False, status: Callable[[str], ContextManager] | None = None,
+        note: Callable[[str], None] | None = None, command: str | None = None):
+    """The gait of one deterministic evaluation episode (reset seed ``seed``, with ``changes``)
+    of each run under ``paths`` on its own engine, made now where there is none, into ``out``:
+    gait.csv (one row per run: the Result's rows), gait.png (with ``reference`` overlaid), the
+    manifest last. ``status(text)`` is the context each evaluation runs in (the command: a
+    spinner); ``note`` gets each run's walker note. InputError for bad input; ValueError for a run
+    that cannot be evaluated (nothing written then)."""
+    from biped_bench.experiments.comparison.common import Result, prepare, to_stderr
+    from biped_bench.experiments.training import evaluate as ev
+    from biped_bench.store.io import finish_out_dir, write_csv
+    from biped_bench.store.paths import command_line, default_out
+
+    configs = runs_of(paths)
+    ref = reference if isinstance(reference, dict) or reference is None else reference_of(reference)
+    out = prepare(default_out("gait") if out is None else out, overwrite)
+    changes = dict(changes or {})
+    trajectories = _evaluate_runs(configs, seed, changes, trust, status or (lambda _: nullcontext()),
+                                  note or to_stderr)
+    rows = [{"label": label, "backend": configs[run].backend, "run": run.name, **gait_features(traj).as_row()}
+            for (run, label), traj in zip(labels(configs).items(), trajectories.values())]
+    columns = ["label", "backend", "run", *[k for k in rows[0] if k not in ("label", "backend", "run")]]
+    files = [write_csv(out / "gait.csv", rows, columns), plot_gait(trajectories, out / "gait.png", reference=ref)]
+    physics_changes, perturb_changes = ev.split_changes(changes)
+    finish_out_dir(out, command or command_line(), files, {**({"physics": physics_changes} if physics_changes else {}),
+                                                           **({"perturb": perturb_changes} if perturb_changes else {})})
+    return Result(rows, files, {"changes": changes})
+
+
+def _evaluate_runs(configs: dict[Path, Any], seed: int, changes: dict[str, Any], trust: bool,
+                   status: Callable[[str], ContextManager], note: Callable[[str], None]) -> dict[str, dict]:
+    """Each run's trajectory (:func:`read_trajectory` of its evaluation), by label; its walker
+    note said first."""
+    from biped_bench.experiments.training.evaluate import evaluation_dir
+    from biped_bench.model.versions import replay_note
+    from biped_bench.store.runs import read_config_json
+
+    trajectories = {}
+    for run, label in labels(configs).items():
+        if (text := replay_note(read_config_json(run), run.name)) is not None:
+            note(text)
+        with status(f"evaluating {run.name}"):
+            folder = evaluation_dir(run, configs[run].backend, 1, seed, changes, trust=trust)
+        trajectories[label] = read_trajectory(folder / "trajectory.csv")
+    return trajectories
+
+
+def table(result: Any) -> Any:
+    """The gait of each run against the paper's, as the command prints it."""
+    from rich.table import Table
+
+    from biped_bench.experiments.training.evaluate import physics_tag
+
+    out = Table(title="Learned gait vs the paper's (hips about 180 deg apart, knees at 2x the hip frequency)"
+                      + physics_tag(result.summary["changes"]))
+    for col in ("", "hip phase (deg)", "knee/hip freq", "stride (m)", "cadence (steps/min)", "duty factor",
+                "speed (m/s)", "paper-like"):
+        out.add_column(col, justify="right")
+    out.add_row("paper", "~180", "~2", "", "", "", "0.83 (run)", "")
+    for r in result.rows:
+        out.add_row(r["label"], f"{r['hip_phase_diff_deg']:.0f}", f"{r['knee_to_hip_freq_ratio']:.2f}",
+                    f"{r['stride_length_m']:.3f}", f"{r['cadence_spm']:.0f}", f"{r['duty_factor']:.2f}",
+                    f"{r['speed_mps']:.3f}", "yes" if r["paper_like"] else "no")
+    return out

@@ -20,8 +20,11 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+from rich.table import Table
 
 from biped_bench.analysis.stats import hierarchical_bootstrap_ci
+from biped_bench.experiments.comparison.common import InputError, Result, prepare
+from biped_bench.store.paths import command_line, default_out
 from biped_bench.env.randomize import NOMINAL, SETTINGS, UNITS, Range, engine_has
 
 ROBUSTNESS_COLUMNS = ("kind", "train_backend", "eval_backend", "param", "value", "seed", "run", "n_seeds", "episodes",
@@ -230,3 +233,54 @@ def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], bac
                                       if soft else " (the runs as trained)"),
                  fontsize=9.5)
     return save_figure(fig, out_png)
+
+
+# -- the experiment: check, evaluate the grid, write, report -------------------------------------
+
+def parse_params(texts: Sequence[str], backends: Sequence[str]) -> list[Range]:
+    """``NAME=LO:HI:N`` texts as grids, at least one of them in an engine of ``backends``;
+    InputError naming what is wrong."""
+    from biped_bench.env.randomize import parse_ranges
+
+    try:
+        params = parse_ranges(list(texts), grid=True)
+        check_grid(params, backends)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    return params
+
+
+def run(paths: Sequence[Path], params: Sequence[Range] | Sequence[str], backends: Sequence[str], episodes: int = 10,
+        seed: int = 0, *, out: Path = default_out("robustness"), overwrite: bool = False, workers: int | None = None,
+        trust: bool = False, progress: Callable[[int, int], None] | None = None,
+        command: str | None = None) -> Result:
+    """:func:`robustness` over ``params`` (grids, or the command's ``NAME=LO:HI:N`` texts), into
+    ``out``: robustness.csv (the Result's rows), robustness.png, the manifest last. InputError
+    for bad input before any work; ValueError for runs that cannot be evaluated (nothing written)."""
+    from biped_bench.experiments.training.sweep import default_workers
+    from biped_bench.store.io import finish_out_dir, write_csv
+
+    engines = list(backends)
+    grids = parse_params(params, engines) if params and isinstance(params[0], str) else list(params)
+    prepare(out, overwrite)
+    rows = robustness(paths, grids, engines, episodes, seed, workers or default_workers(), trust=trust,
+                      progress=progress)
+    files = [write_csv(out / "robustness.csv", rows, ROBUSTNESS_COLUMNS),
+             plot_robustness(rows, grids, engines, out / "robustness.png", episodes)]
+    finish_out_dir(out, command or command_line(), files, {"params": [p.as_text() for p in grids],
+                                                           "backends": engines, "episodes": episodes, "seed": seed})
+    return Result(rows, files, {"engines": engines, "episodes": episodes})
+
+
+def table(result: Result) -> Table:
+    """Success rate per training group, setting and value (rows) and engine (columns)."""
+    engines = result.summary["engines"]
+    out = Table(title=f"Robustness: success rate per grid point ({result.summary['episodes']} episodes per policy)")
+    for col in ("trained on", "setting", "value", *engines):
+        out.add_column(col, justify="left" if col in ("trained on", "setting") else "right")
+    points = [r for r in result.rows if r["kind"] == "point"]
+    for key in dict.fromkeys((r["train_backend"], r["param"], r["value"]) for r in points):
+        cells = {r["eval_backend"]: r for r in points if (r["train_backend"], r["param"], r["value"]) == key}
+        out.add_row(key[0], key[1], f"{key[2]:g}",
+                    *[f"{c['success_rate']:.0%}" if (c := cells.get(e)) else "-" for e in engines])
+    return out

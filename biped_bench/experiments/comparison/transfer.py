@@ -16,14 +16,20 @@ keyed by policy, walker and task (:func:`~biped_bench.experiments.training.evalu
 from __future__ import annotations
 
 import json
+import os
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from rich.table import Table
 
 from biped_bench.analysis.stats import bootstrap_ci, hierarchical_bootstrap_ci
 from biped_bench.experiments.training.evaluate import check_counts, evaluation, physics_tag
+from biped_bench.experiments.comparison.common import InputError, Note, Result, prepare, replay_notes, to_stderr
+from biped_bench.store.paths import command_line, default_out
 from biped_bench.store.runs import find_runs, read_config, run_state
 
 TRANSFER_COLUMNS = (
@@ -59,16 +65,11 @@ def _evaluations(jobs: list[tuple[Path, str]], episodes: int, seed: int, physics
     return [done[k] for k in range(len(jobs))]
 
 
-def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: int = 0,
-             n_boot: int = 2000, progress=None, physics: dict | None = None,
-             trust: bool = False, workers: int = 1) -> tuple[list[dict], list[dict]]:
-    """Per-seed rows and matrix rows; evaluations (with ``physics`` fields changed, if given)
-    are cached (see :func:`~biped_bench.experiments.training.evaluate.evaluation_dir`), ``workers`` at a
-    time. ValueError for counts out of bounds, runs not finished or of different tasks, and a
-    cached evaluation of another policy or task."""
-    check_counts(episodes, seed)
+def check_runs(paths: Sequence[Path]) -> tuple[list[Path], dict[Path, Any]]:
+    """The runs under ``paths`` and their configs, every one read before any evaluation;
+    ValueError for a run not finished and for runs of different tasks."""
     runs = find_runs(paths)
-    configs = {r: read_config(r) for r in runs}  # every config checked before any evaluation
+    configs = {r: read_config(r) for r in runs}
     unfinished = [f"{r} ({run_state(r)})" for r in runs if run_state(r) != "finished"]
     if unfinished:
         raise ValueError(f"runs not finished (resume them first): {', '.join(unfinished)}")
@@ -78,42 +79,64 @@ def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: i
     if len(tasks) > 1:
         groups = "; ".join(f"{t[0]}/{t[1]} {t[2]}: {len(rs)} runs" for t, rs in tasks.items())
         raise ValueError(f"runs of different tasks are mixed together ({groups}): compare one task at a time")
+    return runs, configs
+
+
+def _matrix_row(trained: str, engine: str, cells: list[tuple[int, dict[str, np.ndarray]]],
+                diag: dict[int, dict[str, np.ndarray]], n_boot: int) -> dict[str, Any]:
+    """One cell of the matrix: success rate, distance (m) and return over seeds and episodes with
+    two-level bootstrap intervals, and the gaps to its row's diagonal, paired by seed."""
+    row = {"kind": "matrix", "train_backend": trained, "eval_backend": engine, "seed": "", "run": "",
+           "n_seeds": len(cells), "episodes": sum(len(v["success"]) for _, v in cells)}
+    for key, col in (("success", "success_rate"), ("distance", "distance_m"), ("return", "return")):
+        row[col], row[f"{key}_low"], row[f"{key}_high"] = hierarchical_bootstrap_ci(
+            [v[key] for _, v in cells], n_boot=n_boot, seed=0)
+    for key, name, col in (("success", "gap_success", "gap_success"), ("distance", "gap_distance", "gap_distance_m")):
+        gaps = [v[key].mean() - diag[s][key].mean() for s, v in cells if s in diag]
+        if gaps:
+            row[col], row[f"{name}_low"], row[f"{name}_high"] = bootstrap_ci(gaps, n_boot=n_boot, seed=0)
+    return row
+
+
+def _matrix(episodes_of: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]], backends: Sequence[str],
+            n_boot: int) -> list[dict[str, Any]]:
+    """The matrix rows: training rows in the order of ``backends`` (then engine sets), a cell per
+    engine evaluated on."""
+    train_engines = [e for e in backends if any(k[0] == e for k in episodes_of)]
+    train_engines += sorted({k[0] for k in episodes_of} - set(train_engines))
+    matrix = []
+    for trained in train_engines:
+        diag = {s: v for s, v in episodes_of.get((trained, trained), [])}
+        matrix += [_matrix_row(trained, engine, episodes_of[(trained, engine)], diag, n_boot)
+                   for engine in backends if episodes_of.get((trained, engine))]
+    return matrix
+
+
+def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: int = 0,
+             n_boot: int = 2000, progress=None, physics: dict | None = None,
+             trust: bool = False, workers: int = 1, note: Note | None = None) -> tuple[list[dict], list[dict]]:
+    """Per-seed rows and matrix rows; evaluations (with ``physics`` fields changed, if given)
+    are cached (see :func:`~biped_bench.experiments.training.evaluate.evaluation_dir`), ``workers`` at a
+    time. ValueError for counts out of bounds, runs not finished or of different tasks, and a
+    cached evaluation of another policy or task. ``note`` gets each walker note of the runs
+    (:func:`~biped_bench.experiments.comparison.common.replay_notes`) before any evaluation."""
+    check_counts(episodes, seed)
+    runs, configs = check_runs(paths)
+    for text in replay_notes(runs) if note else ():
+        note(text)
     per_seed: list[dict] = []
     episodes_of: dict[tuple[str, str], list[tuple[int, dict[str, np.ndarray]]]] = defaultdict(list)
     jobs = [(run, engine) for run in runs for engine in backends]
     for (run, engine), rows in zip(jobs, _evaluations(jobs, episodes, seed, physics, trust, workers, progress)):
         config = configs[run]
-        success = np.array([float(r["success"]) for r in rows])
-        distance = np.array([float(r["distance_m"]) for r in rows])
-        ret = np.array([float(r["return"]) for r in rows])
-        episodes_of[(config.backend, engine)].append(
-            (config.seed, {"success": success, "distance": distance, "return": ret}))
+        values = {key: np.array([float(r[col]) for r in rows])
+                  for key, col in (("success", "success"), ("distance", "distance_m"), ("return", "return"))}
+        episodes_of[(config.backend, engine)].append((config.seed, values))
         per_seed.append({"kind": "seed", "train_backend": config.backend, "eval_backend": engine,
                          "seed": config.seed, "run": run.name, "n_seeds": 1, "episodes": len(rows),
-                         "success_rate": success.mean(), "distance_m": distance.mean(), "return": ret.mean()})
-    matrix: list[dict] = []
-    train_engines = [e for e in backends if any(k[0] == e for k in episodes_of)]
-    train_engines += sorted({k[0] for k in episodes_of} - set(train_engines))
-    for trained in train_engines:
-        diag = {s: v for s, v in episodes_of.get((trained, trained), [])}
-        for engine in backends:
-            cells = episodes_of.get((trained, engine))
-            if not cells:
-                continue
-            row = {"kind": "matrix", "train_backend": trained, "eval_backend": engine, "seed": "", "run": "",
-                   "n_seeds": len(cells), "episodes": sum(len(v["success"]) for _, v in cells)}
-            for key, name in (("success", "success"), ("distance", "distance"), ("return", "return")):
-                point, low, high = hierarchical_bootstrap_ci([v[key] for _, v in cells], n_boot=n_boot, seed=0)
-                col = {"success": "success_rate", "distance": "distance_m", "return": "return"}[key]
-                row[col], row[f"{name}_low"], row[f"{name}_high"] = point, low, high
-            for key, name in (("success", "gap_success"), ("distance", "gap_distance")):
-                gaps = [v[key].mean() - diag[s][key].mean() for s, v in cells if s in diag]
-                if gaps:
-                    point, low, high = bootstrap_ci(gaps, n_boot=n_boot, seed=0)
-                    col = "gap_success" if key == "success" else "gap_distance_m"
-                    row[col], row[f"{name}_low"], row[f"{name}_high"] = point, low, high
-            matrix.append(row)
-    return per_seed, matrix
+                         "success_rate": values["success"].mean(), "distance_m": values["distance"].mean(),
+                         "return": values["return"].mean()})
+    return per_seed, _matrix(episodes_of, backends, n_boot)
 
 
 IMPROVEMENT_COLUMNS = ("comparison", "x", "y", "tasks", "n_x", "n_y", "probability", "low", "high", "confidence", "n_boot")
@@ -160,39 +183,6 @@ def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0) ->
             if shared:
                 add("row vs row", a, b, shared, [scores[(a, e)] for e in shared], [scores[(b, e)] for e in shared])
     return rows
-
-
-POWER_COLUMNS = ("train_backend", "eval_backend", "n_seeds", "seed_sd", "width_now", "width_asked", "seeds_needed",
-                 "confidence")
-
-
-def power_rows(folder: Path, width: float, confidence: float = 0.95) -> list[dict]:
-    """For each cell of a finished transfer result: how many seeds its success rate would need
-    for a ``confidence`` interval at most ``width`` wide (a fraction: 0.3 is 30 points), from
-    how much its seeds' success rates vary (:func:`~biped_bench.analysis.stats.seeds_for_width`);
-    next to the width its interval has now. Reads ``transfer.csv`` (data) only."""
-    from biped_bench.analysis.stats import seeds_for_width
-    from biped_bench.store.io import read_csv
-
-    path = Path(folder) / "transfer.csv"
-    rows = read_csv(path, ("kind", "train_backend", "eval_backend", "success_rate", "success_low", "success_high"))
-    seeds: dict[tuple[str, str], list[float]] = defaultdict(list)
-    for r in rows:
-        if r["kind"] == "seed":
-            seeds[(r["train_backend"], r["eval_backend"])].append(float(r["success_rate"]))
-    out = []
-    for r in rows:
-        if r["kind"] != "matrix":
-            continue
-        values = seeds[(r["train_backend"], r["eval_backend"])]
-        sd = float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
-        needed = seeds_for_width(values, width, confidence) if len(values) > 1 and sd > 0 else ""
-        out.append({"train_backend": r["train_backend"], "eval_backend": r["eval_backend"], "n_seeds": len(values),
-                    "seed_sd": sd, "width_now": float(r["success_high"]) - float(r["success_low"]),
-                    "width_asked": width, "seeds_needed": needed, "confidence": confidence})
-    if not out:
-        raise ValueError(f"{path}: no matrix rows")
-    return out
 
 
 def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episodes: int,
@@ -243,109 +233,127 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
     return save_figure(fig, out_png)
 
 
-# -- recipes: several transfer matrices side by side -------------------------------------------
-
-RECIPE_COLUMNS = ("recipe", "train_backend", "eval_backend", "kind_of_cell", "n_seeds", "episodes",
-                  "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high")
-RECIPE_SUMMARY_COLUMNS = ("recipe", "cells", "worst_cell", "worst_success", "mean_home", "mean_away",
-                          "cells_at_90", "n_seeds")
-
-
 def cell_kind(trained: str, engine: str) -> str:
     """"home" (evaluated in an engine it trained in) or "away" (an engine it never saw)."""
     return "home" if engine in trained.split("+") else "away"
 
 
-def read_matrix(folder: Path) -> list[dict]:
-    """The matrix rows of a finished transfer result (``transfer_matrix.csv``), numbers checked."""
-    from biped_bench.store.io import read_csv
+# -- the experiment: evaluate, write, report ---------------------------------------------------
 
-    path = Path(folder) / "transfer_matrix.csv"
-    numeric = ("n_seeds", "episodes", "success_rate", "success_low", "success_high", "distance_m",
-               "distance_low", "distance_high")
-    rows = read_csv(path, ("train_backend", "eval_backend", *numeric), numeric=numeric)
-    return [{**r, **{k: float(r[k]) for k in numeric}} for r in rows]
+def parse_changes(episodes: int, seed: int, physics: Sequence[str] = (), perturb: Sequence[str] = ()) -> dict:
+    """The evaluation changes of ``--physics`` and ``--perturb`` texts (``friction=0.6``), the
+    counts checked too; :class:`InputError` naming what is wrong."""
+    from biped_bench.experiments.training.evaluate import parse_perturb, parse_physics
 
-
-def merge_matrices(folders: Sequence[Path]) -> list[dict]:
-    """The rows of the transfer_matrix.csv of each folder, as one matrix (ValueError if two
-    folders have a cell of the same training and evaluation engine)."""
-    rows, seen = [], {}
-    for folder in folders:
-        for m in read_matrix(folder):
-            cell = (m["train_backend"], m["eval_backend"])
-            if cell in seen:
-                raise ValueError(f"{folder} and {seen[cell]} both have the cell {cell[0]} -> {cell[1]}")
-            seen[cell] = folder
-            rows.append(m)
-    return rows
+    try:
+        check_counts(episodes, seed)
+        return {**parse_physics(list(physics)), **parse_perturb(list(perturb))}
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
 
 
-def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
-    """(every cell of every recipe, one summary row per recipe): the worst cell, the mean success
-    at home and away (engines trained in, engines never seen), how many cells reach 90 %."""
-    cells, summary = [], []
-    for name, matrix in recipes.items():
-        rows = [{"recipe": name, **{k: m[k] for k in RECIPE_COLUMNS if k in m},
-                 "kind_of_cell": cell_kind(m["train_backend"], m["eval_backend"])} for m in matrix]
-        cells += rows
-        worst = min(rows, key=lambda r: r["success_rate"])
-        by_kind = {k: [r["success_rate"] for r in rows if r["kind_of_cell"] == k] for k in ("home", "away")}
-        summary.append({"recipe": name, "cells": len(rows), "worst_cell": f"{worst['train_backend']} -> {worst['eval_backend']}",
-                        "worst_success": worst["success_rate"],
-                        "mean_home": float(np.mean(by_kind["home"])) if by_kind["home"] else "",
-                        "mean_away": float(np.mean(by_kind["away"])) if by_kind["away"] else "",
-                        "cells_at_90": sum(r["success_rate"] >= 0.9 for r in rows),
-                        "n_seeds": int(min(r["n_seeds"] for r in rows))})
-    return cells, summary
+def run(paths: Sequence[Path], backends: Sequence[str], episodes: int = 10, seed: int = 0, *,
+        out: Path = default_out("transfer"), overwrite: bool = False, changes: dict | None = None,
+        trust: bool = False, workers: int | None = None, progress: Callable[[str], None] | None = None,
+        note: Note = to_stderr, command: str | None = None) -> Result:
+    """Every policy under ``paths`` evaluated on every engine of ``backends``, ``episodes`` seeded
+    episodes each (from reset seed ``seed``, with ``changes`` from :func:`parse_changes`), into
+    ``out``: transfer.csv (seed and matrix rows: the Result's rows), transfer_matrix.csv,
+    improvement.csv, transfer.png and the manifest (last). Summary: "matrix", "improvement",
+    "engines", "episodes", "changes". InputError for bad input before any work; ValueError for
+    runs that cannot be compared or evaluated (nothing written then)."""
+    from biped_bench.store.io import finish_out_dir, write_csv
+
+    changes = dict(changes or {})
+    parse_changes(episodes, seed)
+    prepare(out, overwrite)
+    engines = list(backends)
+    per_seed, matrix = transfer(list(paths), engines, episodes, seed, physics=changes, trust=trust, progress=progress,
+                                workers=workers or os.cpu_count() or 1, note=note)
+    improvement = improvement_rows(per_seed)
+    files = [write_csv(out / "transfer.csv", per_seed + matrix, TRANSFER_COLUMNS),
+             write_csv(out / "transfer_matrix.csv", matrix, MATRIX_COLUMNS),
+             write_csv(out / "improvement.csv", improvement, IMPROVEMENT_COLUMNS),
+             plot_transfer(matrix, engines, out / "transfer.png", episodes, changes)]
+    finish_out_dir(out, command or command_line(), files, {"physics": changes} if changes else None)
+    return Result(per_seed + matrix, files, {"matrix": matrix, "improvement": improvement, "engines": engines,
+                                             "episodes": episodes, "changes": changes})
 
 
-def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: Path, episodes: str = "") -> Path:
-    """One success-rate matrix per recipe, side by side, on one colour scale; cells in engines a
-    row trained in are bold, those of engines it never saw framed."""
-    import matplotlib.figure
-    from matplotlib.patches import Rectangle
+def table(result: Result) -> Table:
+    """The matrix as the command prints it: success rate [95 % CI] and mean distance per cell."""
+    engines, matrix = result.summary["engines"], result.summary["matrix"]
+    out = Table(title=f"Transfer: success rate [95 % CI], mean distance; {result.summary['episodes']} episodes "
+                      f"per policy and engine{physics_tag(result.summary['changes'])}")
+    out.add_column("trained on \\ evaluated on")
+    for e in engines:
+        out.add_column(e, justify="center")
+    for trained in dict.fromkeys(m["train_backend"] for m in matrix):
+        cells = {m["eval_backend"]: m for m in matrix if m["train_backend"] == trained}
+        out.add_row(f"{trained} (n={cells[next(iter(cells))]['n_seeds']})", *[
+            (f"{c['success_rate']:.0%} [{c['success_low']:.0%}, {c['success_high']:.0%}]  {c['distance_m']:.2f} m"
+             if (c := cells.get(e)) else "") for e in engines])
+    return out
 
-    from biped_bench.analysis.style import apply_style, engine_color
-    from biped_bench.store.io import save_figure
 
-    apply_style()
-    n_rows = max(len({m["train_backend"] for m in mx}) for mx in recipes.values())
-    fig = matplotlib.figure.Figure(figsize=(3.9 * len(recipes), 1.2 + 0.85 * n_rows))
-    axes = np.atleast_1d(fig.subplots(1, len(recipes), squeeze=False)[0])
-    im = None
-    for ax, (name, matrix) in zip(axes, recipes.items()):
-        rows = list(dict.fromkeys(m["train_backend"] for m in matrix))
-        cell = {(m["train_backend"], m["eval_backend"]): m for m in matrix}
-        data = np.full((n_rows, len(backends)), np.nan)
-        for i, r in enumerate(rows):
-            for j, c in enumerate(backends):
-                if (r, c) in cell:
-                    data[i, j] = cell[(r, c)]["success_rate"]
-        im = ax.imshow(data, cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
-        for i, r in enumerate(rows):
-            for j, c in enumerate(backends):
-                m = cell.get((r, c))
-                if m is None:
-                    continue
-                home = cell_kind(r, c) == "home"
-                ax.text(j, i, f"{m['success_rate']:.0%}\n[{m['success_low']:.0%}, {m['success_high']:.0%}]",
-                        ha="center", va="center", fontsize=9, color="black" if m["success_rate"] > 0.6 else "white",
-                        fontweight="bold" if home else "normal")
-                if not home and "+" in r:  # leave-one-out: the engine never seen
-                    ax.add_patch(Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, ec="#D55E00", lw=2.2))
-        ax.set_xticks(range(len(backends)), backends)
-        ax.set_yticks(range(len(rows)), [r.replace("+", "+\n") if len(r) > 12 else r for r in rows], fontsize=8)
-        for lbl in ax.get_xticklabels():
-            lbl.set_color(engine_color(lbl.get_text()))
-        ax.set_ylim(n_rows - 0.5, -0.5)  # one cell height in every panel: a one-row recipe fills the top
-        ax.set_xlabel("evaluated on")
-        ax.set_title(name, fontsize=10)
-        ax.grid(False)
-    axes[0].set_ylabel("trained on")
-    fig.subplots_adjust(top=0.8, left=0.09, right=0.97, wspace=0.35)
-    fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label="success rate")
-    fig.suptitle("Success rate (10 m without a fall) of each recipe's policies in every engine, mean and 95 % "
-                 f"bootstrap interval over seeds and episodes{episodes}\nbold: an engine the row trained in; "
-                 "framed: the engine a leave-one-out row never saw", fontsize=9.5, x=0.01, ha="left")
-    return save_figure(fig, out_png)
+def improvement_lines(improvement: Sequence[dict]) -> list[str]:
+    """One line per probability of improvement, "(settled: 0.5 outside)" where its interval says."""
+    lines = []
+    for row in improvement:
+        settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
+        lines.append(f"P({row['x']} beats {row['y']}) = {row['probability']:.2f} [{row['low']:.2f}, "
+                     f"{row['high']:.2f}] over {row['tasks']}{settled}")
+    return lines
+
+
+# -- --train: the runs that are missing, first ---------------------------------------------------
+
+class TrainingFailed(RuntimeError):
+    """Training the missing runs failed; ``code`` is the exit status the command gives."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class Training:
+    """What ``transfer --train`` trains into its one folder: ``seeds`` ('0-4' or '0,2,5') per
+    engine, of ``algo`` and ``preset``, ``steps`` env steps each (stopping at its first walk),
+    ``workers`` at a time, preset fields overridden by ``overrides`` ('field=value')."""
+
+    seeds: str = "0-4"
+    algo: str = "ddpg"
+    preset: str = "paper"
+    steps: int = 200_000
+    workers: int | None = None
+    overrides: tuple[str, ...] = ()
+
+
+def check_training(paths: Sequence[Path], training: Training) -> None:
+    """InputError unless there is exactly one folder to train into and the seeds parse."""
+    from biped_bench.experiments.training.sweep import parse_seeds
+
+    if len(paths) != 1:
+        raise InputError(f"--train trains into one folder: give exactly one PATH (got {len(paths)})")
+    try:
+        parse_seeds(training.seeds)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+
+
+def train_missing(folder: Path, backends: Sequence[str], training: Training, out: Path, note: Note = to_stderr) -> None:
+    """Train into ``folder`` the runs ENGINE-ALGO-PRESET-sSEED that are missing, by the sweep
+    runner (finished runs kept, unfinished ones resumed); TrainingFailed if it fails."""
+    import subprocess
+    import sys
+
+    from biped_bench.experiments.training.sweep import sweep_args
+
+    argv = sweep_args(",".join(backends), training.algo, training.preset, training.seeds, training.steps, folder,
+                      eval_every=5000, workers=training.workers, overrides=list(training.overrides))
+    note(f"[transfer --train] biped-bench {' '.join(argv)}")
+    rc = subprocess.run([sys.executable, "-m", "biped_bench.cli", *argv]).returncode
+    if rc != 0:
+        raise TrainingFailed(f"training the missing runs failed (biped-bench sweep exited with {rc}); "
+                             f"nothing written to {out}", rc if rc in (1, 2) else 1)

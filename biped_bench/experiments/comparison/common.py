@@ -1,0 +1,49 @@
+"""What the comparison experiments share: their :class:`Result` (rows, files written, summary),
+the :class:`InputError` a command turns into exit status 2, and the walker notes of the runs
+they replay (a policy trained on another walker than this checkout's answers another task).
+
+``Result``, ``InputError`` and ``prepare`` are the engines group's (one shape for every
+experiment a notebook calls); they are re-exported here so that the comparison modules name one
+place."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from biped_bench.experiments.engines.result import InputError, Result, prepare
+
+__all__ = ["InputError", "Result", "prepare", "replay_notes", "to_stderr", "Note"]
+
+Note = Callable[[str], None]  # where a note for the user goes (the CLI: its stderr console)
+
+_NAME = "\0run\0"  # a run name no folder has: the note of every run of one walker, the same text
+
+
+def to_stderr(text: str) -> None:
+    """The default :data:`Note`: a line on stderr (a notebook shows it as a warning-like line)."""
+    print(text, file=sys.stderr)
+
+
+def replay_notes(runs: Sequence[Path]) -> list[str]:
+    """:func:`~biped_bench.model.versions.replay_note` of the runs, one line per distinct note:
+    a run alone by name, several together ("15 runs were trained on walker v1 ...; they are
+    replayed on walker v2 ..."). Empty when every run was trained on this checkout's walker."""
+    from biped_bench.model.versions import replay_note
+    from biped_bench.store.runs import read_config_json
+
+    names: dict[str, list[str]] = {}
+    for run in runs:
+        text = replay_note(read_config_json(run), _NAME)
+        if text is not None:
+            names.setdefault(text, []).append(Path(run).name)
+    notes = []
+    for text, group in names.items():
+        head = f"{_NAME} was trained"
+        if len(group) > 1 and text.startswith(head):
+            rest = text[len(head):].replace("; it is replayed", "; they are replayed", 1)
+            notes.append(f"{len(group)} runs were trained{rest}")
+        else:  # one run, or a note worded otherwise than this grouping knows: each run its own line
+            notes += [text.replace(_NAME, name) for name in group]
+    return notes

@@ -1,0 +1,165 @@
+"""``biped-bench recipes``: training recipes side by side, each one's transfer matrix (read from
+the ``transfer_matrix.csv`` of finished ``biped-bench transfer`` results) on one colour scale,
+and per recipe its worst cell, its mean success at home and away and how many cells reach 90 %."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from rich.table import Table
+
+from biped_bench.experiments.comparison.common import InputError, Result, prepare
+from biped_bench.experiments.comparison.transfer import cell_kind
+from biped_bench.store.paths import command_line, default_out
+
+RECIPE_COLUMNS = ("recipe", "train_backend", "eval_backend", "kind_of_cell", "n_seeds", "episodes",
+                  "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high")
+RECIPE_SUMMARY_COLUMNS = ("recipe", "cells", "worst_cell", "worst_success", "mean_home", "mean_away",
+                          "cells_at_90", "n_seeds")
+
+
+def read_matrix(folder: Path) -> list[dict]:
+    """The matrix rows of a finished transfer result (``transfer_matrix.csv``), numbers checked."""
+    from biped_bench.store.io import read_csv
+
+    path = Path(folder) / "transfer_matrix.csv"
+    numeric = ("n_seeds", "episodes", "success_rate", "success_low", "success_high", "distance_m",
+               "distance_low", "distance_high")
+    rows = read_csv(path, ("train_backend", "eval_backend", *numeric), numeric=numeric)
+    return [{**r, **{k: float(r[k]) for k in numeric}} for r in rows]
+
+
+def merge_matrices(folders: Sequence[Path]) -> list[dict]:
+    """The rows of the transfer_matrix.csv of each folder, as one matrix (ValueError if two
+    folders have a cell of the same training and evaluation engine)."""
+    rows, seen = [], {}
+    for folder in folders:
+        for m in read_matrix(folder):
+            cell = (m["train_backend"], m["eval_backend"])
+            if cell in seen:
+                raise ValueError(f"{folder} and {seen[cell]} both have the cell {cell[0]} -> {cell[1]}")
+            seen[cell] = folder
+            rows.append(m)
+    return rows
+
+
+def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
+    """(every cell of every recipe, one summary row per recipe): the worst cell, the mean success
+    at home and away (engines trained in, engines never seen), how many cells reach 90 %."""
+    cells, summary = [], []
+    for name, matrix in recipes.items():
+        rows = [{"recipe": name, **{k: m[k] for k in RECIPE_COLUMNS if k in m},
+                 "kind_of_cell": cell_kind(m["train_backend"], m["eval_backend"])} for m in matrix]
+        cells += rows
+        worst = min(rows, key=lambda r: r["success_rate"])
+        by_kind = {k: [r["success_rate"] for r in rows if r["kind_of_cell"] == k] for k in ("home", "away")}
+        summary.append({"recipe": name, "cells": len(rows), "worst_cell": f"{worst['train_backend']} -> {worst['eval_backend']}",
+                        "worst_success": worst["success_rate"],
+                        "mean_home": float(np.mean(by_kind["home"])) if by_kind["home"] else "",
+                        "mean_away": float(np.mean(by_kind["away"])) if by_kind["away"] else "",
+                        "cells_at_90": sum(r["success_rate"] >= 0.9 for r in rows),
+                        "n_seeds": int(min(r["n_seeds"] for r in rows))})
+    return cells, summary
+
+
+def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: Path, episodes: str = "") -> Path:
+    """One success-rate matrix per recipe, side by side, on one colour scale; cells in engines a
+    row trained in are bold, those of engines it never saw framed."""
+    import matplotlib.figure
+    from matplotlib.patches import Rectangle
+
+    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.store.io import save_figure
+
+    apply_style()
+    n_rows = max(len({m["train_backend"] for m in mx}) for mx in recipes.values())
+    fig = matplotlib.figure.Figure(figsize=(3.9 * len(recipes), 1.2 + 0.85 * n_rows))
+    axes = np.atleast_1d(fig.subplots(1, len(recipes), squeeze=False)[0])
+    im = None
+    for ax, (name, matrix) in zip(axes, recipes.items()):
+        rows = list(dict.fromkeys(m["train_backend"] for m in matrix))
+        cell = {(m["train_backend"], m["eval_backend"]): m for m in matrix}
+        data = np.full((n_rows, len(backends)), np.nan)
+        for i, r in enumerate(rows):
+            for j, c in enumerate(backends):
+                if (r, c) in cell:
+                    data[i, j] = cell[(r, c)]["success_rate"]
+        im = ax.imshow(data, cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+        for i, r in enumerate(rows):
+            for j, c in enumerate(backends):
+                m = cell.get((r, c))
+                if m is None:
+                    continue
+                home = cell_kind(r, c) == "home"
+                ax.text(j, i, f"{m['success_rate']:.0%}\n[{m['success_low']:.0%}, {m['success_high']:.0%}]",
+                        ha="center", va="center", fontsize=9, color="black" if m["success_rate"] > 0.6 else "white",
+                        fontweight="bold" if home else "normal")
+                if not home and "+" in r:  # leave-one-out: the engine never seen
+                    ax.add_patch(Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, ec="#D55E00", lw=2.2))
+        ax.set_xticks(range(len(backends)), backends)
+        ax.set_yticks(range(len(rows)), [r.replace("+", "+\n") if len(r) > 12 else r for r in rows], fontsize=8)
+        for lbl in ax.get_xticklabels():
+            lbl.set_color(engine_color(lbl.get_text()))
+        ax.set_ylim(n_rows - 0.5, -0.5)  # one cell height in every panel: a one-row recipe fills the top
+        ax.set_xlabel("evaluated on")
+        ax.set_title(name, fontsize=10)
+        ax.grid(False)
+    axes[0].set_ylabel("trained on")
+    fig.subplots_adjust(top=0.8, left=0.09, right=0.97, wspace=0.35)
+    fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label="success rate")
+    fig.suptitle("Success rate (10 m without a fall) of each recipe's policies in every engine, mean and 95 % "
+                 f"bootstrap interval over seeds and episodes{episodes}\nbold: an engine the row trained in; "
+                 "framed: the engine a leave-one-out row never saw", fontsize=9.5, x=0.01, ha="left")
+    return save_figure(fig, out_png)
+
+
+def parse_recipes(items: Sequence[str]) -> dict[str, list[Path]]:
+    """``NAME=TRANSFER_FOLDER[,FOLDER...]`` texts as {name: folders}; InputError naming a bad one
+    or a name given twice."""
+    recipes: dict[str, list[Path]] = {}
+    for item in items:
+        name, sep, folder = item.partition("=")
+        if not sep or not name.strip() or not folder.strip():
+            raise InputError(f"{item!r}: expected NAME=TRANSFER_FOLDER")
+        if name in recipes:
+            raise InputError(f"recipe {name!r} given twice")
+        recipes[name] = [Path(f) for f in folder.split(",")]
+    return recipes
+
+
+def run(recipes: dict[str, Sequence[Path]] | Sequence[str], backends: Sequence[str], *,
+        out: Path = default_out("recipes"), overwrite: bool = False, command: str | None = None) -> Result:
+    """Each recipe's matrix (its folders' matrices merged: :func:`merge_matrices`) in the engines
+    ``backends`` (the columns), into ``out``: recipes.csv (every cell: the Result's rows),
+    recipes_summary.csv (the summary's "summary"), recipes.png, the manifest last. ``recipes``:
+    {name: folders}, or the command's ``NAME=FOLDER`` texts. InputError for bad input."""
+    from biped_bench.store.io import finish_out_dir, write_csv
+    from biped_bench.store.paths import relative_to
+
+    sources = parse_recipes(recipes) if not isinstance(recipes, dict) else {n: list(f) for n, f in recipes.items()}
+    try:
+        matrices = {name: merge_matrices(folders) for name, folders in sources.items()}
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    prepare(out, overwrite)
+    cells, summary = recipe_rows(matrices)
+    files = [write_csv(out / "recipes.csv", cells, RECIPE_COLUMNS),
+             write_csv(out / "recipes_summary.csv", summary, RECIPE_SUMMARY_COLUMNS),
+             plot_recipes(matrices, list(backends), out / "recipes.png")]
+    finish_out_dir(out, command or command_line(), files,
+                   {"recipes": {n: [relative_to(Path(f), out) for f in fs] for n, fs in sources.items()}})
+    return Result(cells, files, {"summary": summary})
+
+
+def table(result: Result) -> Table:
+    """One line per recipe: seeds, worst cell, mean at home and away, cells at 90 %."""
+    out = Table(title="Recipes: success rate of their policies in every engine")
+    for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %"):
+        out.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")
+    for r in result.summary["summary"]:
+        out.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"], f"{r['worst_success']:.0%}",
+                    "-" if r["mean_home"] == "" else f"{r['mean_home']:.0%}",
+                    "-" if r["mean_away"] == "" else f"{r['mean_away']:.0%}", f"{r['cells_at_90']}/{r['cells']}")
+    return out
