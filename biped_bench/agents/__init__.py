@@ -122,18 +122,37 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
         where = "--set impl" if "impl" in overrides else f"preset {algo}/{preset} field impl"
         raise PresetError(f"{where}={impl!r}: expected {expected}", "impl", impl, expected)
     if not check:
-        for key, value in overrides.items():
-            head, _, sub = str(key).partition(".")
-            if sub and isinstance(config.get(head), dict):
-                config[head][sub] = value
-            elif sub:
-                config[head] = {sub: value}
-            else:
-                config[key] = value
-        return config
+        return _merged(config, overrides)
     fields = constructor_fields(algo, impl)
     valid = (OWN_KEYS - {"_doc"}) | set(fields)
-    given: dict[str, list[str]] = {}  # field -> the --set items that changed it
+    given = _apply_overrides(config, overrides, algo, impl, valid)
+    _check_fields(config, given, algo, preset, impl, fields, valid)
+    if config.get("noise") is not None and algo == "sac":
+        raise PresetError("noise is for ddpg and td3: SAC explores through its own entropy and would ignore it",
+                          "noise", config["noise"])
+    if config.get("policy") == "paper" and algo != "ddpg":
+        raise PresetError("the 'paper' policy (batch-normalised actor) is for ddpg only")
+    return config
+
+
+def _merged(config: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``config`` with ``overrides`` applied (``noise.sigma`` into ``noise``), nothing checked."""
+    for key, value in overrides.items():
+        head, _, sub = str(key).partition(".")
+        if sub and isinstance(config.get(head), dict):
+            config[head][sub] = value
+        elif sub:
+            config[head] = {sub: value}
+        else:
+            config[key] = value
+    return config
+
+
+def _apply_overrides(config: dict[str, Any], overrides: dict[str, Any], algo: str, impl: str,
+                     valid: set[str]) -> dict[str, list[str]]:
+    """Apply ``overrides`` to ``config`` in place, refusing unknown fields; field -> the --set
+    items that changed it (for the messages of :func:`_check_fields`)."""
+    given: dict[str, list[str]] = {}
     for key, value in overrides.items():
         head, _, sub = str(key).partition(".")
         if head not in valid:
@@ -151,6 +170,12 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
         else:
             config[key] = value
         given.setdefault(head, []).append(f"--set {key}={_shown(value)}")
+    return given
+
+
+def _check_fields(config: dict[str, Any], given: dict[str, list[str]], algo: str, preset: str, impl: str,
+                  fields: dict[str, Any], valid: set[str]) -> None:
+    """Every value of ``config`` fits its field, or PresetError names where it came from."""
     for key, value in config.items():
         if key in OWN_KEYS:
             problem = check_own_field(key, value)
@@ -167,12 +192,6 @@ def resolve(algo: str, preset: str, overrides: dict[str, Any] | None = None, che
             else:  # a dotted --set (noise.sigma=...): the items, then the whole value
                 where = f"{', '.join(given[key])} (so {key}={_shown(value)})"
             raise PresetError(f"{where}: expected {problem}", key, value, problem)
-    if config.get("noise") is not None and algo == "sac":
-        raise PresetError("noise is for ddpg and td3: SAC explores through its own entropy and would ignore it",
-                          "noise", config["noise"])
-    if config.get("policy") == "paper" and algo != "ddpg":
-        raise PresetError("the 'paper' policy (batch-normalised actor) is for ddpg only")
-    return config
 
 
 def _shown(value: Any, limit: int = 120) -> str:

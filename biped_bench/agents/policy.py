@@ -109,19 +109,8 @@ def export_policy(model, algo: str, impl: str, folder: Path) -> list[Path]:
     algo = check_algo(algo)
     if impl not in IMPLEMENTATIONS:
         raise ValueError(f"impl must be one of {', '.join(IMPLEMENTATIONS)}, got {impl!r}")
-    if model.get_vec_normalize_env() is not None:
-        raise ValueError("the model normalises observations (VecNormalize): not in the policy format")
-    policy = model.policy
-    obs_space, act_space = policy.observation_space, policy.action_space
-    if len(getattr(obs_space, "shape", ()) or ()) != 1 or len(getattr(act_space, "shape", ()) or ()) != 1:
-        raise ValueError(f"need 1-D Box observation and action spaces, got {obs_space} and {act_space}")
-    if not policy.squash_output:
-        raise ValueError("the policy does not squash its output: not in the policy format")
-    low = np.asarray(act_space.low)
-    high = np.asarray(act_space.high)
-    if low.dtype != np.float32 or not (np.isfinite(low).all() and np.isfinite(high).all()):
-        raise ValueError(f"need a float32 action space with finite bounds, got {act_space}")
-
+    obs_space, act_space = _exportable_spaces(model)
+    low, high = np.asarray(act_space.low), np.asarray(act_space.high)
     if impl == "sb3":
         layers, arrays, source = _sb3_layers(model, algo)
     else:
@@ -160,6 +149,24 @@ def export_policy(model, algo: str, impl: str, folder: Path) -> list[Path]:
     }
     json_path = atomic_write_bytes(folder / POLICY_JSON, (json.dumps(description, indent=2) + "\n").encode())
     return [npz_path, json_path]
+
+
+def _exportable_spaces(model) -> tuple[Any, Any]:
+    """The model's observation and action spaces, where the policy format can describe its actor:
+    no observation normalisation, 1-D Box spaces, a squashed output, finite float32 action bounds."""
+    if model.get_vec_normalize_env() is not None:
+        raise ValueError("the model normalises observations (VecNormalize): not in the policy format")
+    policy = model.policy
+    obs_space, act_space = policy.observation_space, policy.action_space
+    if len(getattr(obs_space, "shape", ()) or ()) != 1 or len(getattr(act_space, "shape", ()) or ()) != 1:
+        raise ValueError(f"need 1-D Box observation and action spaces, got {obs_space} and {act_space}")
+    if not policy.squash_output:
+        raise ValueError("the policy does not squash its output: not in the policy format")
+    low = np.asarray(act_space.low)
+    high = np.asarray(act_space.high)
+    if low.dtype != np.float32 or not (np.isfinite(low).all() and np.isfinite(high).all()):
+        raise ValueError(f"need a float32 action space with finite bounds, got {act_space}")
+    return obs_space, act_space
 
 
 def _np(tensor) -> np.ndarray:
@@ -416,6 +423,20 @@ def _read_description(path: Path) -> dict[str, Any]:
     def fail(what: str) -> PolicyFileError:
         return PolicyFileError(f"{path}: {what}")
 
+    d = _parse_description(path, fail)
+    _check_header(fail, d)
+    _check_observation(fail, d["observation"])
+    _check_action(fail, d["action"], d["impl"])
+    _check_weights(fail, d["weights"])
+    _check_layers(fail, d["layers"], d["impl"], d["observation"]["size"], d["action"]["size"])
+    return d
+
+
+Fail = Callable[[str], PolicyFileError]  # makes the error for one problem, naming the file
+
+
+def _parse_description(path: Path, fail: Fail) -> dict[str, Any]:
+    """policy.json read as a regular file (no link) of bounded size and parsed as strict JSON."""
     try:
         text = read_regular_file(path, limit=MAX_JSON_BYTES)
     except FileNotFoundError as exc:
@@ -432,6 +453,11 @@ def _read_description(path: Path) -> dict[str, Any]:
         raise PolicyFileError(str(exc)) from None
     if not isinstance(d, dict):
         raise fail("not a JSON object")
+    return d
+
+
+def _check_header(fail: Fail, d: dict[str, Any]) -> None:
+    """Format, version, the top-level keys, the algorithm, implementation, dtype and squash."""
     if d.get("format") != FORMAT:
         raise fail(f"format {d.get('format')!r} is not {FORMAT!r}")
     if d.get("version") != VERSION:
@@ -451,12 +477,15 @@ def _read_description(path: Path) -> dict[str, Any]:
     if not isinstance(d["source"], dict) or not all(isinstance(v, str) for v in d["source"].values()):
         raise fail("source must be an object of strings")
 
-    obs = d["observation"]
+
+def _check_observation(fail: Fail, obs: Any) -> None:
     _check_keys(fail, "observation", obs, _OBS_KEYS)
     if not _is_size(obs["size"]) or obs["cast"] != "float32" or obs["normalization"] is not None:
         raise fail(f"observation {obs}: expected a positive size, cast 'float32', normalization null")
 
-    action = d["action"]
+
+def _check_action(fail: Fail, action: Any, impl: str) -> None:
+    """Size, dtype, unscaling, finite bounds low < high, and the clip only SBX applies."""
     _check_keys(fail, "action", action, _ACTION_KEYS)
     n = action["size"]
     if not _is_size(n):
@@ -465,7 +494,7 @@ def _read_description(path: Path) -> dict[str, Any]:
         raise fail(f"action dtype {action['dtype']!r} / unscale {action['unscale']!r}: expected 'float32' / {UNSCALE!r}")
     for key in ("low", "high"):
         v = action[key]
-        if not (isinstance(v, list) and len(v) == n and all(is_number(x, finite=True) and math.isfinite(x) for x in v)):
+        if not (isinstance(v, list) and len(v) == n and all(is_number(x, finite=True) for x in v)):
             raise fail(f"action {key} must be {n} finite numbers, got {v!r}")
     if not all(lo < hi for lo, hi in zip(action["low"], action["high"])):
         raise fail("action low must be below high in every dimension")
@@ -476,7 +505,8 @@ def _read_description(path: Path) -> dict[str, Any]:
     if (clip is not None) != (impl == "sbx"):
         raise fail(f"action clip {clip!r}: impl {impl} {'clips to [-1, 1]' if impl == 'sbx' else 'does not clip'}")
 
-    weights = d["weights"]
+
+def _check_weights(fail: Fail, weights: Any) -> None:
     _check_keys(fail, "weights", weights, _WEIGHTS_KEYS)
     if weights["file"] != POLICY_NPZ:  # no other name: nothing outside the folder is read
         raise fail(f"weights file {weights['file']!r} is not {POLICY_NPZ!r}")
@@ -484,42 +514,49 @@ def _read_description(path: Path) -> dict[str, Any]:
     if not (isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)):
         raise fail(f"weights sha256 {sha!r} is not 64 lowercase hex digits")
 
-    layers = d["layers"]
+
+def _check_layers(fail: Fail, layers: Any, impl: str, obs_size: int, action_size: int) -> None:
+    """Known layers of this implementation, each fitting the width before it, from the observation's
+    size to the action's; distinct array names."""
     if not isinstance(layers, list) or not layers:
         raise fail("layers must be a non-empty list")
-    width = obs["size"]  # the width flowing into each layer
+    width = obs_size  # the width flowing into each layer
     for i, layer in enumerate(layers):
-        where = f"layers[{i}]"
-        if not isinstance(layer, dict) or layer.get("type") not in _LAYER_KEYS:
-            raise fail(f"{where}: unknown layer {layer!r} (known: {', '.join(_LAYER_KEYS)})")
-        kind = layer["type"]
-        if kind not in OPS[impl]:
-            raise fail(f"{where}: impl {impl} has no {kind} layers")
-        extra = _BN_AFFINE_KEYS if kind == "batch_norm" and layer.get("affine") is True else set()
-        _check_keys(fail, where, layer, _LAYER_KEYS[kind] | extra)
-        if kind == "linear":
-            if not (_is_size(layer["in"]) and _is_size(layer["out"])) or layer["in"] != width:
-                raise fail(f"{where}: linear {layer['in']!r} -> {layer['out']!r} does not follow width {width}")
-            if layer["layout"] != LAYOUT[impl]:
-                raise fail(f"{where}: weight layout {layer['layout']!r}: impl {impl} stores {LAYOUT[impl]!r}")
-            width = layer["out"]
-        elif kind == "batch_norm":
-            if layer["size"] != width or not is_number(layer["eps"], finite=True) or not layer["eps"] > 0 \
-                    or not (layer["momentum"] is None or is_number(layer["momentum"], finite=True)) \
-                    or not isinstance(layer["affine"], bool):
-                raise fail(f"{where}: batch_norm {layer} does not fit width {width} (or bad eps/momentum/affine)")
-        elif kind == "hardtanh":
-            if not (is_number(layer["min"], finite=True) and is_number(layer["max"], finite=True) and layer["min"] < layer["max"]):
-                raise fail(f"{where}: hardtanh needs numbers min < max, got {layer}")
-    if width != n:
-        raise fail(f"the last layer gives {width} values, the action has {n}")
+        width = _check_layer(fail, f"layers[{i}]", layer, impl, width)
+    if width != action_size:
+        raise fail(f"the last layer gives {width} values, the action has {action_size}")
     names = _array_names(layers)
     if len(names) != len(set(names)) or not all(isinstance(a, str) and a for a in names):
         raise fail(f"array names {names} must be distinct non-empty strings")
-    return d
 
 
-def _check_keys(fail: Callable[[str], PolicyFileError], where: str, d: Any, want: set[str]) -> None:
+def _check_layer(fail: Fail, where: str, layer: Any, impl: str, width: int) -> int:
+    """One layer checked against the width flowing into it; the width flowing out."""
+    if not isinstance(layer, dict) or layer.get("type") not in _LAYER_KEYS:
+        raise fail(f"{where}: unknown layer {layer!r} (known: {', '.join(_LAYER_KEYS)})")
+    kind = layer["type"]
+    if kind not in OPS[impl]:
+        raise fail(f"{where}: impl {impl} has no {kind} layers")
+    extra = _BN_AFFINE_KEYS if kind == "batch_norm" and layer.get("affine") is True else set()
+    _check_keys(fail, where, layer, _LAYER_KEYS[kind] | extra)
+    if kind == "linear":
+        if not (_is_size(layer["in"]) and _is_size(layer["out"])) or layer["in"] != width:
+            raise fail(f"{where}: linear {layer['in']!r} -> {layer['out']!r} does not follow width {width}")
+        if layer["layout"] != LAYOUT[impl]:
+            raise fail(f"{where}: weight layout {layer['layout']!r}: impl {impl} stores {LAYOUT[impl]!r}")
+        return layer["out"]
+    if kind == "batch_norm":
+        if layer["size"] != width or not is_number(layer["eps"], finite=True) or not layer["eps"] > 0 \
+                or not (layer["momentum"] is None or is_number(layer["momentum"], finite=True)) \
+                or not isinstance(layer["affine"], bool):
+            raise fail(f"{where}: batch_norm {layer} does not fit width {width} (or bad eps/momentum/affine)")
+    elif kind == "hardtanh":
+        if not (is_number(layer["min"], finite=True) and is_number(layer["max"], finite=True) and layer["min"] < layer["max"]):
+            raise fail(f"{where}: hardtanh needs numbers min < max, got {layer}")
+    return width
+
+
+def _check_keys(fail: Fail, where: str, d: Any, want: set[str]) -> None:
     if not isinstance(d, dict):
         raise fail(f"{where} must be a JSON object")
     missing, unknown = want - set(d), set(d) - want
