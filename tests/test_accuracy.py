@@ -159,7 +159,7 @@ def test_the_reference_is_the_same_whichever_engine_gives_m_and_h_and_it_converg
     assert change < 1e-8, change  # a thousandfold looser tolerance moves it by less than 1e-8 rad
     # And an integrator of another kind agrees: MuJoCo's RK4 at 1 ms (O(dt^4) ~ 1e-12 here).
     rk4 = make_backend("mujoco", variants.airborne, PhysicsConfig(solver="rk4"))
-    q, _, diverged = acc._rollout(rk4, acc.MOTION_Q0, np.zeros(6), torques)
+    q, _, diverged = acc.rollout(rk4, acc.MOTION_Q0, np.zeros(6), torques)
     rk4.close()
     assert not diverged and np.abs(q - q_ref).max() < 1e-10
     # The motion means something and touches no limit (then no constraint acts and the

@@ -6,9 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
-from rich.table import Table
 
 from biped_bench.store.paths import command_line, default_out
 from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift
@@ -60,38 +58,17 @@ def engines() -> None:
     and at which version, and how to install it if not. Exits with status 1 if a reference
     engine cannot be imported.
     """
-    import warnings
-
     from rich.markup import escape
 
-    from biped_bench.backends import BACKEND_NAMES, backend_class, engine_version, registry
+    from biped_bench.experiments.engines import listing
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        entries = registry()
-    table = Table(title="Engines (entry-point group biped_bench.backends)")
-    for col in ("engine", "role", "registered by", "version", "status"):
-        table.add_column(col)
-    broken_reference = []
-    for name, entry in entries.items():
-        role = "reference" if name in BACKEND_NAMES else ("optional" if entry.builtin else "plugin")
-        version = engine_version(name)
-        try:
-            cls = backend_class(name)
-            status = f"[green]ok[/] ({escape(cls.__module__)}.{escape(cls.__qualname__)})"
-        except (ImportError, TypeError) as exc:
-            # Not installed: how to install it. Installed but broken: why (the import's own error).
-            status = (f"[yellow]not installed[/]: {escape(entry.install_hint)}" if version is None and
-                      isinstance(exc, ImportError) else f"[bold red]fails to load[/]: {escape(str(exc.__cause__ or exc))}")
-            if name in BACKEND_NAMES:
-                broken_reference.append(name)
-        table.add_row(name, role, escape(entry.provider), version or "-", status)
-    console.print(table)
-    for w in caught:
-        err.print(f"[yellow]warning:[/] {escape(str(w.message))}")
+    result = listing.run()
+    console.print(listing.table(result))
+    for warning in result.summary["warnings"]:
+        err.print(f"[yellow]warning:[/] {escape(warning)}")
     console.print("Use one with --backend NAME (or --backends all,NAME); check a new one with "
                   "'biped-bench conformance --backend NAME'.")
-    if broken_reference:
+    if result.summary["broken_reference"]:
         raise typer.Exit(1)
 
 
@@ -112,42 +89,27 @@ def conformance(
     bit); gymnasium's and SB3's env checkers; bad inputs (NaN actions, NaN states). Writes
     conformance.csv; exits with status 1 if any check fails. Takes about half a minute.
     """
-    from biped_bench.backends import BACKEND_NAMES, backend_class, check_backend_name
-    from biped_bench.backends.base import PhysicsConfig
     from biped_bench.experiments.engines import conformance as cf
-    from biped_bench.experiments.training.evaluate import parse_physics
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
+
+    status = err.status("")
+
+    def checking(name: str) -> None:
+        status.start()  # at the first check, once the inputs have passed
+        status.update(f"checking {name}")
 
     try:
-        engine = check_backend_name(backend)
-        settings = PhysicsConfig.from_dict(parse_physics(physics))
-        backend_class(engine)
-        for ref in BACKEND_NAMES:
-            backend_class(ref)
-    except (ValueError, ImportError, TypeError) as exc:
+        result = cf.run(backend, out, physics, overwrite, command_line(), checking)
+    except InputError as exc:
         fail(str(exc))
-    try:
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
-    with err.status("") as status:
-        results = cf.run_conformance(engine, settings, progress=lambda name: status.update(f"checking {name}"))
-    table = Table(title=f"Conformance of {engine} against the reference engines")
-    for col in ("check", "result", "measured", "tolerance", "unit", "detail"):
-        table.add_column(col, overflow="fold")
-    for r in results:
-        table.add_row(r.check, "[green]pass[/]" if r.passed else "[bold red]FAIL[/]", f"{r.measured:.3g}",
-                      f"{r.tolerance:.3g}", r.unit, r.detail)
-    console.print(table)
-    files = [write_csv(out / "conformance.csv", [r.as_row() for r in results], cf.CONFORMANCE_COLUMNS)]
-    failed = [r.check for r in results if not r.passed]
-    finish_out_dir(out, command_line(), files, {"engine": engine, "passed": not failed, "failed": failed,
-                                                "physics": settings.as_dict()})
-    console.print(f"wrote {files[0]}")
+    finally:
+        status.stop()
+    console.print(cf.table(result))
+    console.print(f"wrote {result.files[0]}")
+    engine, failed, n = result.summary["engine"], result.summary["failed"], len(result.rows)
     if failed:
-        err.print(f"[bold red]{engine} fails {len(failed)} of {len(results)} checks:[/] {', '.join(failed)}")
+        err.print(f"[bold red]{engine} fails {len(failed)} of {n} checks:[/] {', '.join(failed)}")
         raise typer.Exit(1)
-    console.print(f"[green]{engine} passes all {len(results)} checks[/]")
+    console.print(f"[green]{engine} passes all {n} checks[/]")
 
 
 @app.command(rich_help_panel=PANEL)
@@ -170,45 +132,22 @@ def speed(
     preset's network and batch, or from finished runs given with --run.
     """
     from biped_bench.experiments.engines import speed as sp
-    from biped_bench.store.io import ResultExistsError, finish_out_dir, prepare_out_dir, write_csv
-    from biped_bench.store.runs import find_runs, read_config
 
     engines = engine_list(backends)
+    status = err.status("measuring")
+
+    def measuring(what: str) -> None:
+        status.start()  # at the first measurement, once the inputs have passed
+        status.update(what)
+
     try:
-        dts = [float(v) for v in dt.split(",")]
-        run_rates = {}
-        for run in (find_runs(runs) if runs else []):
-            run_rates.setdefault(read_config(run).backend, []).append(sp.training_rate_of_run(run))
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
+        result = sp.run(engines, out, steps, rounds, dt, train_steps, preset, runs, overwrite, command_line(), measuring)
+    except InputError as exc:
         fail(str(exc))
-    core = sp.pin_to_one_core()
-    rows = []
-    with err.status("measuring") as status:
-        for engine in engines:
-            for dt_s in dts:
-                status.update(f"{engine}, dt {dt_s} s: env vs raw loop")
-                try:
-                    r = sp.measure_env_vs_raw(engine, steps, rounds, dt_s).as_row()
-                except ValueError as exc:
-                    fail(str(exc))
-                if engine in run_rates:
-                    r["train_steps_per_s"] = float(np.mean(run_rates[engine])) if dt_s == 0.001 else ""
-                elif train_steps and dt_s == dts[0]:
-                    status.update(f"{engine}: {train_steps} steps of DDPG training")
-                    r["train_steps_per_s"] = sp.measure_training(engine, train_steps, preset=preset)
-                rows.append(r)
-    files = [write_csv(out / "speed.csv", rows, sp.SPEED_COLUMNS), sp.plot_speed(rows, out / "speed.png")]
-    finish_out_dir(out, command_line(), files, {"cpu_core": core})
-    table = Table(title=f"Control steps per second on one core (core {core})")
-    for col in ("engine", "dt (ms)", "raw loop", "env", "env overhead", "training"):
-        table.add_column(col, justify="right")
-    for r in rows:
-        train = r.get("train_steps_per_s", "")
-        table.add_row(r["engine"], f"{r['dt_s'] * 1000:g}", f"{r['raw_steps_per_s']:,.0f}", f"{r['env_steps_per_s']:,.0f}",
-                      f"{r['env_overhead_pct']:+.1f} %", f"{train:,.0f}" if train != "" else "")
-    console.print(table)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
+    finally:
+        status.stop()
+    console.print(sp.table(result))
+    console.print(f"wrote {', '.join(str(f) for f in result.files)}")
 
 
 @app.command(rich_help_panel=PANEL)
@@ -237,61 +176,27 @@ def accuracy(
     limit under full torque, sliding against v0^2/(2 mu g) and a slope's stick/slip threshold, and
     the raw loop's control steps per second on one core. Writes accuracy.csv (one row per engine,
     solver, dt and test), tradeoff.png (error against speed, log-log), energy.png, contacts.png,
-    friction.png and accuracy.md. The module biped_bench/experiments/engines/accuracy.py says how each test
-    is built and why.
+    friction.png and accuracy.md. The package biped_bench/experiments/engines/accuracy says how each
+    test is built and why.
     """
     from biped_bench.experiments.engines import accuracy as acc
-    from biped_bench.experiments.engines import speed as sp
-    from biped_bench.store.io import ResultExistsError, atomic_write_text, finish_out_dir, prepare_out_dir, write_csv
-
-    engines = engine_list(backends)
-    try:
-        dts = acc.parse_dts(dt) if dt is not None else list(acc.QUICK_DTS if quick else acc.FULL_DTS)
-        grid = acc.solver_grid(engines, solvers)
-        prepare_out_dir(out, overwrite)
-    except (ValueError, ResultExistsError) as exc:
-        fail(str(exc))
-    steps = speed_steps or (50 if quick else 100)
-    rounds = speed_rounds or (2 if quick else 5)
-    core = sp.pin_to_one_core()
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    engines = engine_list(backends)
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
                         disable=not (progress_bar and err.is_terminal))
     task = progress.add_task("accuracy", total=None)
-    with progress:
-        rows, reference = acc.run_accuracy(
-            engines, dts, grid, steps, rounds,
-            progress=lambda what, done, total: progress.update(task, description=what, completed=done, total=total))
-    command = command_line()
-    files = [write_csv(out / "accuracy.csv", rows, acc.ACCURACY_COLUMNS),
-             acc.plot_tradeoff(rows, out / "tradeoff.png"), acc.plot_energy(rows, out / "energy.png"),
-             acc.plot_contacts(rows, out / "contacts.png"), acc.plot_friction(rows, out / "friction.png"),
-             atomic_write_text(out / "accuracy.md", acc.summary_markdown(rows, reference, command))]
-    finish_out_dir(out, command, files, {"cpu_core": core, "backends": engines, "dt_s": dts, "solvers": grid,
-                                         "speed_steps": steps, "speed_rounds": rounds, **reference})
-    table = Table(title=f"Accuracy and speed (core {core}); accuracy.csv has every test")
-    for col in ("engine", "solver", "dt (ms)", "motion RMS (rad)", "energy drift g off", "penetration (mm)",
-                "stop dist. error", "steps/s"):
-        table.add_column(col, justify="left" if col in ("engine", "solver") else "right")
-    index = {(r["engine"], r["solver"], r["dt_s"], r["test"]): r for r in rows}
 
-    def cell(key: tuple, col: str, spec: str, scale: float = 1.0) -> str:
-        r = index.get(key)
-        if r is None:
-            return "-"
-        if r.get("diverged"):
-            return "diverged"
-        v = r.get(col, "")
-        return "-" if v in ("", None) else format(float(v) * scale, spec)
+    def update(what: str, done: int, total: int) -> None:
+        progress.start()  # at the first step of the work, once the inputs have passed
+        progress.update(task, description=what, completed=done, total=total)
 
-    for e, s in dict.fromkeys((r["engine"], r["solver"]) for r in rows):
-        for d in dts:
-            table.add_row(e, s, f"{d * 1000:g}", cell((e, s, d, "motion"), "rms_error_rad", ".2e"),
-                          cell((e, s, d, "energy_gravity_off"), "energy_drift_rel", ".2e"),
-                          cell((e, s, d, "contact_drop"), "penetration_m", ".3g", 1000),
-                          cell((e, s, d, "friction_slide"), "stop_distance_error_rel", "+.2%"),
-                          cell((e, s, d, "speed"), "steps_per_s", ",.0f"))
-    console.print(table)
-    console.print(f"wrote {', '.join(str(f) for f in files)}")
+    try:
+        result = acc.run(engines, out, dt, solvers, quick, speed_steps, speed_rounds, overwrite, command_line(), update)
+    except InputError as exc:
+        fail(str(exc))
+    finally:
+        progress.stop()
+    console.print(acc.table(result))
+    console.print(f"wrote {', '.join(str(f) for f in result.files)}")

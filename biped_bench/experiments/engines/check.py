@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from rich.table import Table
 
-from biped_bench.backends import BACKEND_NAMES, make_backend
+from biped_bench.backends import make_backend
 from biped_bench.env.gym_env import LEG_LABELS
 from biped_bench.experiments.engines.result import Result, prepare
 from biped_bench.experiments.engines.torques import open_loop_torques

@@ -30,13 +30,17 @@ import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+from rich.table import Table
 
 from biped_bench.backends import BACKEND_NAMES, Backend, make_backend
-from biped_bench.backends.base import PhysicsConfig, PhysicsDivergedError, quiet_c_output
-from biped_bench.experiments.engines.check import bent_start, open_loop_torques
+from biped_bench.backends.base import LoadedModel, PhysicsConfig, PhysicsDivergedError, quiet_c_output
+from biped_bench.experiments.engines.check import bent_start
+from biped_bench.experiments.engines.result import InputError, Result, prepare
+from biped_bench.experiments.engines.torques import noise_torques, open_loop_torques
 from biped_bench.model.spec import DEFAULT_URDF, WalkerSpec, load_spec
 
 CONFORMANCE_COLUMNS = ("check", "passed", "measured", "tolerance", "unit", "compared_with", "detail")
@@ -49,15 +53,16 @@ AIRBORNE_HEIGHT_M = 10.0
 
 @dataclass
 class CheckResult:
-    """One check: ``measured`` against ``tolerance`` (in ``unit``), and what it means."""
+    """One check: ``measured`` against ``tolerance`` (in ``unit``), and what it means; ``check``
+    is its name in :data:`CHECKS` (the run sets it)."""
 
-    check: str
     passed: bool
     measured: float
     tolerance: float
     unit: str
     compared_with: str
     detail: str
+    check: str = ""
 
     def __post_init__(self) -> None:  # numpy's bool and float64 written as plain values
         self.passed, self.measured, self.tolerance = bool(self.passed), float(self.measured), float(self.tolerance)
@@ -92,8 +97,7 @@ def random_configurations(spec: WalkerSpec, n: int, seed: int = 0) -> list[tuple
 def free_motion(backend: Backend, steps: int = 50, seed: int = 1) -> np.ndarray:
     """Positions (steps, 6) of the lifted walker under small seeded torques (+-2 mN m) from a
     bent pose, one row per control step; raises if a foot touches anything."""
-    rng = np.random.default_rng(seed)
-    torques = 0.002 * rng.standard_normal((steps, 4))
+    torques = noise_torques(steps, seed, 0.002)
     backend.set_state(np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7]), np.zeros(6))
     out = []
     for tau in torques:
@@ -187,9 +191,242 @@ def _engines(names: list[str], spec: WalkerSpec, physics: PhysicsConfig) -> Iter
             b.close()
 
 
+@dataclass
+class Bench:
+    """What every check is given: the engine under test, the reference engines (those other
+    than it), each built on the stock walker (``be``) and on the lifted one (``air``)."""
+
+    engine: str
+    refs: list[str]
+    spec: WalkerSpec
+    physics: PhysicsConfig
+    be: dict[str, Backend]
+    air: dict[str, Backend]
+
+    @property
+    def test(self) -> Backend:
+        """The engine under test on the stock walker."""
+        return self.be[self.engine]
+
+    @cached_property
+    def loaded(self) -> LoadedModel:
+        """What the engine under test loaded (read once)."""
+        return self.test.loaded_model()
+
+
+def check_masses(b: Bench) -> CheckResult:
+    """Every moving link's mass, inertia diagonal and COM as loaded, against the URDF (relative)."""
+    loaded = b.loaded
+    worst, where = 0.0, ""
+    for link in b.spec.moving_links:
+        want = b.spec.links[link]
+        pairs = [(loaded.link_mass_kg.get(link, math.nan), want.mass_kg, want.mass_kg, "mass"),
+                 *[(x, y, max(want.inertia_diag), f"inertia {i}") for i, (x, y) in
+                   enumerate(zip(loaded.link_inertia_diag.get(link, (math.nan,) * 3), want.inertia_diag))],
+                 *[(x, y, 1.0, f"com {i}") for i, (x, y) in
+                   enumerate(zip(loaded.link_com_m.get(link, (math.nan,) * 3), want.com_m))]]
+        for got, expected, scale, what in pairs:
+            err = abs(got - expected) / scale if math.isfinite(got) else math.inf
+            if err > worst:
+                worst, where = err, f"{link} {what}: loaded {got:.9g}, URDF {expected:.9g}"
+    return CheckResult(worst <= 1e-9, worst, 1e-9, "relative", "URDF", where or "every moving link as the URDF gives it")
+
+
+def check_dofs_and_limits(b: Bench) -> CheckResult:
+    """Six degrees of freedom, and every joint's limits as the URDF's (to 1e-12)."""
+    loaded, spec = b.loaded, b.spec
+    bad = [f"{j}: {loaded.joint_limits.get(j)} vs URDF ({spec.joints[j].lower}, {spec.joints[j].upper})"
+           for j in spec.dof_joints
+           if not np.allclose(loaded.joint_limits.get(j, (math.nan, math.nan)),
+                              (spec.joints[j].lower, spec.joints[j].upper), rtol=0, atol=1e-12)]
+    ok = loaded.n_dof == 6 and not bad
+    return CheckResult(ok, float(len(bad)), 0.0, "joints wrong", "URDF",
+                       f"{loaded.n_dof} DOF" + ("; " + "; ".join(bad) if bad else ", every limit as the URDF"))
+
+
+def _dynamics(b: Bench, kind: str) -> CheckResult:
+    """The mass matrix (``kind`` "mass") or the bias forces against every reference engine, at 20
+    seeded states: the worst relative Frobenius difference."""
+    worst, where = 0.0, ""
+    for q, qd in random_configurations(b.spec, 20):
+        mine = b.test.mass_matrix(q) if kind == "mass" else b.test.bias_forces(q, qd)
+        for ref in b.refs:
+            theirs = b.be[ref].mass_matrix(q) if kind == "mass" else b.be[ref].bias_forces(q, qd)
+            err = float(np.linalg.norm(mine - theirs) / np.linalg.norm(theirs))
+            if not err <= worst:  # NaN counts as the worst
+                worst, where = err, f"worst against {ref} at q={np.round(q, 3).tolist()}"
+    return CheckResult(worst <= 1e-9, worst, 1e-9, "relative (Frobenius)", "+".join(b.refs), where + "; 20 seeded states")
+
+
+def check_mass_matrix(b: Bench) -> CheckResult:
+    return _dynamics(b, "mass")
+
+
+def check_bias_forces(b: Bench) -> CheckResult:
+    return _dynamics(b, "bias")
+
+
+def check_free_motion(b: Bench) -> CheckResult:
+    """1 s of the lifted walker under small torques against every reference (to 1e-6), and a
+    fall of g/2 in that second."""
+    mine = free_motion(b.air[b.engine])
+    worst, where = 0.0, ""
+    for ref in b.refs:
+        diff = np.abs(mine - free_motion(b.air[ref])).max(axis=0)
+        if not diff.max() <= worst:
+            worst, where = float(diff.max()), f"{ref}, in {b.spec.dof_joints[int(np.argmax(diff))]}"
+    fell, g = mine[-1, 1], b.physics.gravity_mps2
+    ok = worst <= 1e-6 and abs(fell + 0.5 * g) < 0.05
+    return CheckResult(ok, worst, 1e-6, "rad or m (max)", "+".join(b.refs),
+                       f"worst against {where}; fell {-fell:.4f} m in 1 s (g/2 = {g / 2:.4f})")
+
+
+def check_rest_height(b: Bench) -> CheckResult:
+    """The waist's rest height after a drop within 3 mm of the reference engines' span, settled."""
+    heights, _ = drop(b.test, b.spec)
+    ref_rest = {r: drop(b.be[r], b.spec)[0][-1] for r in BACKEND_NAMES}
+    lo, hi = min(ref_rest.values()) - 0.003, max(ref_rest.values()) + 0.003
+    settled = float(np.ptp(heights[-10:]))
+    off = max(lo - heights[-1], heights[-1] - hi, 0.0)
+    return CheckResult(off == 0.0 and settled < 5e-4, float(heights[-1]), 0.003, "m (margin)", "+".join(BACKEND_NAMES),
+                       f"the waist rests at {heights[-1]:.4f} m, moved {settled * 1000:.2f} mm in the last 0.2 s; "
+                       "references " + ", ".join(f"{r} {h:.4f}" for r, h in ref_rest.items())
+                       + f"; accepted [{lo:.4f}, {hi:.4f}]")
+
+
+def check_limits_drop(b: Bench) -> CheckResult:
+    """No joint more than 0.01 rad past its limit in a drop."""
+    _, worst = drop(b.test, b.spec)
+    return CheckResult(worst < 0.01, worst, 0.01, "rad past a limit", "fixed", "zero torque, landing from 1 cm with bent knees")
+
+
+def check_limits_full_torque(b: Bench) -> CheckResult:
+    """The worst overshoot under full torque no worse than the worst reference engine's + 0.01 rad."""
+    mine = full_torque_overshoot(b.air[b.engine], b.air[b.engine].spec)
+    ref = {r: full_torque_overshoot(b.air[r], b.air[r].spec) for r in BACKEND_NAMES}
+    tol = max(ref.values()) + 0.01
+    return CheckResult(mine <= tol, mine, tol, "rad past a limit", "+".join(BACKEND_NAMES),
+                       "every leg joint at its effort limit for 1 s each way; references "
+                       + ", ".join(f"{r} {v:.4f}" for r, v in ref.items()) + " (+0.01 rad)")
+
+
+def check_contacts(b: Bench) -> CheckResult:
+    """Both feet read a contact when standing, neither 10 m up."""
+    b.test.set_state(bent_start(b.spec), np.zeros(6))
+    for _ in range(50):
+        b.test.step(np.zeros(4))
+    standing = b.test.read()[2]
+    b.air[b.engine].set_state(np.zeros(6), np.zeros(6))
+    b.air[b.engine].step(np.zeros(4))
+    flying = b.air[b.engine].read()[2]
+    ok = standing.tolist() == [1.0, 1.0] and flying.tolist() == [0.0, 0.0]
+    return CheckResult(ok, float(np.abs(standing - 1).sum() + flying.sum()), 0.0, "wrong readings", "fixed",
+                       f"standing reads {standing.tolist()}, 10 m up reads {flying.tolist()} (want [1, 1], [0, 0])")
+
+
+def _snapshot_replay(backend: Backend, q0: np.ndarray, torques: np.ndarray) -> float:
+    """The largest difference between the last 50 steps run on and the same steps replayed from
+    a snapshot taken before them (0 when bit for bit)."""
+    backend.set_state(q0, np.zeros(6))
+    for tau in torques[:50]:
+        backend.step(tau)
+    snap = backend.snapshot()
+    runs = []
+    for restore in (False, True):
+        if restore:
+            backend.restore(snap)
+        rows = [np.concatenate(backend.read())]
+        for tau in torques[50:]:
+            backend.step(tau)
+            rows.append(np.concatenate(backend.read()))
+        runs.append(np.array(rows))
+    return float(np.abs(runs[0] - runs[1]).max())
+
+
+def check_determinism(b: Bench) -> CheckResult:
+    """A fresh engine repeats 100 steps bit for bit, and snapshot/restore replays 50."""
+    torques = open_loop_torques(100, seed=3)
+    q0 = bent_start(b.spec)
+    first = _rollout(b.test, q0, torques)
+    with _engines([b.engine], b.spec, b.physics) as fresh:
+        second = _rollout(fresh[b.engine], q0, torques)
+    a = float(np.abs(first - second).max())
+    c = _snapshot_replay(b.test, q0, torques)
+    return CheckResult(a == 0.0 and c == 0.0, max(a, c), 0.0, "max difference", "itself",
+                       f"a fresh engine repeats 100 steps: {a:.3g}; snapshot/restore replays 50: {c:.3g}")
+
+
+def check_env_checkers(b: Bench) -> CheckResult:
+    """gymnasium's and SB3's env checkers pass on the env over this engine."""
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from biped_bench.env.gym_env import BipedBenchEnv
+
+    env = BipedBenchEnv(backend=b.engine, physics=b.physics)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gym_check_env(env, skip_render_check=True)
+            sb3_check_env(env, warn=False)
+    finally:
+        env.close()
+    return CheckResult(True, 0.0, 0.0, "", "fixed",
+                       "gymnasium.utils.env_checker.check_env and stable_baselines3 check_env pass")
+
+
+def check_bad_inputs(b: Bench) -> CheckResult:
+    """NaN and out-of-range actions, and a NaN state, each with its defined outcome."""
+    import warnings
+
+    from biped_bench.env.gym_env import BipedBenchEnv
+
+    env = BipedBenchEnv(backend=b.engine, physics=b.physics)
+    with warnings.catch_warnings():  # the engines' own warnings about the NaN state below
+        warnings.simplefilter("ignore")
+        problems = _bad_input_problems(env)
+    env.close()
+    return CheckResult(not problems, float(len(problems)), 0.0, "problems", "fixed",
+                       "; ".join(problems) or "NaN action refused, state unchanged; out-of-range clipped; "
+                       "a NaN state raises or stays NaN (the env then raises PhysicsDivergedError)")
+
+
+# Every check, by the name it is reported under, in the order it runs: the one list the run,
+# conformance.csv and the command's table follow.
+CHECKS: dict[str, Callable[[Bench], CheckResult]] = {
+    "loaded masses, inertias, COMs": check_masses,
+    "degrees of freedom and joint limits": check_dofs_and_limits,
+    "mass matrix": check_mass_matrix,
+    "bias forces (gravity, Coriolis)": check_bias_forces,
+    "contact-free motion, 1 s": check_free_motion,
+    "rest height after a drop": check_rest_height,
+    "joint limits in a drop": check_limits_drop,
+    "joint limits under full torque": check_limits_full_torque,
+    "foot contact sensors": check_contacts,
+    "determinism and state replay": check_determinism,
+    "gymnasium and SB3 env checkers": check_env_checkers,
+    "bad inputs": check_bad_inputs,
+}
+
+
+def _run_one(name: str, fn: Callable[[Bench], CheckResult], bench: Bench) -> CheckResult:
+    """One check's result under ``name``; an exception inside it is its failure, with the reason."""
+    try:
+        result = fn(bench)
+    except Exception as exc:  # a check that crashes is a failed check, with its reason
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        result = CheckResult(False, math.nan, math.nan, "", "", f"raised {type(exc).__name__}: "
+                             f"{exc} (at {Path(where.filename).name}:{where.lineno})")
+    result.check = name
+    return result
+
+
 def run_conformance(engine: str, physics: PhysicsConfig | None = None,
                     progress: Callable[[str], None] = lambda name: None) -> list[CheckResult]:
-    """Every check of ``engine`` against the reference engines (those other than it), in order.
+    """Every check of :data:`CHECKS` on ``engine`` against the reference engines (those other
+    than it), in order.
 
     An exception inside a check is that check's failure (its message in ``detail``), never the
     end of the run: an engine author sees every check's result at once.
@@ -198,174 +435,58 @@ def run_conformance(engine: str, physics: PhysicsConfig | None = None,
     spec = load_spec()
     refs = [r for r in BACKEND_NAMES if r != engine]
     results: list[CheckResult] = []
-
-    def record(name: str, fn: Callable[[], CheckResult]) -> None:
-        progress(name)
-        try:
-            result = fn()
-            result.check = name
-            results.append(result)
-        except Exception as exc:  # a check that crashes is a failed check, with its reason
-            where = traceback.extract_tb(exc.__traceback__)[-1]
-            results.append(CheckResult(name, False, math.nan, math.nan, "", "", f"raised {type(exc).__name__}: "
-                                       f"{exc} (at {Path(where.filename).name}:{where.lineno})"))
-
     with tempfile.TemporaryDirectory() as tmp, _engines([engine, *refs], spec, physics) as be, \
             _engines([engine, *refs], airborne_spec(Path(tmp)), physics) as air:
-        test = be[engine]
-        loaded = test.loaded_model()
-
-        def masses() -> CheckResult:
-            worst, where = 0.0, ""
-            for link in spec.moving_links:
-                want = spec.links[link]
-                pairs = [(loaded.link_mass_kg.get(link, math.nan), want.mass_kg, want.mass_kg, "mass"),
-                         *[(a, b, max(want.inertia_diag), f"inertia {i}") for i, (a, b) in
-                           enumerate(zip(loaded.link_inertia_diag.get(link, (math.nan,) * 3), want.inertia_diag))],
-                         *[(a, b, 1.0, f"com {i}") for i, (a, b) in
-                           enumerate(zip(loaded.link_com_m.get(link, (math.nan,) * 3), want.com_m))]]
-                for got, expected, scale, what in pairs:
-                    err = abs(got - expected) / scale if math.isfinite(got) else math.inf
-                    if err > worst:
-                        worst, where = err, f"{link} {what}: loaded {got:.9g}, URDF {expected:.9g}"
-            return CheckResult("loaded masses, inertias, COMs", worst <= 1e-9, worst, 1e-9, "relative", "URDF",
-                               where or "every moving link as the URDF gives it")
-
-        def dofs_and_limits() -> CheckResult:
-            bad = [f"{j}: {loaded.joint_limits.get(j)} vs URDF ({spec.joints[j].lower}, {spec.joints[j].upper})"
-                   for j in spec.dof_joints
-                   if not np.allclose(loaded.joint_limits.get(j, (math.nan, math.nan)),
-                                      (spec.joints[j].lower, spec.joints[j].upper), rtol=0, atol=1e-12)]
-            ok = loaded.n_dof == 6 and not bad
-            return CheckResult("degrees of freedom and joint limits", ok, float(len(bad)), 0.0, "joints wrong", "URDF",
-                               f"{loaded.n_dof} DOF" + ("; " + "; ".join(bad) if bad else ", every limit as the URDF"))
-
-        def dynamics(kind: str) -> Callable[[], CheckResult]:
-            def check() -> CheckResult:
-                worst, where = 0.0, ""
-                for q, qd in random_configurations(spec, 20):
-                    a = test.mass_matrix(q) if kind == "mass" else test.bias_forces(q, qd)
-                    for ref in refs:
-                        b = be[ref].mass_matrix(q) if kind == "mass" else be[ref].bias_forces(q, qd)
-                        err = float(np.linalg.norm(a - b) / np.linalg.norm(b))
-                        if not err <= worst:  # NaN counts as the worst
-                            worst, where = err, f"worst against {ref} at q={np.round(q, 3).tolist()}"
-                label = "mass matrix" if kind == "mass" else "bias forces (gravity, Coriolis)"
-                return CheckResult(label, worst <= 1e-9, worst, 1e-9, "relative (Frobenius)", "+".join(refs),
-                                   where + "; 20 seeded states")
-            return check
-
-        def free_motion_check() -> CheckResult:
-            mine = free_motion(air[engine])
-            worst, where = 0.0, ""
-            for ref in refs:
-                diff = np.abs(mine - free_motion(air[ref])).max(axis=0)
-                if not diff.max() <= worst:
-                    worst, where = float(diff.max()), f"{ref}, in {spec.dof_joints[int(np.argmax(diff))]}"
-            fell = mine[-1, 1]
-            ok = worst <= 1e-6 and abs(fell + 0.5 * physics.gravity_mps2) < 0.05
-            return CheckResult("contact-free motion, 1 s", ok, worst, 1e-6, "rad or m (max)", "+".join(refs),
-                               f"worst against {where}; fell {-fell:.4f} m in 1 s (g/2 = {physics.gravity_mps2 / 2:.4f})")
-
-        def rest_height() -> CheckResult:
-            heights, _ = drop(test, spec)
-            ref_rest = {r: drop(be[r], spec)[0][-1] for r in BACKEND_NAMES}
-            lo, hi = min(ref_rest.values()) - 0.003, max(ref_rest.values()) + 0.003
-            settled = float(np.ptp(heights[-10:]))
-            off = max(lo - heights[-1], heights[-1] - hi, 0.0)
-            ok = off == 0.0 and settled < 5e-4
-            return CheckResult("rest height after a drop", ok, float(heights[-1]), 0.003, "m (margin)", "+".join(BACKEND_NAMES),
-                               f"the waist rests at {heights[-1]:.4f} m, moved {settled * 1000:.2f} mm in the last 0.2 s; references "
-                               + ", ".join(f"{r} {h:.4f}" for r, h in ref_rest.items()) + f"; accepted [{lo:.4f}, {hi:.4f}]")
-
-        def limits_drop() -> CheckResult:
-            _, worst = drop(test, spec)
-            return CheckResult("joint limits in a drop", worst < 0.01, worst, 0.01, "rad past a limit", "fixed",
-                               "zero torque, landing from 1 cm with bent knees")
-
-        def limits_full_torque() -> CheckResult:
-            mine = full_torque_overshoot(air[engine], air[engine].spec)
-            ref = {r: full_torque_overshoot(air[r], air[r].spec) for r in BACKEND_NAMES}
-            tol = max(ref.values()) + 0.01
-            return CheckResult("joint limits under full torque", mine <= tol, mine, tol, "rad past a limit",
-                               "+".join(BACKEND_NAMES), "every leg joint at its effort limit for 1 s each way; references "
-                               + ", ".join(f"{r} {v:.4f}" for r, v in ref.items()) + " (+0.01 rad)")
-
-        def contacts() -> CheckResult:
-            test.set_state(bent_start(spec), np.zeros(6))
-            for _ in range(50):
-                test.step(np.zeros(4))
-            standing = test.read()[2]
-            air[engine].set_state(np.zeros(6), np.zeros(6))
-            air[engine].step(np.zeros(4))
-            flying = air[engine].read()[2]
-            ok = standing.tolist() == [1.0, 1.0] and flying.tolist() == [0.0, 0.0]
-            return CheckResult("foot contact sensors", ok, float(np.abs(standing - 1).sum() + flying.sum()), 0.0,
-                               "wrong readings", "fixed",
-                               f"standing reads {standing.tolist()}, 10 m up reads {flying.tolist()} (want [1, 1], [0, 0])")
-
-        def determinism() -> CheckResult:
-            torques = open_loop_torques(100, seed=3)
-            q0 = bent_start(spec)
-            first = _rollout(test, q0, torques)
-            with _engines([engine], spec, physics) as fresh:
-                second = _rollout(fresh[engine], q0, torques)
-            test.set_state(q0, np.zeros(6))
-            for tau in torques[:50]:
-                test.step(tau)
-            snap = test.snapshot()
-            tail = [np.concatenate(test.read())]
-            for tau in torques[50:]:
-                test.step(tau)
-                tail.append(np.concatenate(test.read()))
-            test.restore(snap)
-            replay = [np.concatenate(test.read())]
-            for tau in torques[50:]:
-                test.step(tau)
-                replay.append(np.concatenate(test.read()))
-            a = float(np.abs(first - second).max())
-            b = float(np.abs(np.array(tail) - np.array(replay)).max())
-            return CheckResult("determinism and state replay", a == 0.0 and b == 0.0, max(a, b), 0.0, "max difference",
-                               "itself", f"a fresh engine repeats 100 steps: {a:.3g}; snapshot/restore replays 50: {b:.3g}")
-
-        def env_checkers() -> CheckResult:
-            import warnings
-
-            from gymnasium.utils.env_checker import check_env as gym_check_env
-            from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-            from biped_bench.env.gym_env import BipedBenchEnv
-
-            env = BipedBenchEnv(backend=engine, physics=physics)
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    gym_check_env(env, skip_render_check=True)
-                    sb3_check_env(env, warn=False)
-            finally:
-                env.close()
-            return CheckResult("gymnasium and SB3 env checkers", True, 0.0, 0.0, "", "fixed",
-                               "gymnasium.utils.env_checker.check_env and stable_baselines3 check_env pass")
-
-        def bad_inputs() -> CheckResult:
-            import warnings
-
-            from biped_bench.env.gym_env import BipedBenchEnv
-
-            env = BipedBenchEnv(backend=engine, physics=physics)
-            with warnings.catch_warnings():  # the engines' own warnings about the NaN state below
-                warnings.simplefilter("ignore")
-                problems = _bad_input_problems(env)
-            env.close()
-            return CheckResult("bad inputs", not problems, float(len(problems)), 0.0, "problems", "fixed",
-                               "; ".join(problems) or "NaN action refused, state unchanged; out-of-range clipped; "
-                               "a NaN state raises or stays NaN (the env then raises PhysicsDivergedError)")
-
-        for name, fn in (("loaded masses, inertias, COMs", masses), ("degrees of freedom and joint limits", dofs_and_limits),
-                         ("mass matrix", dynamics("mass")), ("bias forces (gravity, Coriolis)", dynamics("bias")),
-                         ("contact-free motion, 1 s", free_motion_check), ("rest height after a drop", rest_height),
-                         ("joint limits in a drop", limits_drop), ("joint limits under full torque", limits_full_torque),
-                         ("foot contact sensors", contacts), ("determinism and state replay", determinism),
-                         ("gymnasium and SB3 env checkers", env_checkers), ("bad inputs", bad_inputs)):
-            record(name, fn)
+        bench = Bench(engine, refs, spec, physics, be, air)
+        for name, fn in CHECKS.items():
+            progress(name)
+            results.append(_run_one(name, fn, bench))
     return results
+
+
+def validate(backend: str, physics: list[str]) -> tuple[str, PhysicsConfig]:
+    """The engine's name and the physics settings (``KEY=VALUE``) if the engine and the reference
+    engines load and the settings are valid; :class:`InputError` naming what is wrong."""
+    from biped_bench.backends import backend_class, check_backend_name
+    from biped_bench.experiments.training.evaluate import parse_physics
+
+    try:
+        engine = check_backend_name(backend)
+        settings = PhysicsConfig.from_dict(parse_physics(physics))
+        backend_class(engine)
+        for ref in BACKEND_NAMES:
+            backend_class(ref)
+    except (ValueError, ImportError, TypeError) as exc:
+        raise InputError(str(exc)) from exc
+    return engine, settings
+
+
+def run(backend: str, out: Path, physics: list[str] = (), overwrite: bool = False,
+        command: str = "biped-bench conformance", progress: Callable[[str], None] = lambda name: None) -> Result:
+    """``biped-bench conformance`` in ``out``: conformance.csv, then the manifest (the engine,
+    whether it passed, the checks it failed, the physics). Inputs are checked first
+    (:class:`InputError`); ``progress(name)`` is called as each check starts.
+
+    Result: rows are the :class:`CheckResult`\\ s; summary has ``engine`` and ``failed`` (names).
+    """
+    from biped_bench.store.io import finish_out_dir, write_csv
+
+    engine, settings = validate(backend, list(physics))
+    prepare(out, overwrite)
+    results = run_conformance(engine, settings, progress)
+    files = [write_csv(out / "conformance.csv", [r.as_row() for r in results], CONFORMANCE_COLUMNS)]
+    failed = [r.check for r in results if not r.passed]
+    finish_out_dir(out, command, files, {"engine": engine, "passed": not failed, "failed": failed,
+                                         "physics": settings.as_dict()})
+    return Result(results, files, {"engine": engine, "failed": failed})
+
+
+def table(result: Result) -> Table:
+    """Each check's verdict, measured number and tolerance, in :data:`CHECKS`' order."""
+    table = Table(title=f"Conformance of {result.summary['engine']} against the reference engines")
+    for col in ("check", "result", "measured", "tolerance", "unit", "detail"):
+        table.add_column(col, overflow="fold")
+    for r in result.rows:
+        table.add_row(r.check, "[green]pass[/]" if r.passed else "[bold red]FAIL[/]", f"{r.measured:.3g}",
+                      f"{r.tolerance:.3g}", r.unit, r.detail)
+    return table

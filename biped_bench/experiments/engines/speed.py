@@ -15,15 +15,24 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from biped_bench.process import placement
-from biped_bench.experiments.engines.check import open_loop_torques
+from rich.table import Table
 
+from biped_bench.backends.base import PhysicsConfig
+from biped_bench.experiments.engines.result import InputError, Result, prepare
+from biped_bench.experiments.engines.torques import open_loop_torques
+from biped_bench.process import placement
+
+# Training's physics step (PhysicsConfig's default, 1 ms): a finished run's training speed is
+# reported beside the env measured at it.
+TRAINED_DT_S = PhysicsConfig().dt_s
 SPEED_COLUMNS = ("engine", "dt_s", "raw_steps_per_s", "env_steps_per_s", "env_overhead_pct",
                  "train_steps_per_s", "n_steps", "rounds")
 
@@ -59,25 +68,15 @@ class SpeedResult:
                 "n_steps": self.n_steps, "rounds": self.rounds}
 
 
-def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float = 0.001,
-                       seed: int = 0) -> SpeedResult:
-    """Control steps per second of the env and of the raw engine loop, same episodes."""
-    from biped_bench.backends.base import PhysicsConfig
-
-    physics = PhysicsConfig.for_control_rate(50.0, dt_s)
-    env = gym.make("BipedBench-v0", backend=engine, physics=physics)
-    # Each episode replays the gait-like torques from their start (about 1 s before a fall),
-    # a mix of stepping, contacts and resets like early training.
-    gait = open_loop_torques(n_steps, seed).astype(np.float32)
-    backend = env.unwrapped.backend
-
-    # Record the env's episodes once: the actions, where it resets, and to which state.
+def _record_episodes(env: gym.Env, gait: np.ndarray, seed: int) -> tuple[np.ndarray, dict[int, tuple]]:
+    """The env's episodes, recorded once: each step's action (the gait from its start in every
+    episode) and, per step at which the env reset, the state it reset to."""
     resets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     actions = np.empty_like(gait)
     env.reset(seed=seed)
     resets[0] = env.unwrapped.joint_state
     t_episode = 0
-    for k in range(n_steps):
+    for k in range(len(gait)):
         actions[k] = gait[t_episode]
         _, _, term, trunc, _ = env.step(actions[k])
         t_episode += 1
@@ -85,6 +84,20 @@ def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: 
             env.reset()
             resets[k + 1] = env.unwrapped.joint_state
             t_episode = 0
+    return actions, resets
+
+
+def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float = 0.001,
+                       seed: int = 0) -> SpeedResult:
+    """Control steps per second of the env and of the raw engine loop, same episodes."""
+    physics = PhysicsConfig.for_control_rate(50.0, dt_s)
+    env = gym.make("BipedBench-v0", backend=engine, physics=physics)
+    # Each episode replays the gait-like torques from their start (about 1 s before a fall),
+    # a mix of stepping, contacts and resets like early training.
+    gait = open_loop_torques(n_steps, seed).astype(np.float32)
+    backend = env.unwrapped.backend
+
+    actions, resets = _record_episodes(env, gait, seed)
     actions64 = actions.astype(np.float64)
     raw_step = backend.raw_loop()
 
@@ -201,3 +214,77 @@ def plot_speed(rows: list[dict], out_png):
                        for k, (_, name, _) in enumerate(kinds)], loc="upper right")
     fig.tight_layout()
     return save_figure(fig, out_png)
+
+
+# --- the experiment ---------------------------------------------------------------------------
+
+
+def parse_dts(text: str) -> list[float]:
+    """--dt's physics steps (s), comma-separated; ValueError for one that is not a number."""
+    return [float(v) for v in text.split(",")]
+
+
+def run_rates(runs: list[Path]) -> dict[str, list[float]]:
+    """Training steps per second of finished runs (those under ``runs``), per engine."""
+    from biped_bench.store.runs import find_runs, read_config
+
+    rates: dict[str, list[float]] = {}
+    for run in (find_runs(runs) if runs else []):
+        rates.setdefault(read_config(run).backend, []).append(training_rate_of_run(run))
+    return rates
+
+
+def measure_row(engine: str, dt_s: float, first_dt: bool, steps: int, rounds: int, train_steps: int,
+                preset: str, rates: dict[str, list[float]], say: Callable[[str], None]) -> dict:
+    """One speed.csv row: the env against the raw loop at ``dt_s``; training speed from finished
+    runs (at 1 ms only, the step they trained at), else from a short training (at the first dt)."""
+    say(f"{engine}, dt {dt_s} s: env vs raw loop")
+    try:
+        row = measure_env_vs_raw(engine, steps, rounds, dt_s).as_row()
+    except ValueError as exc:  # a dt the env refuses (outside PhysicsConfig's range)
+        raise InputError(str(exc)) from exc
+    if engine in rates:
+        row["train_steps_per_s"] = float(np.mean(rates[engine])) if dt_s == TRAINED_DT_S else ""
+    elif train_steps and first_dt:
+        say(f"{engine}: {train_steps} steps of DDPG training")
+        row["train_steps_per_s"] = measure_training(engine, train_steps, preset=preset)
+    return row
+
+
+def run(engines: list[str], out: Path, steps: int = 500, rounds: int = 21, dt: str = "0.001",
+        train_steps: int = 500, preset: str = "paper", runs: list[Path] = (), overwrite: bool = False,
+        command: str = "biped-bench speed", progress: Callable[[str], None] = lambda what: None) -> Result:
+    """``biped-bench speed`` in ``out``: speed.csv and speed.png, then the manifest, measured pinned
+    to one core. ``dt`` (comma-separated seconds), ``runs`` and ``out`` are checked first
+    (:class:`InputError`); so is each dt as its measurement starts (the env refuses it).
+
+    Result: rows are speed.csv's; summary has ``cpu_core`` (None where it could not be pinned).
+    """
+    from biped_bench.store.io import finish_out_dir, write_csv
+
+    try:
+        dts = parse_dts(dt)
+        rates = run_rates(list(runs))
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    prepare(out, overwrite)
+    core = pin_to_one_core()
+    rows = []
+    for engine in engines:
+        for dt_s in dts:
+            rows.append(measure_row(engine, dt_s, dt_s == dts[0], steps, rounds, train_steps, preset, rates, progress))
+    files = [write_csv(out / "speed.csv", rows, SPEED_COLUMNS), plot_speed(rows, out / "speed.png")]
+    finish_out_dir(out, command, files, {"cpu_core": core})
+    return Result(rows, files, {"cpu_core": core})
+
+
+def table(result: Result) -> Table:
+    """Control steps per second per engine and dt: raw loop, env, the env's overhead, training."""
+    table = Table(title=f"Control steps per second on one core (core {result.summary['cpu_core']})")
+    for col in ("engine", "dt (ms)", "raw loop", "env", "env overhead", "training"):
+        table.add_column(col, justify="right")
+    for r in result.rows:
+        train = r.get("train_steps_per_s", "")
+        table.add_row(r["engine"], f"{r['dt_s'] * 1000:g}", f"{r['raw_steps_per_s']:,.0f}", f"{r['env_steps_per_s']:,.0f}",
+                      f"{r['env_overhead_pct']:+.1f} %", f"{train:,.0f}" if train != "" else "")
+    return table
