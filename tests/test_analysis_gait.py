@@ -221,7 +221,7 @@ def test_read_trajectory_empty_and_corrupt(tmp_path, walk):
     lines = corrupt.read_text().splitlines()
     lines[3] = lines[3].replace(",", ",oops,", 1)  # a stray field shifts the row
     corrupt.write_text("\n".join(lines) + "\n")
-    with pytest.raises(ValueError, match="corrupt.csv.*row 3"):
+    with pytest.raises(ValueError, match="corrupt.csv.*row 4 has the wrong number of fields"):  # line 4 (header: 1)
         read_trajectory(corrupt)
     bad_number = tmp_path / "bad_number.csv"
     write_trajectory_csv(bad_number, {**{k: v[:3] for k, v in walk.items()},

@@ -80,8 +80,9 @@ MIN_PERIODS = 2.0
 # --------------------------------------------------------------------------- reading
 
 
-def _read_csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
-    """Header and data rows of a CSV, skipping '#' comments and blank lines."""
+def _read_commented_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    """Header and data rows of a reference CSV, skipping '#' comments and blank lines (which
+    :func:`biped_bench.store.io.read_csv`, the trajectories' reader, does not)."""
     try:
         with path.open(newline="") as fh:
             lines = [ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#")]
@@ -126,25 +127,29 @@ def _columns(header: list[str], data: list[list[str]]) -> dict[str, list[str]]:
 def read_trajectory(path: str | Path) -> dict[str, np.ndarray]:
     """Read a ``trajectory.csv`` into column arrays (SI units as named in the columns).
 
-    ``episode`` comes back as int, required columns as float, extra columns as float when
-    numeric and as strings otherwise. ValueError (naming the file) if the file is empty,
-    corrupt, or lacks required columns (all missing ones are named).
+    ``episode`` comes back as int, required columns as float (an empty field as NaN: a value
+    that was not logged), extra columns as float when numeric and as strings otherwise.
+    ValueError (naming the file) if the file is empty, corrupt, or lacks required columns (all
+    missing ones are named). The file is read by :func:`biped_bench.store.io.read_csv`.
     """
+    from biped_bench.store.io import read_csv
+
     path = Path(path)
-    header, data = _read_csv_rows(path)
-    missing = [c for c in TRAJECTORY_COLUMNS if c not in header]
-    if missing:
-        raise ValueError(f"{path}: missing required column(s): {', '.join(missing)}")
-    raw = _columns(header, data)
+    if path.is_file() and path.stat().st_size == 0:  # else read_csv would name every column missing
+        raise ValueError(f"{path}: empty file, expected a header row and data rows")
+    rows = read_csv(path, TRAJECTORY_COLUMNS)
+    if not rows:
+        raise ValueError(f"{path}: header only, no data rows")
     traj: dict[str, np.ndarray] = {}
-    for name in header:
+    for name in rows[0]:
+        raw = [r[name] for r in rows]
         if name in TRAJECTORY_COLUMNS:
-            traj[name] = _parse_float_column(path, name, raw[name])
+            traj[name] = _parse_float_column(path, name, raw)
         else:
             try:
-                traj[name] = np.array([float(s) for s in raw[name]])
+                traj[name] = np.array([float(s) for s in raw])
             except ValueError:
-                traj[name] = np.array([s.strip() for s in raw[name]], dtype=str)
+                traj[name] = np.array([s.strip() for s in raw], dtype=str)
     ep = traj["episode"]
     if not np.all(np.isfinite(ep)) or np.any(ep != np.round(ep)):
         raise ValueError(f"{path}: column 'episode' must hold integers")
@@ -161,7 +166,7 @@ def read_reference(path: str | Path) -> dict[str, np.ndarray]:
     "t_s" (s) or "gait_phase" (0..1). ValueError naming the file if it is malformed.
     """
     path = Path(path)
-    header, data = _read_csv_rows(path)
+    header, data = _read_commented_csv(path)
     has_t, has_phase = "t_s" in header, "gait_phase" in header
     if has_t == has_phase:
         raise ValueError(
