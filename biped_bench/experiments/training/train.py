@@ -27,54 +27,22 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from biped_bench import agents
 from biped_bench.process import placement
 from biped_bench.store import runs
-from biped_bench.process.interrupt import deferred, interruptible
+from biped_bench.process.interrupt import interruptible
 from biped_bench.store.paths import command_line
-from biped_bench.experiments.training.evaluate import EVAL_SEED_OFFSET, make_env, run_episodes, sb3_actor, summarize
+from biped_bench.experiments.training.evaluate import make_env
 from biped_bench.store.runs import PROGRESS_COLUMNS, RunError, TrainConfig  # noqa: F401  (the names users import)
 
-# A training episode's own scalars (one point per episode, beside SB3's rollout/ep_rew_mean, the
-# mean of the last 100) and an evaluation's, tag -> the progress.csv column they come from.
-EPISODE_TAGS = {"rollout/ep_return": "return", "rollout/ep_distance_m": "distance_m",
-                "rollout/ep_speed_mps": "speed_mps", "rollout/ep_success": "success_rate",
-                "rollout/ep_fell": "fell"}
-EVAL_TAGS = {"eval/return": "return", "eval/distance_m": "distance_m", "eval/speed_mps": "speed_mps",
-             "eval/success_rate": "success_rate", "eval/fall_rate": "fell"}
-STEPS_PER_S_TAG = "time/steps_per_s"
-ROBUST_TAG = "eval/robust_success_rate"  # the worst engine's, over fresh episodes
-# The robust test's fresh episodes: seeds of their own, apart from training's and evaluation's.
-ROBUST_SEED_OFFSET = 500_000_000
-# A failpoint for the kill-and-resume tests (as etcd's gofail or SQLite's fault injection):
-# with this set to N, a run never resumed SIGKILLs itself at the first step after writing a
-# checkpoint of at least N steps, however busy the machine (its resume then goes on unharmed).
-# A test that polls from outside and kills can lose the race on a loaded machine.
-KILL_AFTER_CHECKPOINT_ENV = "BIPED_BENCH_FAILPOINT_KILL_AFTER_CHECKPOINT"
-# Failpoints for the signal tests: with N set, a run never resumed sends itself SIGTERM at its
-# first step of at least N steps (TERM_AT_STEP), or inside its first checkpoint write of at
-# least N steps, between the model and the replay buffer (TERM_IN_CHECKPOINT).
-TERM_AT_STEP_ENV = "BIPED_BENCH_FAILPOINT_TERM_AT_STEP"
-TERM_IN_CHECKPOINT_ENV = "BIPED_BENCH_FAILPOINT_TERM_IN_CHECKPOINT"
-
-
-def _failpoint(name: str) -> int:
-    """A failpoint's step count (0: off)."""
-    return int(os.environ.get(name, "0") or 0)
-
-
-def _sigterm_self() -> None:
-    """Send this process SIGTERM, as ``kill PID`` would (the signal failpoints)."""
-    os.kill(os.getpid(), signal.SIGTERM)
+from biped_bench.experiments.training.callbacks import (  # noqa: F401  (the names tests and users import)
+    EPISODE_TAGS, EVAL_TAGS, KILL_AFTER_CHECKPOINT_ENV, ROBUST_SEED_OFFSET, ROBUST_TAG, STEPS_PER_S_TAG,
+    TERM_AT_STEP_ENV, TERM_IN_CHECKPOINT_ENV, OnUpdate, Stop, TrainState, log_row, make_callbacks, train_row)
 
 
 # -- TensorBoard -----------------------------------------------------------------------------
@@ -112,162 +80,7 @@ def make_logger(folder: Path | None, purge_step: int = 0):
     return Logger(folder=str(folder), output_formats=[board])
 
 
-def _log_row(logger, row: dict[str, Any], tags: dict[str, str]) -> None:
-    """Record a progress.csv row's numbers under ``tags`` (tag -> column); the caller dumps."""
-    for tag, column in tags.items():
-        logger.record(tag, float(row[column]))
-
-
 # -- the training loop ---------------------------------------------------------------------
-
-class _Stop(Exception):
-    """Raised inside SB3's loop to end a run early (stop_on_success)."""
-
-
-def _make_callback(run: Path, config: TrainConfig, progress_rows: list[dict], counters: dict[str, Any],
-                   eval_envs: list, on_update):
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    dt = eval_envs[0].unwrapped.dt
-
-    class ProgressCallback(BaseCallback):
-        """Rows for progress.csv and periodic evaluations at episode boundaries; checkpoints every
-        ``checkpoint_every_steps``, between rollouts."""
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.t0 = time.perf_counter()
-            self.pending_eval = False
-            self.pending_ckpt = False
-            # The episode under way (a checkpoint may cut it): steps, return, last distance (m).
-            self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
-            # (num_timesteps, perf_counter s) at the last training episode's end: its steps/s.
-            self.rate_mark = (0, self.t0)
-            self.kill_after = _failpoint(KILL_AFTER_CHECKPOINT_ENV)
-            self.kill_now = False
-            fresh = counters["resumes"] == 0  # failpoints fire in a run never resumed: its resume goes on
-            self.term_at = _failpoint(TERM_AT_STEP_ENV) if fresh else 0
-            self.term_in_ckpt = _failpoint(TERM_IN_CHECKPOINT_ENV) if fresh else 0
-
-        def wall_s(self) -> float:
-            return counters["wall_s_before"] + time.perf_counter() - self.t0
-
-        def _on_training_start(self) -> None:
-            self.rate_mark = (int(self.model.num_timesteps), time.perf_counter())
-
-        def log_episode(self, row: dict[str, Any]) -> None:
-            """The training episode's scalars and the steps per wall second since the last one
-            (evaluations and checkpoints in between included), at its last step."""
-            now = time.perf_counter()
-            steps, since = row["timesteps"] - self.rate_mark[0], now - self.rate_mark[1]
-            self.rate_mark = (row["timesteps"], now)
-            _log_row(self.logger, row, EPISODE_TAGS)
-            self.logger.record(STEPS_PER_S_TAG, steps / max(since, 1e-9))
-            self.logger.dump(row["timesteps"])
-
-        def _on_step(self) -> bool:
-            if self.kill_now:
-                os.kill(os.getpid(), signal.SIGKILL)
-            if 0 < self.term_at <= self.num_timesteps:
-                self.term_at = 0
-                _sigterm_self()
-            for done, info, reward in zip(self.locals["dones"], self.locals["infos"], self.locals["rewards"]):
-                if not done:
-                    self.open_episode["length"] += 1
-                    self.open_episode["return"] += float(reward)
-                    self.open_episode["distance_m"] = float(info["distance_m"])
-                    continue
-                self.open_episode = {"length": 0, "return": 0.0, "distance_m": 0.0}
-                counters["episodes"] += 1
-                ep = info["episode"]
-                length = int(ep["l"])
-                row = {
-                    "kind": "train", "timesteps": int(self.num_timesteps), "episode": counters["episodes"],
-                    "wall_s": self.wall_s(), "return": float(ep["r"]), "length": float(length),
-                    "distance_m": float(info["distance_m"]), "speed_mps": float(info["distance_m"]) / (length * dt),
-                    "fell": float(bool(info.get("fell", False))),
-                    "success_rate": float(bool(info.get("reached_goal")) and not info.get("fell")),
-                    "eval_episodes": None, "backend": info.get("backend", config.backend)}
-                progress_rows.append(row)
-                self.log_episode(row)
-                if (self.num_timesteps >= counters["next_eval"]
-                        or counters["episodes"] - counters["episodes_at_eval"] >= config.eval_every_episodes):
-                    self.pending_eval = True
-            # Checkpoints every checkpoint_every_steps, inside an episode too (a policy that stands
-            # for a whole 1,600-step episode would otherwise put them off); a resume records the
-            # episode a checkpoint cut and starts a fresh one.
-            if self.num_timesteps >= counters["next_ckpt"]:
-                self.pending_ckpt = True
-            if self.num_timesteps % 25 == 0:
-                on_update(self.num_timesteps, self.wall_s(), counters.get("last_eval"))
-            return True
-
-        def _on_rollout_start(self) -> None:
-            # Here the last step's transition is stored and its gradient steps done: the
-            # consistent point for an evaluation and a checkpoint.
-            if self.pending_eval:
-                self.pending_eval = False
-                self.evaluate()
-            if self.pending_ckpt:
-                self.pending_ckpt = False
-                self.checkpoint()
-
-        def eval_row(self, kind: str, per_engine: list[list]) -> dict[str, Any]:
-            """A progress row for evaluation episodes (one list per training engine): means over
-            all of them; a robust test's success rate is its worst engine's."""
-            eps = [e for engine in per_engine for e in engine]
-            s = summarize(eps)
-            rate = min(summarize(e)["success_rate"] for e in per_engine) if kind == "robust" else s["success_rate"]
-            return {"kind": kind, "timesteps": int(self.num_timesteps), "episode": counters["episodes"],
-                    "wall_s": self.wall_s(), "return": s["return"],
-                    "length": float(np.mean([e.steps for e in eps])), "distance_m": s["distance_m"],
-                    "speed_mps": s["speed_mps"], "fell": s["fell"], "success_rate": rate,
-                    "eval_episodes": len(eps), "backend": config.backend}
-
-        def evaluate(self) -> None:
-            """The periodic evaluation (the same ``eval_episodes`` seeds every time, in every
-            training engine, on the nominal settings); when all of its episodes walk, the robust
-            test: ROBUST_EPISODES fresh episodes per engine, seeds never used before."""
-            act = sb3_actor(self.model)
-            seed = EVAL_SEED_OFFSET + config.seed * 1000
-            row = self.eval_row("eval", [run_episodes(act, e, config.eval_episodes, seed) for e in eval_envs])
-            counters["evals"] += 1
-            counters["episodes_at_eval"] = counters["episodes"]
-            counters["next_eval"] = self.num_timesteps + config.eval_every_steps
-            counters["last_eval"] = {k: row[k] for k in ("return", "distance_m", "speed_mps", "fell", "success_rate")}
-            progress_rows.append(row)
-            _log_row(self.logger, row, EVAL_TAGS)
-            walked = row["success_rate"] == 1.0
-            if walked:
-                fresh = ROBUST_SEED_OFFSET + config.seed * 100_000 + counters["evals"] * runs.ROBUST_EPISODES
-                robust = self.eval_row("robust", [run_episodes(act, e, runs.ROBUST_EPISODES, fresh) for e in eval_envs])
-                progress_rows.append(robust)
-                self.logger.record(ROBUST_TAG, robust["success_rate"])
-                walked = config.success_rule == "eval" or robust["success_rate"] >= runs.ROBUST_MIN - 1e-9
-            runs.write_progress(run, progress_rows)
-            self.logger.dump(row["timesteps"])
-            if config.stop_on_success and walked:
-                raise _Stop()
-
-        def checkpoint(self) -> None:
-            counters["next_ckpt"] = self.num_timesteps + config.checkpoint_every_steps
-            state = {k: v for k, v in counters.items() if k not in ("wall_s_before", "running", "checkpoint_steps")}
-            state.update(timesteps=int(self.num_timesteps), wall_s=self.wall_s(), open_episode=dict(self.open_episode))
-            fire = 0 < self.term_in_ckpt <= state["timesteps"]  # the failpoint: SIGTERM inside the write
-            if fire:
-                self.term_in_ckpt = 0
-            # A signal here would leave a half-written .tmp-stepN and no checkpoint: it is held
-            # until the checkpoint and the status naming it are written, then stops the run.
-            with deferred():
-                runs.write_progress(run, progress_rows)
-                runs.save_checkpoint(run, self.model, state, midway=_sigterm_self if fire else None)
-                counters["checkpoint_steps"] = state["timesteps"]
-                self.kill_now = 0 < self.kill_after <= state["timesteps"] and counters["resumes"] == 0
-                runs.set_status(run, "running", timesteps=int(self.num_timesteps), checkpoint=state["timesteps"],
-                                **counters["running"])
-
-    return ProgressCallback()
-
 
 def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, command: str = "",
           tensorboard: Path | None = None) -> dict[str, Any]:
@@ -315,11 +128,6 @@ def train(run: Path, resume: bool = False, on_update=None, trust: bool = False, 
 
 
 # -- the Python API ------------------------------------------------------------------------
-
-# on_update(steps, wall_s, last_eval): called every 25 steps (steps done, training seconds so
-# far, the last evaluation's means or None), e.g. to move a progress bar.
-OnUpdate = Callable[[int, float, "dict[str, Any] | None"], None]
-
 
 @dataclass(frozen=True)
 class TrainResult:
@@ -407,124 +215,162 @@ def _refuse_finished(run: Path) -> dict[str, Any]:
     return status
 
 
+@dataclass
+class _Session:
+    """One process's training of a run: what it opened (closed at the end) and the steps it
+    started from (a checkpoint's, or 0)."""
+
+    done_steps: int = 0
+    env: Any = None
+    plan_env: Any = None  # a multi-engine or randomised run's TrainingEnv (None: a plain run)
+    eval_envs: list = field(default_factory=list)
+    model: Any = None
+    logger: Any = None
+
+    def steps_now(self) -> int:
+        """The steps reached so far (the model's, once it exists)."""
+        return int(self.model.num_timesteps) if self.model is not None else self.done_steps
+
+    def close(self) -> None:
+        for e in (self.env, *self.eval_envs):
+            if e is not None:
+                e.close()
+        if self.logger is not None:
+            self.logger.close()  # flushes the events
+
+
 def _train(run: Path, config: TrainConfig, ckpt: Path | None, status: dict[str, Any], on_update,
            board: Path | None, resume_hint: str, cpu: int | None = None,
            blobs: dict[str, bytes] | None = None) -> dict[str, Any]:
     """The training itself; ``blobs``: the checkpoint's pickles (model.zip, replay_buffer.pkl)
-    as the bytes the trust check read."""
-    import io
+    as the bytes the trust check read. Returns the finished run's status."""
     import socket
 
     import torch
 
     held = {} if cpu is None else {"cpu": cpu}  # the CPU an SBX run is held to
-    counters: dict[str, Any] = {"episodes": 0, "episodes_at_eval": 0, "evals": 0, "wall_s_before": 0.0,
-                                "next_eval": config.eval_every_steps, "next_ckpt": config.checkpoint_every_steps,
-                                "resumes": 0, "running": {"pid": os.getpid(), "host": socket.gethostname(), **held},
-                                "checkpoint_steps": 0}  # the steps the latest checkpoint holds
-    done_steps = int(status.get("timesteps") or 0) if ckpt is not None else 0
-    model = logger = None
-
-    def steps_now() -> int:
-        return int(model.num_timesteps) if model is not None else done_steps
-
-    env, eval_envs, plan_env = None, [], None
+    state = TrainState(run=run, config=config, next_eval=config.eval_every_steps,
+                       next_ckpt=config.checkpoint_every_steps,
+                       running={"pid": os.getpid(), "host": socket.gethostname(), **held})
+    session = _Session(done_steps=int(status.get("timesteps") or 0) if ckpt is not None else 0)
     # SIGTERM and Ctrl-C both end the run cleanly (SIGINT not where the process inherited it
     # ignored, as a shell's '&' starts it), a second one changes nothing: see biped_bench.process.interrupt.
     signals = contextlib.ExitStack()
     signals.enter_context(interruptible())
-    progress_rows: list[dict[str, Any]] = []
-    stopped_early = False
     try:
         torch.set_num_threads(config.torch_threads)
-        on_update = on_update or (lambda *a: None)
-        env, plan_env = _training_env(config)
-        eval_envs = [make_env(b, config.env_kwargs()) for b in config.backends]  # nominal settings
-        resolved = config.resolved()
-        # Imported here, not inside the load below: SBX missing is no corrupt checkpoint.
-        agents.algorithm_class(config.algo, config.impl, config.policy)
-        if ckpt is not None:
-            try:
-                state = runs.read_checkpoint_state(ckpt)
-                model = agents.load_model(config.algo, config.impl, blobs[runs.MODEL], config.policy, env=env)
-                model.load_replay_buffer(io.BytesIO(blobs["replay_buffer.pkl"]))
-            except Exception as exc:  # zip, pickle and torch errors all mean the same thing here
-                raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
-            progress_rows = runs.read_progress(run, until_steps=int(state["timesteps"]))
-            counters.update({k: state[k] for k in ("episodes", "episodes_at_eval", "evals", "next_eval", "next_ckpt")})
-            cut = _record_cut_episode(progress_rows, counters, state, eval_envs[0].unwrapped.dt,
-                                      plan_env.plan.episode(counters["episodes"])[0] if plan_env else config.backend)
-            counters["last_eval"] = state.get("last_eval")
-            counters["wall_s_before"] = float(state["wall_s"])
-            counters["resumes"] = int(state.get("resumes", 0)) + 1
-            # Start a fresh episode (checkpoints sit at episode boundaries), seeded anew.
-            model._last_obs = None
-            model.set_random_seed(config.seed + 7919 * counters["resumes"])
-            done_steps = int(state["timesteps"])
-            counters["checkpoint_steps"] = done_steps
-        else:
-            # No checkpoint yet: start over (rows written so far belong to no checkpoint).
-            model = agents.build_model(config.algo, resolved, env, config.seed, config.total_steps)
-            done_steps, cut = 0, None
-        if plan_env is not None:  # the episodes of the plan go on where the checkpoint left them
-            plan_env.next_episode = counters["episodes"]
-        # Always a logger of our own: SB3 would make one in a new SB3-<date> temp folder.
-        logger = make_logger(board, purge_step=done_steps + 1 if ckpt is not None else 0)
-        model.set_logger(logger)
-        if cut:
-            _log_row(logger, cut, EPISODE_TAGS)
-            logger.dump(cut["timesteps"])
-        callback = _make_callback(run, config, progress_rows, counters, eval_envs, on_update)
-        callback.init_callback(model)
-        remaining = config.total_steps - done_steps
-        runs.set_status(run, "running", timesteps=done_steps, **counters["running"])
-        try:
-            if remaining > 0:
-                # log_interval=1: SB3 logs its rollout/ep_rew_mean at every episode, as we do ours.
-                model.learn(remaining, callback=callback, reset_num_timesteps=ckpt is None, progress_bar=False,
-                            log_interval=1)
-            evals = [r for r in progress_rows if r["kind"] == "eval"]
-            if not evals or evals[-1]["timesteps"] != model.num_timesteps:
-                callback.evaluate()  # always end on an evaluation of the final policy
-        except _Stop:
-            stopped_early = True
-        runs.write_progress(run, progress_rows)
-        policy = runs.save_final(run, model, config)
+        callbacks = _prepare(session, state, ckpt, blobs, board, on_update or (lambda *a: None))
+        stopped_early = _learn(session, state, callbacks, fresh=ckpt is None)
+        runs.write_progress(run, state.rows)
+        policy = runs.save_final(run, session.model, config)
     except RunError:
         raise  # the folder cannot be trained as it is: nothing in it was changed
     except KeyboardInterrupt as exc:
         # timesteps: what the run holds (its checkpoint, where a resume starts), not the steps
         # reached after it, which a resume does again.
-        _record_fault(exc, run, progress_rows, "interrupted", timesteps=counters["checkpoint_steps"],
-                      steps_reached=steps_now(), resume=resume_hint)
+        _record_fault(exc, run, state.rows, "interrupted", timesteps=state.checkpoint_steps,
+                      steps_reached=session.steps_now(), resume=resume_hint)
         raise
     except BaseException as exc:
-        _record_fault(exc, run, progress_rows, "failed", timesteps=counters["checkpoint_steps"],
-                      steps_reached=steps_now(), error=f"{type(exc).__name__}: {exc}")
+        _record_fault(exc, run, state.rows, "failed", timesteps=state.checkpoint_steps,
+                      steps_reached=session.steps_now(), error=f"{type(exc).__name__}: {exc}")
         raise
     finally:
         signals.close()
-        for e in (env, *eval_envs):
-            if e is not None:
-                e.close()
-        if logger is not None:
-            logger.close()  # flushes the events
-    walk = runs.first_walk(progress_rows)
-    robust = runs.first_walk(progress_rows, "robust")
-    evals = [r for r in progress_rows if r["kind"] == "eval"]
-    final = {"timesteps": int(model.num_timesteps), "episodes": counters["episodes"],
-             "wall_s": callback.wall_s(), "stopped_on_success": stopped_early,
+        session.close()
+    return _finish(session, state, stopped_early, policy, held)
+
+
+def _prepare(session: _Session, state: TrainState, ckpt: Path | None, blobs: dict[str, bytes] | None,
+             board: Path | None, on_update: OnUpdate):
+    """The envs, the model (built, or loaded from ``ckpt``), its logger and the callbacks."""
+    config = state.config
+    session.env, session.plan_env = _training_env(config)
+    session.eval_envs = [make_env(b, config.env_kwargs()) for b in config.backends]  # nominal settings
+    resolved = config.resolved()
+    # Imported here, not inside the load below: SBX missing is no corrupt checkpoint.
+    agents.algorithm_class(config.algo, config.impl, config.policy)
+    cut = None
+    if ckpt is not None:
+        cut = _restore(session, state, ckpt, blobs)
+    else:
+        # No checkpoint yet: start over (rows written so far belong to no checkpoint).
+        session.model = agents.build_model(config.algo, resolved, session.env, config.seed, config.total_steps)
+        session.done_steps = 0
+    if session.plan_env is not None:  # the episodes of the plan go on where the checkpoint left them
+        session.plan_env.next_episode = state.episodes
+    # Always a logger of our own: SB3 would make one in a new SB3-<date> temp folder.
+    session.logger = make_logger(board, purge_step=session.done_steps + 1 if ckpt is not None else 0)
+    session.model.set_logger(session.logger)
+    if cut:
+        log_row(session.logger, cut, EPISODE_TAGS)
+        session.logger.dump(cut["timesteps"])
+    callbacks = make_callbacks(state, session.eval_envs, on_update)
+    callbacks.all.init_callback(session.model)
+    return callbacks
+
+
+def _restore(session: _Session, state: TrainState, ckpt: Path, blobs: dict[str, bytes]) -> dict[str, Any] | None:
+    """Load the model, its replay buffer and the counters of checkpoint ``ckpt``, and the rows it
+    holds; returns the row of the episode it cut, if new (see :func:`_record_cut_episode`)."""
+    import io
+
+    config = state.config
+    try:
+        saved = runs.read_checkpoint_state(ckpt)
+        session.model = agents.load_model(config.algo, config.impl, blobs[runs.MODEL], config.policy, env=session.env)
+        session.model.load_replay_buffer(io.BytesIO(blobs["replay_buffer.pkl"]))
+    except Exception as exc:  # zip, pickle and torch errors all mean the same thing here
+        raise RunError(f"{ckpt}: checkpoint is corrupt and cannot be loaded ({type(exc).__name__}: {exc})") from exc
+    state.rows = runs.read_progress(state.run, until_steps=int(saved["timesteps"]))
+    state.restore(saved)
+    engine = session.plan_env.plan.episode(state.episodes)[0] if session.plan_env else config.backend
+    cut = _record_cut_episode(state, saved, session.eval_envs[0].unwrapped.dt, engine)
+    # Start a fresh episode (checkpoints sit at episode boundaries), seeded anew.
+    session.model._last_obs = None
+    session.model.set_random_seed(config.seed + 7919 * state.resumes)
+    session.done_steps = int(saved["timesteps"])
+    return cut
+
+
+def _learn(session: _Session, state: TrainState, callbacks, fresh: bool) -> bool:
+    """Train the steps left, then evaluate the final policy; whether the run stopped early
+    (stop_on_success)."""
+    model = session.model
+    remaining = state.config.total_steps - session.done_steps
+    runs.set_status(state.run, "running", timesteps=session.done_steps, **state.running)
+    try:
+        if remaining > 0:
+            # log_interval=1: SB3 logs its rollout/ep_rew_mean at every episode, as we do ours.
+            model.learn(remaining, callback=callbacks.all, reset_num_timesteps=fresh, progress_bar=False,
+                        log_interval=1)
+        evals = [r for r in state.rows if r["kind"] == "eval"]
+        if not evals or evals[-1]["timesteps"] != model.num_timesteps:
+            callbacks.evaluation.evaluate()  # always end on an evaluation of the final policy
+    except Stop:
+        return True
+    return False
+
+
+def _finish(session: _Session, state: TrainState, stopped_early: bool, policy: dict[str, Any],
+            held: dict[str, Any]) -> dict[str, Any]:
+    """The finished run's status (written into status.json): steps, clocks, first walks, policy."""
+    rows = state.rows
+    walk = runs.first_walk(rows)
+    robust = runs.first_walk(rows, "robust")
+    evals = [r for r in rows if r["kind"] == "eval"]
+    final = {"timesteps": int(session.model.num_timesteps), "episodes": state.episodes,
+             "wall_s": state.wall_s(), "stopped_on_success": stopped_early,
              "final_eval": evals[-1] if evals else None,
              "first_walk_timesteps": walk["timesteps"] if walk else None,
              "first_walk_wall_s": walk["wall_s"] if walk else None,
              "robust_walk_timesteps": robust["timesteps"] if robust else None,
              "robust_walk_wall_s": robust["wall_s"] if robust else None, "policy": policy, **held,
              "niceness": os.nice(0)}  # its clocks compare with another run's only at the same niceness
-    if plan_env is not None:  # every episode's engine, from the plan (resumed runs included)
-        final["episodes_by_backend"] = plan_env.plan.engine_counts(counters["episodes"])
-    runs.set_status(run, "finished", **final)
+    if session.plan_env is not None:  # every episode's engine, from the plan (resumed runs included)
+        final["episodes_by_backend"] = session.plan_env.plan.engine_counts(state.episodes)
+    runs.set_status(state.run, "finished", **final)
     return final
-
 
 def _record_fault(exc: BaseException, run: Path, progress_rows: list[dict[str, Any]], state: str,
                   **extra: Any) -> None:
@@ -557,22 +403,21 @@ def _training_env(config: TrainConfig):
     return env, env.unwrapped
 
 
-def _record_cut_episode(rows: list[dict[str, Any]], counters: dict[str, Any], state: dict[str, Any],
-                        dt: float, engine: str) -> dict[str, Any] | None:
-    """The episode a checkpoint cut, as a train row ending at the checkpoint (the resumed run
-    starts a fresh one): its steps, return and distance so far, not fallen, not a success;
-    ``engine`` is the one it ran in.
+def _record_cut_episode(state: TrainState, saved: dict[str, Any], dt: float, engine: str) -> dict[str, Any] | None:
+    """The episode checkpoint ``saved`` cut, as a train row ending at the checkpoint (the
+    resumed run starts a fresh one): its steps, return and distance so far, not fallen, not a
+    success; ``engine`` is the one it ran in; ``dt``: the control step (s).
     Returns the row if it is new (None: no episode was cut, or an earlier resume recorded it)."""
-    cut = state.get("open_episode") or {}
+    cut = saved.get("open_episode") or {}
     length = int(cut.get("length", 0))
     if length <= 0:
         return None  # the checkpoint fell between two episodes
-    counters["episodes"] += 1
-    if rows and rows[-1]["kind"] == "train" and rows[-1]["timesteps"] == state["timesteps"]:
+    state.episodes += 1
+    rows = state.rows
+    if rows and rows[-1]["kind"] == "train" and rows[-1]["timesteps"] == saved["timesteps"]:
         return None  # an earlier resume from this checkpoint recorded it
-    row = {"kind": "train", "timesteps": int(state["timesteps"]), "episode": counters["episodes"],
-           "wall_s": float(state["wall_s"]), "return": float(cut["return"]), "length": float(length),
-           "distance_m": float(cut["distance_m"]), "speed_mps": float(cut["distance_m"]) / (length * dt),
-           "fell": 0.0, "success_rate": 0.0, "eval_episodes": None, "backend": engine}
+    row = train_row(saved["timesteps"], state.episodes, float(saved["wall_s"]), cut["return"], length,
+                    cut["distance_m"], dt, fell=False, walked=False, engine=engine)
     rows.append(row)
     return row
+
