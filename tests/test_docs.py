@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 GENERATED = DOCS / "commands.md"  # generated from the app itself: not a claim to check in (b)
-BIN = Path(sys.executable).parent / "biped-bench"
 FENCE = re.compile(r"^```[^\n]*\n(.*?)^```", re.M | re.S)
 INLINE = re.compile(r"`([^`\n]+(?:\n[^`\n]+)*)`")
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
+BIN = Path(sys.executable).parent / "biped-bench"  # the console script the docs call
 SHELL_BREAKS = {"|", "||", "&&", ";", ">", ">>", "2>&1", "&"}
 
 
@@ -147,12 +147,14 @@ def test_documented_command_lines_name_real_commands_and_options():
     assert not wrong, "\n".join(wrong)
 
 
-def run_cli(args: list[str]) -> subprocess.CompletedProcess:
-    """One real biped-bench process."""
-    return subprocess.run([str(BIN), *args], cwd=ROOT, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "COLUMNS": "200"})
+def run_console_script(args: list[str]) -> subprocess.CompletedProcess:
+    """One real ``biped-bench`` process, through the console script the docs name (tests/conftest.py's
+    run_cli runs ``python -m biped_bench.cli``, whose usage line names python), as a pipe sees it."""
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    return subprocess.run([str(BIN), *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
 
 
+@pytest.mark.slow
 def test_cheap_documented_commands_run():
     """(b) The cheap calls run for real: the app's and each documented command's --help, and engines."""
     group = load_group()
@@ -160,11 +162,11 @@ def test_cheap_documented_commands_run():
                     if words and not words[0].startswith("-") and words[0] in group.commands})
     calls = [["--help"], ["engines"], *[[name, "--help"] for name in named]]
     with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(run_cli, calls))
+        results = list(pool.map(run_console_script, calls))
     for args, done in zip(calls, results):
         assert done.returncode == 0, (args, done.stderr[-2000:])
         if args[-1] == "--help":
-            assert "Usage: biped-bench" in done.stdout and (len(args) == 1 or args[0] in done.stdout), args
+            assert re.search(r"Usage: biped-bench " + (re.escape(args[0]) + " " if len(args) == 2 else ""), done.stdout), args
     engines = results[1].stdout
     assert all(name in engines for name in ("pybullet", "mujoco", "dart")), engines
 
