@@ -80,6 +80,25 @@ def aggregate_curves(
     _check_confidence(confidence)
     if n_boot < 1:
         raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    xs, ys = _checked_curves(curves)
+    grid_x = _common_grid(xs, grid, n_points)
+    y = np.vstack([np.interp(grid_x, cx, cy) for cx, cy in zip(xs, ys)])
+    mean = y.mean(axis=0)
+    low, high = _band(y, n_boot, confidence, seed)
+    return {
+        "x": grid_x,
+        "mean": mean,
+        "low": low,
+        "high": high,
+        "y": y,
+        "n": y.shape[0],
+        "confidence": confidence,
+    }
+
+
+def _checked_curves(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Each curve's x and y as flat float arrays; ValueError naming a curve that is empty, of
+    unequal lengths or not strictly increasing in x."""
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     for k, (cx, cy) in enumerate(curves):
@@ -94,7 +113,12 @@ def aggregate_curves(
             raise ValueError(f"curve {k}: x must be strictly increasing")
         xs.append(cx)
         ys.append(cy)
+    return xs, ys
 
+
+def _common_grid(xs: list[np.ndarray], grid: np.ndarray | None, n_points: int) -> np.ndarray:
+    """The points of ``grid`` (by default ``n_points`` evenly spaced) within the x range every
+    curve covers; ValueError when there are none."""
     x_lo = max(cx[0] for cx in xs)
     x_hi = min(cx[-1] for cx in xs)
     if x_lo > x_hi:
@@ -105,39 +129,32 @@ def aggregate_curves(
         if n_points < 1:
             raise ValueError(f"n_points must be >= 1, got {n_points}")
         # A single shared point (x_lo == x_hi) still gives a valid one-point grid.
-        grid_x = np.linspace(x_lo, x_hi, n_points) if x_hi > x_lo else np.array([x_lo])
-    else:
-        grid_x = np.asarray(grid, dtype=float).ravel()
-        grid_x = grid_x[(grid_x >= x_lo) & (grid_x <= x_hi)]
-        if grid_x.size == 0:
-            raise ValueError(
-                f"no point of the given grid lies in the common x range [{x_lo:g}, {x_hi:g}]"
-            )
+        return np.linspace(x_lo, x_hi, n_points) if x_hi > x_lo else np.array([x_lo])
+    grid_x = np.asarray(grid, dtype=float).ravel()
+    grid_x = grid_x[(grid_x >= x_lo) & (grid_x <= x_hi)]
+    if grid_x.size == 0:
+        raise ValueError(
+            f"no point of the given grid lies in the common x range [{x_lo:g}, {x_hi:g}]"
+        )
+    return grid_x
 
-    y = np.vstack([np.interp(grid_x, cx, cy) for cx, cy in zip(xs, ys)])
+
+def _band(y: np.ndarray, n_boot: int, confidence: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point percentile-bootstrap band of the mean over the rows (seeds) of ``y``; the mean
+    itself for one row."""
     n = y.shape[0]
-    mean = y.mean(axis=0)
     if n == 1:
-        low = mean.copy()
-        high = mean.copy()
-    else:
-        rng = np.random.default_rng(seed)
-        idx = rng.integers(0, n, size=(n_boot, n))
-        # Resampled means as (how often each seed was drawn) @ curves: one matmul instead
-        # of an (n_boot, n, n_grid) array, so long grids stay cheap in memory.
-        counts = (idx[:, :, None] == np.arange(n)[None, None, :]).sum(axis=1)
-        boot_means = counts @ y / n
-        alpha = 1.0 - confidence
-        low, high = np.percentile(boot_means, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
-    return {
-        "x": grid_x,
-        "mean": mean,
-        "low": low,
-        "high": high,
-        "y": y,
-        "n": n,
-        "confidence": confidence,
-    }
+        mean = y.mean(axis=0)
+        return mean.copy(), mean.copy()
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(n_boot, n))
+    # Resampled means as (how often each seed was drawn) @ curves: one matmul instead
+    # of an (n_boot, n, n_grid) array, so long grids stay cheap in memory.
+    counts = (idx[:, :, None] == np.arange(n)[None, None, :]).sum(axis=1)
+    boot_means = counts @ y / n
+    alpha = 1.0 - confidence
+    low, high = np.percentile(boot_means, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
+    return low, high
 
 
 def first_crossing(x: ArrayLike, success: ArrayLike) -> float | None:

@@ -440,6 +440,106 @@ def _draw_reference(ax: Any, ref: dict[str, np.ndarray], joint: str, anchor_s: f
     return drawn
 
 
+def _anchor_s(t: np.ndarray, contact_r: np.ndarray, t0: float, timed_reference: bool) -> float:
+    """Where (s) to anchor the reference: at a right touchdown. A repeated (phase) reference at
+    the last one before the window so it fills it, a timed one at the first one inside the
+    window so the whole recording is seen."""
+    td_t = t[rising_edges(contact_r)]
+    before, inside = td_t[td_t <= t0], td_t[td_t >= t0]
+    if timed_reference and inside.size:
+        return float(inside[0])
+    if before.size:
+        return float(before[-1])
+    return float(td_t[0]) if td_t.size else t0
+
+
+def _stride_s(feats: GaitFeatures) -> float:
+    """The stride time (s) a reference is scaled to: the measured one, else one hip period."""
+    stride = feats.stride_time_s
+    if not (math.isfinite(stride) and stride > 0):
+        stride = 1.0 / feats.hip_freq_hz if feats.hip_freq_hz > 0 else math.nan
+    return stride
+
+
+def _draw_joint(ax: Any, ep: dict[str, np.ndarray], t: np.ndarray, joint: str, contact_r: np.ndarray,
+                color: str, t0: float, t1: float) -> None:
+    """One panel's own curves: right leg solid, left dashed, right-foot stance shaded; or a note
+    where the episode ended before the window."""
+    in_win = (t >= t0) & (t <= t1)
+    if np.any(in_win):
+        ax.fill_between(t, 0, 1, where=contact_r & in_win, step="mid", lw=0,
+                        transform=ax.get_xaxis_transform(), color=color, alpha=0.08)
+        for side, ls in (("R", "-"), ("L", "--")):
+            q = np.where(in_win, np.asarray(ep[f"q_{joint}{side}_rad"], float), np.nan)
+            ax.plot(t, q, ls, color=color, zorder=3)
+    else:
+        ax.text(0.5, 0.5, f"episode ended at {t[-1]:.2f} s,\nbefore this window",
+                ha="center", va="center", transform=ax.transAxes, color="#666666",
+                bbox={"facecolor": "white", "edgecolor": "none", "pad": 4})  # fmt: skip
+
+
+def _subtitle(feats: GaitFeatures) -> str:
+    """The measured gait under a column's title."""
+    if not math.isfinite(feats.hip_phase_diff_deg):
+        return "gait not measurable"
+    sub = (f"hip L-R phase {feats.hip_phase_diff_deg:.0f}°, "
+           f"knee/hip freq {feats.knee_to_hip_freq_ratio:.2f}")  # fmt: skip
+    if math.isfinite(feats.stride_length_m):
+        sub += f", stride {feats.stride_length_m:.2f} m"
+    return sub
+
+
+def _draw_column(axes: Any, col: int, label: str, traj: dict[str, np.ndarray],
+                 reference: dict[str, np.ndarray] | None, t0: float, t1: float) -> bool:
+    """Column ``col`` of the figure: hip (top) and knee (bottom) of the trajectory's first
+    episode, the reference overlaid; True if a reference was drawn."""
+    ep = select_episode(traj)
+    t = np.asarray(ep["t_s"], dtype=float)
+    t = t - t[0]
+    color = engine_color(label)
+    feats = gait_features(traj)
+    contact_r = debounce_contact(ep["contact_footR"])
+    anchor = _anchor_s(t, contact_r, t0, reference is not None and "t_s" in reference)
+    stride = _stride_s(feats)
+    drawn = False
+    for row, joint in enumerate(("hip", "knee")):
+        ax = axes[row, col]
+        _draw_joint(ax, ep, t, joint, contact_r, color, t0, t1)
+        if reference is not None and math.isfinite(stride):
+            drawn |= _draw_reference(ax, reference, joint, anchor, stride, t0, t1)
+        ax.set_xlim(t0, t1)
+        if col == 0:
+            ax.set_ylabel(
+                "hip angle (rad)\n+ = leg swung backward" if joint == "hip"
+                else "knee angle (rad)\n+ = flexed"
+            )  # fmt: skip
+        if row == 1:
+            ax.set_xlabel("time (s)")
+    axes[0, col].set_title(f"{label}\n", color=color)
+    axes[0, col].text(0.5, 1.03, _subtitle(feats), transform=axes[0, col].transAxes, ha="center",
+                      va="bottom", fontsize=9, color="#555555")  # fmt: skip
+    return drawn
+
+
+def _legend(fig: Any, reference: dict[str, np.ndarray] | None, any_reference: bool) -> None:
+    """One legend for the whole figure: line styles mean the same in every panel and the colour
+    of each column is named by its title."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    key = "#333333"
+    handles = [
+        Line2D([], [], color=key, ls="-", label="right leg"),
+        Line2D([], [], color=key, ls="--", label="left leg"),
+        Patch(color=key, alpha=0.12, lw=0, label="right-foot stance"),
+    ]
+    if any_reference:
+        handles.append(Line2D([], [], color=REFERENCE_COLOR, alpha=0.45, lw=1.2,
+                              label="reference (dashed: its other leg)"
+                              if "hipL_rad" in reference else "reference"))  # fmt: skip
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles))
+
+
 def plot_gait(
     trajectories: dict[str, dict[str, np.ndarray]],
     out_png: str | Path,
@@ -457,7 +557,6 @@ def plot_gait(
     # is needed and the caller's pyplot state is left alone.
     import matplotlib
     from matplotlib.figure import Figure
-    from matplotlib.patches import Patch
 
     if not trajectories:
         raise ValueError("plot_gait needs at least one trajectory")
@@ -475,77 +574,8 @@ def plot_gait(
         axes = fig.subplots(2, n_col, sharex=True, sharey="row", squeeze=False)
         any_reference = False
         for col, (label, traj) in enumerate(trajectories.items()):
-            ep = select_episode(traj)
-            t = np.asarray(ep["t_s"], dtype=float)
-            t = t - t[0]
-            in_win = (t >= t0) & (t <= t1)
-            color = engine_color(label)
-            feats = gait_features(traj)
-            contact_r = debounce_contact(ep["contact_footR"])
-            # Anchor the reference at a right touchdown: a repeated (phase) reference at the
-            # last one before the window so it fills it, a timed one at the first one inside
-            # the window so the whole recording is seen.
-            td_t = t[rising_edges(contact_r)]
-            before, inside = td_t[td_t <= t0], td_t[td_t >= t0]
-            if reference is not None and "t_s" in reference and inside.size:
-                anchor = float(inside[0])
-            elif before.size:
-                anchor = float(before[-1])
-            else:
-                anchor = float(td_t[0]) if td_t.size else t0
-            stride = feats.stride_time_s
-            if not (math.isfinite(stride) and stride > 0):
-                stride = 1.0 / feats.hip_freq_hz if feats.hip_freq_hz > 0 else math.nan
-
-            for row, joint in enumerate(("hip", "knee")):
-                ax = axes[row, col]
-                if np.any(in_win):
-                    ax.fill_between(t, 0, 1, where=contact_r & in_win, step="mid", lw=0,
-                                    transform=ax.get_xaxis_transform(), color=color,
-                                    alpha=0.08)  # fmt: skip
-                    for side, ls in (("R", "-"), ("L", "--")):
-                        q = np.where(in_win, np.asarray(ep[f"q_{joint}{side}_rad"], float), np.nan)
-                        ax.plot(t, q, ls, color=color, zorder=3)
-                else:
-                    ax.text(0.5, 0.5, f"episode ended at {t[-1]:.2f} s,\nbefore this window",
-                            ha="center", va="center", transform=ax.transAxes, color="#666666",
-                            bbox={"facecolor": "white", "edgecolor": "none", "pad": 4})  # fmt: skip
-                if reference is not None and math.isfinite(stride):
-                    any_reference |= _draw_reference(ax, reference, joint, anchor, stride, t0, t1)
-                ax.set_xlim(t0, t1)
-                if col == 0:
-                    ax.set_ylabel(
-                        "hip angle (rad)\n+ = leg swung backward" if joint == "hip"
-                        else "knee angle (rad)\n+ = flexed"
-                    )  # fmt: skip
-                if row == 1:
-                    ax.set_xlabel("time (s)")
-            if math.isfinite(feats.hip_phase_diff_deg):
-                sub = (f"hip L-R phase {feats.hip_phase_diff_deg:.0f}°, "
-                       f"knee/hip freq {feats.knee_to_hip_freq_ratio:.2f}")  # fmt: skip
-                if math.isfinite(feats.stride_length_m):
-                    sub += f", stride {feats.stride_length_m:.2f} m"
-            else:
-                sub = "gait not measurable"
-            axes[0, col].set_title(f"{label}\n", color=color)
-            axes[0, col].text(0.5, 1.03, sub, transform=axes[0, col].transAxes, ha="center",
-                              va="bottom", fontsize=9, color="#555555")  # fmt: skip
-
-        # One legend for the whole figure: line styles mean the same in every panel and the
-        # colour of each column is named by its title.
-        from matplotlib.lines import Line2D
-
-        key = "#333333"
-        handles = [
-            Line2D([], [], color=key, ls="-", label="right leg"),
-            Line2D([], [], color=key, ls="--", label="left leg"),
-            Patch(color=key, alpha=0.12, lw=0, label="right-foot stance"),
-        ]
-        if any_reference:
-            handles.append(Line2D([], [], color=REFERENCE_COLOR, alpha=0.45, lw=1.2,
-                                  label="reference (dashed: its other leg)"
-                                  if "hipL_rad" in reference else "reference"))  # fmt: skip
-        fig.legend(handles=handles, loc="outside lower center", ncol=len(handles))
+            any_reference |= _draw_column(axes, col, label, traj, reference, t0, t1)
+        _legend(fig, reference, any_reference)
         fig.suptitle("Hip (top) and knee (bottom) angles while walking",
                      fontsize=13, fontweight="bold")  # fmt: skip
         fig.savefig(out_png, dpi=120)
