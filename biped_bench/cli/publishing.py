@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.table import Table
 
 from biped_bench.store.paths import check_out_dir, command_line, default_out
 from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP
@@ -40,42 +39,54 @@ def video(
     MP4 (H.264, 50 frames/s, real time) through PyAV; the GIF at 12.5 frames/s.
     """
     from biped_bench.experiments.publishing import video as vid
-    from biped_bench.store.io import ResultExistsError
     from biped_bench.render.frame import View
+    from biped_bench.store.io import ResultExistsError
 
     engines = engine_list(backends)
     say_version_drift(paths)
+    progress, on_step = _film_progress(progress_bar and err.is_terminal)
+    try:
+        with progress:
+            result = vid.run(paths, engines, seed, episodes, out, overwrite, command_line(), max_steps, trust, gif,
+                             View(panel_width, int(round(panel_width * 9 / 16))), int(gif_max_mb * 1e6),
+                             on_step=on_step, note=_replay_note)
+    except (ValueError, ResultExistsError) as exc:  # no runs, unfinished, too many, untrusted, --out taken
+        fail(str(exc))
+    console.print(vid.events_table(result))
+    for line in vid.film_lines(result):
+        console.print(line)
+
+
+def _replay_note(text: str) -> None:
+    """A run trained on another walker than this checkout's, on stderr (as transfer and gait say it)."""
+    from rich.markup import escape
+
+    err.print(escape(text), highlight=False)
+
+
+def _note(text: str) -> None:
+    """A note for the user (a part-copy of a killed pack removed) on stderr."""
+    from rich.markup import escape
+
+    err.print(f"[yellow]note:[/] {escape(text)}", highlight=False)
+
+
+def _film_progress(enabled: bool):
+    """(a rich progress bar on stderr, its ``on_step(phase, done, total)``): one bar for the
+    episodes simulated, one per film drawn and encoded."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     label = {"simulate": "simulating episodes", "film": "drawing and encoding frames"}
     task: dict[str, int] = {}
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                        TextColumn("left"), TimeRemainingColumn(), console=err,
-                        disable=not (progress_bar and err.is_terminal))
+                        TextColumn("left"), TimeRemainingColumn(), console=err, disable=not enabled)
 
     def on_step(phase: str, done: int, total: int) -> None:
         if phase not in task or done == 1:  # one bar for the episodes, one per film
             task[phase] = progress.add_task(label[phase], total=total)
         progress.update(task[phase], completed=done)
 
-    try:
-        with progress:
-            result = vid.make_video(paths, engines, seed, episodes, out, overwrite, command_line(), max_steps,
-                                    trust, gif, View(panel_width, int(round(panel_width * 9 / 16))),
-                                    int(gif_max_mb * 1e6), on_step=on_step)
-    except (ValueError, ResultExistsError) as exc:  # no runs, unfinished, too many, untrusted, --out taken
-        fail(str(exc))
-    table = Table(title=f"Events (waists more than {vid.PART_THRESHOLD_M * 100:g} cm apart: the engines part)")
-    for col in ("seed", "policy", "engine", "event", "t (s)", "distance (m)"):
-        table.add_column(col, justify="left" if col in ("policy", "engine", "event") else "right")
-    for ev in result["events"]:
-        dist = ev["distance_m"]
-        table.add_row(str(ev["seed"]), ev["policy"], ev["engine"], ev["event"], f"{ev['t_s']:.2f}",
-                      "" if dist is None else f"{dist:.2f}")
-    console.print(table)
-    for film in result["films"]:
-        gif_note = f", {film['gif']} ({film['gif_bytes'] / 1e6:.1f} MB)" if "gif" in film else ""
-        console.print(f"wrote {result['out'] / film['mp4']} ({film['frames']} frames){gif_note}")
+    return progress, on_step
 
 
 @app.command("pack", rich_help_panel=PANEL)
@@ -100,16 +111,15 @@ def pack_command(
     is written beside --out and renamed into place when whole; pack.json lists what was left
     out. To go on with a packed bench: copy it under out/ and run the same bench command there.
     """
-    from biped_bench.experiments.publishing.pack import pack
-    from biped_bench.store.io import ResultExistsError
-    from biped_bench.store.paths import check_out_dir, command_line
-
     from rich.markup import escape
+
+    from biped_bench.experiments.publishing import pack
+    from biped_bench.store.io import ResultExistsError
 
     try:
         check_out_dir(out)
-        record = pack(src, out, policies=policies, trajectories=trajectories, command=command_line(),
-                      train_rows=train_rows, note=lambda text: err.print(f"[yellow]note:[/] {escape(text)}", highlight=False))
+        result = pack.run(src, out, policies=policies, trajectories=trajectories, command=command_line(),
+                          train_rows=train_rows, note=_note)
     except ResultExistsError as exc:
         fail(str(exc), code=1)
     except ValueError as exc:  # a bad folder, --policies, or a broken manifest.json (named)
@@ -118,19 +128,8 @@ def pack_command(
         err.print(f"[yellow]interrupted[/]: pack stopped; its part-copy is removed and {escape(str(out))} was not made",
                   highlight=False)
         raise typer.Exit(130)
-    left = record["runs_left_out"]
-    console.print(f"packed {len(record['runs_packed'])} finished runs and {record['files']} files into {out}"
-                  + (f"; {len(record['evaluations_added'])} cached evaluations added to their runs' eval/"
-                     if record["evaluations_added"] else ""))
-    if left:
-        console.print(f"[yellow]left out {len(left)} unfinished runs[/]: "
-                      + ", ".join(f"{r} ({s})" for r, s in left.items()))
-    if record["policies_left_out"]:
-        console.print(f"policies left out (--policies {policies}): {len(record['policies_left_out'])} runs")
-    if record["train_rows_left_out"]:
-        console.print(f"training rows left out of progress.csv (--no-train-rows): {record['train_rows_left_out']:,}")
-    if record["files_left_out"]:
-        console.print("not copied: " + ", ".join(f"{n} {k}" for k, n in record["files_left_out"].items()))
+    for line in pack.summary_lines(result, policies):
+        console.print(line)
 
 
 @app.command("report", rich_help_panel=PANEL)

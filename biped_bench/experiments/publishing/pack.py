@@ -34,11 +34,13 @@ import shutil
 import signal
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from biped_bench.store.io import MANIFEST, ResultExistsError, parse_json, write_json
 from biped_bench.store.io import utc_timestamp
+from biped_bench.experiments.publishing.result import Result
 
 DATA_SUFFIXES = (".csv", ".json", ".png", ".md", ".html", ".npz", ".mp4", ".gif")
 # Folders that are never data: resumable state, caches, TensorBoard's binary event logs.
@@ -151,6 +153,23 @@ def _failpoint() -> None:
         os.kill(os.getpid(), getattr(signal, f"SIG{name.upper()}"))
 
 
+def run(src: Path, out: Path, policies: str = "all", trajectories: bool = False, command: str = "",
+        train_rows: bool = True, note: Callable[[str], None] = lambda text: None) -> Result:
+    """:func:`pack` for a caller: rows (one per run found: {"run", "state", "policy"}, "policy"
+    whether its weights are in the copy), files (every file of the copy, pack.json last) and
+    summary (what pack.json holds)."""
+    from biped_bench.process.interrupt import interruptible
+
+    with interruptible():
+        record, done = _pack(src, out, policies, trajectories, command, train_rows, note)
+    out = Path(out)
+    rows = [{"run": r, "state": "finished", "policy": r not in record["policies_left_out"]}
+            for r in record["runs_packed"]]
+    rows += [{"run": r, "state": state, "policy": False} for r, state in record["runs_left_out"].items()]
+    files = [out / f for f in done.files] + [p for d in done.added for p in sorted((out / d).iterdir())]
+    return Result(rows=rows, files=[*files, out / PACK_JSON], summary=record)
+
+
 def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False, command: str = "",
          train_rows: bool = True, note: Callable[[str], None] = lambda text: None) -> dict[str, Any]:
     """Copy the data of results folder ``src`` into the new folder ``out`` (see the module's
@@ -164,15 +183,59 @@ def pack(src: Path, out: Path, policies: str = "all", trajectories: bool = False
     from biped_bench.process.interrupt import interruptible
 
     with interruptible():
-        return _pack(src, out, policies, trajectories, command, train_rows, note)
+        return _pack(src, out, policies, trajectories, command, train_rows, note)[0]
 
 
-def _pack(src: Path, out: Path, policies: str, trajectories: bool, command: str, train_rows: bool,
-          note: Callable[[str], None]) -> dict[str, Any]:
-    """:func:`pack`, inside its signal handlers."""
+def dir_skip(name: str, is_link: bool) -> str | None:
+    """Why a folder named ``name`` is not copied (resumable state, caches, hidden or symlinked
+    folders), as pack.json counts it, or None to enter it. Unfinished runs are left out apart."""
+    if name in SKIP_DIRS or name.startswith(".") or is_link:
+        return f"{name}/ folders"
+    return None
+
+
+def file_skip(name: str, kind: str, *, trajectories: bool, policy_kept: bool) -> str | None:
+    """Why a file named ``name`` is not copied, as pack.json counts it, or None to copy it.
+
+    ``kind``: "file" (a regular file), "link" (a symlink) or "other" (a fifo, a socket...);
+    ``trajectories``: --trajectories; ``policy_kept``: False in a run whose policy --policies
+    leaves out. A pure function: the same name and options give the same answer anywhere."""
+    from biped_bench.store.runs import POLICY_JSON, POLICY_NPZ
+
+    if name.startswith("."):
+        return "hidden files (locks)"
+    if kind != "file":
+        return "links and special files"
+    if Path(name).suffix.lower() not in DATA_SUFFIXES:
+        return f"{Path(name).suffix or name} files (not data)"
+    if not policy_kept and name in (POLICY_JSON, POLICY_NPZ):
+        return "policies (--policies)"
+    if name == TRAJECTORY and not trajectories:
+        return "trajectories (--trajectories)"
+    return None
+
+
+def _kind_of(path: Path) -> str:
+    """"link", "file" or "other" for ``path`` (as :func:`file_skip` takes it)."""
+    return "link" if path.is_symlink() else "file" if path.is_file() else "other"
+
+
+@dataclass
+class _Copy:
+    """What the copy has done so far: the files copied (relative to src), the left-out ones by
+    reason, the train rows left out and the cached evaluations added (relative to the copy)."""
+
+    files: list[str] = field(default_factory=list)
+    skipped: Counter[str] = field(default_factory=Counter)
+    thinned: int = 0
+    added: list[str] = field(default_factory=list)
+
+
+def _plan(src: Path, out: Path, policies: str) -> tuple[dict[Path, str], list[Path], set[Path]]:
+    """(unfinished runs -> their state, finished runs, finished runs whose policy is left out),
+    checked before anything is written: ValueError or ResultExistsError for a bad request."""
     from biped_bench.store import runs
 
-    src, out = Path(src), Path(out)
     keep_seeds = policy_seeds(policies)
     if not src.is_dir():
         raise ValueError(f"{src}: not a folder")
@@ -189,79 +252,91 @@ def _pack(src: Path, out: Path, policies: str, trajectories: bool, command: str,
     finished = [r for r in found if r.resolve() not in left_out_runs]
     no_policy = {r.resolve() for r in finished
                  if keep_seeds is not None and runs.read_config(r).seed not in keep_seeds}
+    return left_out_runs, finished, no_policy
 
-    finished_here = {r.resolve() for r in finished}
-    thinned = 0  # train rows left out
+
+def _copy_tree(src: Path, tmp: Path, left_out_runs: dict[Path, str], finished: set[Path], no_policy: set[Path],
+               trajectories: bool, train_rows: bool, done: _Copy) -> None:
+    """Copy into ``tmp`` every file under ``src`` that :func:`file_skip` keeps, in folders that
+    :func:`dir_skip` enters and that are no unfinished run; counts the rest in ``done``."""
+    from biped_bench.store.runs import PROGRESS
+
+    for root, dirs, names in os.walk(src):
+        here = Path(root)
+        kept = []
+        for d in sorted(dirs):
+            if (here / d).resolve() in left_out_runs:
+                continue
+            reason = dir_skip(d, (here / d).is_symlink())
+            if reason:
+                done.skipped[reason] += 1
+            else:
+                kept.append(d)
+        dirs[:] = kept  # prune what is never copied
+        policy_kept = here.resolve() not in no_policy
+        for name in sorted(names):
+            p = here / name
+            reason = file_skip(name, _kind_of(p), trajectories=trajectories, policy_kept=policy_kept)
+            if reason:
+                done.skipped[reason] += 1
+                continue
+            rel = p.relative_to(src)
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+            if not train_rows and name == PROGRESS and here.resolve() in finished:
+                done.thinned += _copy_without_train_rows(p, tmp / rel)
+            else:
+                shutil.copyfile(p, tmp / rel)
+            done.files.append(str(rel))
+            if len(done.files) == 1:
+                _failpoint()
+
+
+def _copy_evaluations(src: Path, tmp: Path, finished: list[Path], trajectories: bool, done: _Copy) -> None:
+    """Each finished run's cached evaluations into its eval/ folder in the copy, where the run
+    has none of its own by that name (the run's own evaluation wins, as it does for transfer)."""
+    for run in finished:
+        for ev in _cached_evaluations(run):
+            dest = tmp / run.relative_to(src) / "eval" / ev.name
+            if dest.exists() or (run / "eval" / ev.name / MANIFEST).is_file():
+                continue
+            dest.mkdir(parents=True)
+            for f in sorted(ev.iterdir()):
+                if f.name == TRAJECTORY and not trajectories:
+                    done.skipped["trajectories (--trajectories)"] += 1
+                elif f.name == MANIFEST:
+                    manifest = read_manifest(f)
+                    manifest["run"] = "../.."  # the evaluated run, from its new place
+                    write_json(dest / MANIFEST, manifest)
+                elif f.is_file() and not f.is_symlink():
+                    shutil.copyfile(f, dest / f.name)
+            done.added.append(str(dest.relative_to(tmp)))
+
+
+def _pack(src: Path, out: Path, policies: str, trajectories: bool, command: str, train_rows: bool,
+          note: Callable[[str], None]) -> tuple[dict[str, Any], _Copy]:
+    """:func:`pack` inside its signal handlers: (what pack.json holds, what was copied)."""
+    src, out = Path(src), Path(out)
+    left_out_runs, finished, no_policy = _plan(src, out, policies)
     clear_part_copies(out.parent, note)
     tmp = out.parent / f".{out.name}.packing-{os.getpid()}"
-    skipped: Counter[str] = Counter()
-    files: list[str] = []
-    added: list[str] = []
+    done = _Copy()
     try:
         tmp.mkdir(parents=True)
-        for root, dirs, names in os.walk(src):
-            here = Path(root)
-            # prune what is never copied: unfinished runs, resumable state, hidden folders
-            keep_dirs = []
-            for d in sorted(dirs):
-                p = here / d
-                if p.resolve() in left_out_runs:
-                    continue
-                if d in SKIP_DIRS or d.startswith(".") or p.is_symlink():
-                    skipped[f"{d}/ folders"] += 1
-                    continue
-                keep_dirs.append(d)
-            dirs[:] = keep_dirs
-            run_here = here.resolve() in no_policy
-            for name in sorted(names):
-                p = here / name
-                rel = p.relative_to(src)
-                if name.startswith(".") or p.is_symlink() or not p.is_file():
-                    reason = "hidden files (locks)" if name.startswith(".") else "links and special files"
-                elif Path(name).suffix.lower() not in DATA_SUFFIXES:
-                    reason = f"{Path(name).suffix or name} files (not data)"
-                elif run_here and name in (runs.POLICY_JSON, runs.POLICY_NPZ):
-                    reason = "policies (--policies)"
-                elif name == TRAJECTORY and not trajectories:
-                    reason = "trajectories (--trajectories)"
-                else:
-                    (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-                    if not train_rows and name == runs.PROGRESS and here.resolve() in finished_here:
-                        thinned += _copy_without_train_rows(p, tmp / rel)
-                    else:
-                        shutil.copyfile(p, tmp / rel)
-                    files.append(str(rel))
-                    if len(files) == 1:
-                        _failpoint()
-                    continue
-                skipped[reason] += 1
-        for run in finished:
-            for ev in _cached_evaluations(run):
-                dest = tmp / run.relative_to(src) / "eval" / ev.name
-                if dest.exists() or (run / "eval" / ev.name / MANIFEST).is_file():
-                    continue  # the run's own evaluation wins, as it does for transfer
-                dest.mkdir(parents=True)
-                for f in sorted(ev.iterdir()):
-                    if f.name == TRAJECTORY and not trajectories:
-                        skipped["trajectories (--trajectories)"] += 1
-                    elif f.name == MANIFEST:
-                        manifest = read_manifest(f)
-                        manifest["run"] = "../.."  # the evaluated run, from its new place
-                        write_json(dest / MANIFEST, manifest)
-                    elif f.is_file() and not f.is_symlink():
-                        shutil.copyfile(f, dest / f.name)
-                added.append(str(dest.relative_to(tmp)))
+        _copy_tree(src, tmp, left_out_runs, {r.resolve() for r in finished}, no_policy, trajectories, train_rows,
+                   done)
+        _copy_evaluations(src, tmp, finished, trajectories, done)
         _mend_manifests(tmp, src)
+        s = src.resolve()
         record = {
             "command": command,
             "packed_utc": utc_timestamp(),
             "runs_packed": sorted(str(r.relative_to(src)) for r in finished),
             "runs_left_out": {str(r.relative_to(s)): st for r, st in sorted(left_out_runs.items())},
             "policies_left_out": sorted(str(r.relative_to(src)) for r in finished if r.resolve() in no_policy),
-            "evaluations_added": sorted(added),
-            "files_left_out": dict(sorted(skipped.items())),
-            "train_rows_left_out": thinned,
-            "files": len(files) + len(added),
+            "evaluations_added": sorted(done.added),
+            "files_left_out": dict(sorted(done.skipped.items())),
+            "train_rows_left_out": done.thinned,
+            "files": len(done.files) + len(done.added),
         }
         write_json(tmp / PACK_JSON, record)
         os.rename(tmp, out)  # whole or absent; fails, rather than merging, if out appeared meanwhile
@@ -270,7 +345,7 @@ def _pack(src: Path, out: Path, policies: str, trajectories: bool, command: str,
         if isinstance(exc, OSError):  # a full or read-only disk: said with this note (see console.disk_error_message)
             exc.add_note(f"pack's part-copy {tmp.name} is removed and {out} was not made")
         raise
-    return record
+    return record, done
 
 
 def _copy_without_train_rows(src: Path, dest: Path) -> int:
@@ -290,3 +365,23 @@ def _copy_without_train_rows(src: Path, dest: Path) -> int:
                 fout.write(line)
     return left
 
+
+
+def summary_lines(result: Result, policies: str) -> list[str]:
+    """What ``biped-bench pack`` prints of a :func:`run` (rich markup): runs and files packed,
+    evaluations added, what was left out."""
+    record, out = result.summary, result.files[-1].parent
+    left = record["runs_left_out"]
+    lines = [f"packed {len(record['runs_packed'])} finished runs and {record['files']} files into {out}"
+             + (f"; {len(record['evaluations_added'])} cached evaluations added to their runs' eval/"
+                if record["evaluations_added"] else "")]
+    if left:
+        lines.append(f"[yellow]left out {len(left)} unfinished runs[/]: "
+                     + ", ".join(f"{r} ({s})" for r, s in left.items()))
+    if record["policies_left_out"]:
+        lines.append(f"policies left out (--policies {policies}): {len(record['policies_left_out'])} runs")
+    if record["train_rows_left_out"]:
+        lines.append(f"training rows left out of progress.csv (--no-train-rows): {record['train_rows_left_out']:,}")
+    if record["files_left_out"]:
+        lines.append("not copied: " + ", ".join(f"{n} {k}" for k, n in record["files_left_out"].items()))
+    return lines
