@@ -77,7 +77,8 @@ def load_group():
 
 def problems_of(words: list[str], group) -> list[str]:
     """What is wrong with one biped-bench invocation: an unknown command or option (empty: nothing)."""
-    options = [w.split("=", 1)[0] for w in words if w.startswith("--")]
+    # `eval --physics/--perturb` is prose for either option: each is checked
+    options = [o for w in words if w.startswith("--") for o in w.split("=", 1)[0].split("/")]
     positional = [w for w in words if not w.startswith("-")]
     if not positional:  # `biped-bench --help`: the app's own options
         return [f"no option {o} on biped-bench itself" for o in options if o != "--help"]
@@ -91,16 +92,27 @@ def problems_of(words: list[str], group) -> list[str]:
     return [f"{name} has no option {o}" for o in options if o not in known and o != "..."]
 
 
-def documented_invocations() -> list[tuple[str, str, list[str]]]:
-    """(page, snippet, words after biped-bench) for every documented call, the generated page left out."""
+def short_calls(text: str, names: set[str]) -> list[str]:
+    """Inline code that calls a command without naming biped-bench, such as `train --backend
+    pybullet,mujoco,dart`: a command's name followed by an option."""
+    spans = (re.sub(r"\s+", " ", s) for s in INLINE.findall(FENCE.sub("", text)))
+    return [s for s in spans if re.match(r"([\w-]+) --", s) and s.split()[0] in names]
+
+
+def documented_invocations(names: set[str] = frozenset()) -> list[tuple[str, str, list[str]]]:
+    """(page, snippet, words after biped-bench) for every documented call, the generated page left
+    out; with the commands' ``names``, the short calls too (`train --backend ...`)."""
     found = []
     for page in pages():
         if page == GENERATED:
             continue
-        for snippet in command_snippets(page.read_text()):
+        text = page.read_text()
+        for snippet in command_snippets(text):
             words = invocation(snippet)
             if words is not None:
                 found.append((str(page.relative_to(ROOT)), snippet, words))
+        for snippet in short_calls(text, set(names)):
+            found.append((str(page.relative_to(ROOT)), snippet, invocation("biped-bench " + snippet) or []))
     return found
 
 
@@ -131,6 +143,9 @@ def test_the_checker_catches_a_wrong_command_line():
     group = load_group()
     assert invocation("biped-bench check --backends all,drake   # the committed run") == ["check", "--backends", "all,drake"]
     assert invocation("`biped-bench[drake]`") is None
+    assert short_calls("`train --backend a,b` and `train` and `make demo --x`", {"train"}) == ["train --backend a,b"]
+    assert problems_of(["eval", "RUN", "--physics/--perturb"], group) == []
+    assert problems_of(["eval", "RUN", "--physics/--nope"], group) == ["eval has no option --nope"]
     assert problems_of(["check", "--no-such-option"], group) == ["check has no option --no-such-option"]
     assert problems_of(["no-such-command"], group) == ["no command 'no-such-command'"]
     assert problems_of(["transfer", "out/runs", "--episodes", "10", "--out", "out/t"], group) == []
@@ -139,7 +154,7 @@ def test_the_checker_catches_a_wrong_command_line():
 def test_documented_command_lines_name_real_commands_and_options():
     """(b) Every biped-bench call in README.md and docs/ is one the CLI accepts, by name and option."""
     group = load_group()
-    calls = documented_invocations()
+    calls = documented_invocations(set(group.commands))
     assert len(calls) > 50, len(calls)  # the pages hold about a hundred: the scanner finds them
     named = {next((w for w in words if not w.startswith("-")), "") for _, _, words in calls}
     assert {"train", "eval", "transfer", "bench", "check"} <= named
