@@ -35,10 +35,10 @@ PAIR_STYLES = ("-", "--", ":")
 REL_TOL = 1e-9  # loaded values must equal the URDF's to this relative tolerance
 
 
-def bent_start(spec: WalkerSpec) -> np.ndarray:
-    """A slightly bent pose with the feet 5 mm above the ground (straight legs on their knee
-    limit are a knife edge from which the engines go different ways)."""
-    return np.array([0.0, spec.standing_height_m - spec.waist_origin_m[1] + 0.005, 0.05, -0.05, 0.1, 0.12])
+def bent_start(spec: WalkerSpec, lift_m: float = 0.005) -> np.ndarray:
+    """A slightly bent pose with the feet ``lift_m`` (m) above the ground (straight legs on their
+    knee limit are a knife edge from which the engines go different ways)."""
+    return np.array([0.0, spec.standing_height_m - spec.waist_origin_m[1] + lift_m, 0.05, -0.05, 0.1, 0.12])
 
 
 @dataclass

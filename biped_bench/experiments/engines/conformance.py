@@ -117,8 +117,7 @@ def limit_overshoot(spec: WalkerSpec, q: np.ndarray) -> float:
 def drop(backend: Backend, spec: WalkerSpec, steps: int = 100) -> tuple[np.ndarray, float]:
     """Zero torque from a slightly bent pose 1 cm above the ground for ``steps`` control steps:
     the waist height per step (m) and the worst joint-limit overshoot (rad)."""
-    q0 = np.array([0.0, spec.standing_height_m - spec.waist_origin_m[1] + 0.01, 0.05, -0.05, 0.1, 0.12])
-    backend.set_state(q0, np.zeros(6))
+    backend.set_state(bent_start(spec, 0.01), np.zeros(6))
     heights, worst = [], 0.0
     for _ in range(steps):
         backend.step(np.zeros(4))

@@ -14,7 +14,7 @@ from biped_bench.backends.base import PhysicsConfig
 from biped_bench.experiments.engines.accuracy.figures import plot_contacts, plot_energy, plot_friction, plot_tradeoff
 from biped_bench.experiments.engines.accuracy.grid import (ACCURACY_COLUMNS, FULL_DTS, MOTION_Q0, QUICK_DTS, make,
                                                            parse_dts, solver_grid, substeps_for)
-from biped_bench.experiments.engines.accuracy.markdown import summary_markdown
+from biped_bench.experiments.engines.accuracy.markdown import fmt, summary_markdown
 from biped_bench.experiments.engines.accuracy.measures import (EnergyMeter, measure_drop, measure_energy,
                                                                measure_limit, measure_motion, measure_slide,
                                                                measure_slope)
@@ -120,16 +120,6 @@ def run(engines: list[str], out: Path, dt: str | None = None, solvers: str = "al
     return Result(rows, files, {"cpu_core": core, "dt_s": dts, "reference": reference})
 
 
-def _cell(index: dict, key: tuple, col: str, spec: str, scale: float = 1.0) -> str:
-    r = index.get(key)
-    if r is None:
-        return "-"
-    if r.get("diverged"):
-        return "diverged"
-    v = r.get(col, "")
-    return "-" if v in ("", None) else format(float(v) * scale, spec)
-
-
 def table(result: Result) -> Table:
     """The headline numbers per engine, solver and dt (accuracy.csv has every test)."""
     rows, dts = result.rows, result.summary["dt_s"]
@@ -140,9 +130,9 @@ def table(result: Result) -> Table:
     index = {(r["engine"], r["solver"], r["dt_s"], r["test"]): r for r in rows}
     for e, s in dict.fromkeys((r["engine"], r["solver"]) for r in rows):
         for d in dts:
-            table.add_row(e, s, f"{d * 1000:g}", _cell(index, (e, s, d, "motion"), "rms_error_rad", ".2e"),
-                          _cell(index, (e, s, d, "energy_gravity_off"), "energy_drift_rel", ".2e"),
-                          _cell(index, (e, s, d, "contact_drop"), "penetration_m", ".3g", 1000),
-                          _cell(index, (e, s, d, "friction_slide"), "stop_distance_error_rel", "+.2%"),
-                          _cell(index, (e, s, d, "speed"), "steps_per_s", ",.0f"))
+            table.add_row(e, s, f"{d * 1000:g}", fmt(index.get((e, s, d, "motion")), "rms_error_rad", ".2e"),
+                          fmt(index.get((e, s, d, "energy_gravity_off")), "energy_drift_rel", ".2e"),
+                          fmt(index.get((e, s, d, "contact_drop")), "penetration_m", ".3g", 1000),
+                          fmt(index.get((e, s, d, "friction_slide")), "stop_distance_error_rel", "+.2%"),
+                          fmt(index.get((e, s, d, "speed")), "steps_per_s", ",.0f"))
     return table

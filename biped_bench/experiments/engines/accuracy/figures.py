@@ -39,6 +39,24 @@ def _style(rows: Sequence[dict]) -> dict[tuple[str, str], dict]:
     return styles
 
 
+def _figure(figsize: tuple[float, float]):
+    """A new figure (inches) in the project's style."""
+    import matplotlib.figure
+
+    from biped_bench.analysis.style import apply_style
+
+    apply_style()
+    return matplotlib.figure.Figure(figsize=figsize)
+
+
+def _save(fig, out_png: Path) -> Path:
+    """The figure laid out tight and written to ``out_png``; returns the path."""
+    from biped_bench.store.io import save_figure
+
+    fig.tight_layout()
+    return save_figure(fig, out_png)
+
+
 def _value(r: dict, key: str) -> float:
     v = r.get(key, "")
     return float("nan") if v in ("", None) else float(v)
@@ -48,13 +66,8 @@ def plot_tradeoff(rows: Sequence[dict], out_png: Path) -> Path:
     """Error of contact-free motion against control steps per second, log-log: a line per engine
     and solver option through its time steps, each dt its own marker (Erez, Tassa & Todorov 2015).
     Left every setting; right a close-up of the first-order integrators, which crowd together."""
-    import matplotlib.figure
     from matplotlib.lines import Line2D
 
-    from biped_bench.analysis.style import apply_style
-    from biped_bench.store.io import save_figure
-
-    apply_style()
     motion, speed = _series(rows, "motion"), _series(rows, "speed")
     styles = _style(rows)
     dts = sorted({r["dt_s"] for r in rows})
@@ -66,7 +79,7 @@ def plot_tradeoff(rows: Sequence[dict], out_png: Path) -> Path:
         pts = [p for p in pts if np.isfinite(p[0]) and np.isfinite(p[1])]
         if pts:
             curves[key] = pts
-    fig = matplotlib.figure.Figure(figsize=(16, 6.4))
+    fig = _figure((16, 6.4))
     full, zoom = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.0]})
     first_order = [y for key, pts in curves.items() if key[1] != "rk4" for _, y, _ in pts]
     for ax in (full, zoom):
@@ -100,8 +113,7 @@ def plot_tradeoff(rows: Sequence[dict], out_png: Path) -> Path:
     # One legend per axes (a second one added to an axes is cut off by the tight bounding box).
     zoom.legend(handles=lines, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="engine, solver", title_fontsize=9)
     full.legend(handles=marks, loc="upper left", bbox_to_anchor=(0.0, 0.8), title="physics step", title_fontsize=9)
-    fig.tight_layout()
-    return save_figure(fig, out_png)
+    return _save(fig, out_png)
 
 
 def _per_dt_panel(ax, rows: Sequence[dict], test: str, key: str, styles: dict, *, log: bool = True,
@@ -141,14 +153,8 @@ def _dt_ticks(ax, rows: Sequence[dict]) -> None:
 
 def plot_energy(rows: Sequence[dict], out_png: Path) -> Path:
     """Energy drift over 10 s: relative, gravity off; measured against predicted, gravity on."""
-    import matplotlib.figure
-
-    from biped_bench.analysis.style import apply_style
-    from biped_bench.store.io import save_figure
-
-    apply_style()
     styles = _style(rows)
-    fig = matplotlib.figure.Figure(figsize=(13, 5.2))
+    fig = _figure((13, 5.2))
     a, b = fig.subplots(1, 2)
     _per_dt_panel(a, rows, "energy_gravity_off", "energy_drift_rel", styles, floor=1e-15)
     a.set_ylabel("max |E(t) - E(0)| / E(0) over 10 s (log)")
@@ -168,20 +174,13 @@ def plot_energy(rows: Sequence[dict], out_png: Path) -> Path:
              "implicitfast step the same semi-implicit Euler: their lines lie on one another.\nRK4 (MuJoCo) is exact "
              "for the parabola: what is left is its O(dt^4) error and round-off.", ha="center", fontsize=9,
              color="#444444")
-    fig.tight_layout()
-    return save_figure(fig, out_png)
+    return _save(fig, out_png)
 
 
 def plot_contacts(rows: Sequence[dict], out_png: Path) -> Path:
     """Drop (penetration, rebound, settling) and the joint limit under full torque, against dt."""
-    import matplotlib.figure
-
-    from biped_bench.analysis.style import apply_style
-    from biped_bench.store.io import save_figure
-
-    apply_style()
     styles = _style(rows)
-    fig = matplotlib.figure.Figure(figsize=(13, 9))
+    fig = _figure((13, 9))
     axes = fig.subplots(2, 2).ravel()
     _per_dt_panel(axes[0], rows, "contact_drop", "penetration_m", styles, scale=1000, log=False)
     axes[0].set_yscale("symlog", linthresh=1e-4)
@@ -202,20 +201,13 @@ def plot_contacts(rows: Sequence[dict], out_png: Path) -> Path:
     fig.text(0.5, -0.01, "Read at every physics step; the drop is the walker with locked legs onto its sphere feet "
              "(negative penetration: resting above the ground). The held excursion (last 0.5 s) is in accuracy.csv.",
              ha="center", fontsize=9, color="#444444")
-    fig.tight_layout()
-    return save_figure(fig, out_png)
+    return _save(fig, out_png)
 
 
 def plot_friction(rows: Sequence[dict], out_png: Path) -> Path:
     """Stopping distance against v0^2 m_x / (2 mu g m_z); creep below and slip above the slope threshold."""
-    import matplotlib.figure
-
-    from biped_bench.analysis.style import apply_style
-    from biped_bench.store.io import save_figure
-
-    apply_style()
     styles = _style(rows)
-    fig = matplotlib.figure.Figure(figsize=(16, 5.2))
+    fig = _figure((16, 5.2))
     a, b, c = fig.subplots(1, 3)
     _per_dt_panel(a, rows, "friction_slide", "stop_distance_error_rel", styles, absolute=True, scale=100, floor=1e-4)
     a.set_ylabel("|stopping distance error| (% of analytic; log)")
@@ -241,5 +233,4 @@ def plot_friction(rows: Sequence[dict], out_png: Path) -> Path:
     c.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.text(0.5, -0.02, "The walker with its legs locked (limits 1 mrad either side of one pose), sliding on its "
              "two sphere feet; a slope is gravity tilted over flat ground.", ha="center", fontsize=9, color="#444444")
-    fig.tight_layout()
-    return save_figure(fig, out_png)
+    return _save(fig, out_png)

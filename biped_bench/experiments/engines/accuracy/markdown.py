@@ -5,14 +5,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 
+def fmt(r: dict | None, key: str, spec: str = ".2e", scale: float = 1.0) -> str:
+    """Row ``r``'s ``key`` times ``scale`` in format ``spec``; "diverged" for a diverged row, "-"
+    for no row or no value (accuracy.md's cells and the command's table)."""
+    if r is None or r.get("diverged"):
+        return "diverged" if r is not None else "-"
+    v = r.get(key, "")
+    return "-" if v in ("", None) else format(float(v) * scale, spec)
+
+
 def summary_markdown(rows: Sequence[dict], reference: dict, command: str) -> str:
     """accuracy.md: the grid's headline numbers per engine and solver at each dt."""
-    def fmt(r: dict | None, key: str, spec: str = ".2e", scale: float = 1.0) -> str:
-        if r is None or r.get("diverged"):
-            return "diverged" if r is not None else "-"
-        v = r.get(key, "")
-        return "-" if v in ("", None) else format(float(v) * scale, spec)
-
     index = {(r["engine"], r["solver"], r["dt_s"], r["test"]): r for r in rows}
     order = list(dict.fromkeys((r["engine"], r["solver"]) for r in rows))  # engines and options as run
     keys = sorted({(r["engine"], r["solver"], r["dt_s"]) for r in rows}, key=lambda k: (order.index(k[:2]), k[2]))

@@ -18,7 +18,8 @@ def measure_speed(settings: Sequence[tuple[str, str, float]], default_solvers: d
     """Control steps per second of each (engine, solver, dt)'s raw loop, on one core, in rounds
     that time every setting once (order alternating); best round, and the median ratio of each
     setting's time to its engine's default at 1 ms in the same round (where that is measured)."""
-    from biped_bench.experiments.engines.check import bent_start, open_loop_torques
+    from biped_bench.experiments.engines.check import bent_start
+    from biped_bench.experiments.engines.torques import open_loop_torques
 
     spec = load_spec()
     start = bent_start(spec)
@@ -58,16 +59,19 @@ def measure_speed(settings: Sequence[tuple[str, str, float]], default_solvers: d
             progress(r + 1, rounds)
     for backend, _ in loops.values():
         backend.close()
-    out = {}
-    for k in keys:
-        if k in diverged:
-            out[k] = {"test": "speed", "diverged": True, "steps_per_s": float("nan"),
-                      "time_ratio_to_default_1ms": float("nan"), "note": f"diverged: {diverged[k]}"}
-            continue
-        engine = k[0]
-        base = (engine, default_solvers.get(engine), 0.001)
-        ratio = (float(np.median(np.array(times[k]) / np.array(times[base]))) if base in times and base not in diverged
-                 else float("nan"))
-        out[k] = {"test": "speed", "diverged": False, "steps_per_s": n_steps / min(times[k]),
-                  "time_ratio_to_default_1ms": ratio, "note": f"{n_steps} steps x {rounds} rounds"}
-    return out
+    return {k: _speed_row(k, times, diverged, default_solvers, n_steps, rounds) for k in keys}
+
+
+def _speed_row(key: tuple[str, str, float], times: dict, diverged: dict, default_solvers: dict[str, str],
+               n_steps: int, rounds: int) -> dict:
+    """The speed row of one setting from every setting's round times (s): its best round, and its
+    median ratio to its engine's default solver at 1 ms (NaN where that was not measured)."""
+    if key in diverged:
+        return {"test": "speed", "diverged": True, "steps_per_s": float("nan"),
+                "time_ratio_to_default_1ms": float("nan"), "note": f"diverged: {diverged[key]}"}
+    engine = key[0]
+    base = (engine, default_solvers.get(engine), 0.001)
+    ratio = (float(np.median(np.array(times[key]) / np.array(times[base]))) if base in times and base not in diverged
+             else float("nan"))
+    return {"test": "speed", "diverged": False, "steps_per_s": n_steps / min(times[key]),
+            "time_ratio_to_default_1ms": ratio, "note": f"{n_steps} steps x {rounds} rounds"}
