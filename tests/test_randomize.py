@@ -374,3 +374,30 @@ def test_a_setting_an_engine_has_only_with_some_solvers_is_left_out_with_the_oth
         (_, a, seed_a), (_, b, seed_b) = sap.episode(k), tamsi.episode(k)
         assert set(a) == {"contact_timeconst_s", "friction"} and set(b) == {"friction"}
         assert a["friction"] == b["friction"] and seed_a == seed_b
+
+
+def test_what_an_engine_has_its_backend_class_declares():
+    # The capability lives on the class (a plugin's too), not in a list of names: the module-level
+    # names other code imports are derived from the classes, and a subclass that declares
+    # otherwise is answered by its own declaration.
+    from biped_bench.backends import backend_class, engine_has, engines_with
+    from biped_bench.backends.base import CONTACT_TIMECONST_ENGINES, CONTACT_TIMECONST_SOLVERS
+    from biped_bench.backends.mujoco_backend import MujocoBackend
+
+    assert backend_class("mujoco").contact_timeconst and backend_class("pybullet").contact_timeconst
+    assert not backend_class("dart").contact_timeconst
+    assert CONTACT_TIMECONST_ENGINES == ("pybullet", "mujoco", "drake")
+    assert CONTACT_TIMECONST_SOLVERS == {"drake": (None, "sap")}
+    assert engines_with("contact_timeconst_s") == {"pybullet": None, "mujoco": None, "drake": (None, "sap")}
+    assert engines_with("friction") == {e: None for e in ("pybullet", "mujoco", "dart", "drake")}
+
+    class RigidMujoco(MujocoBackend):
+        contact_timeconst = False
+
+    class EulerOnly(MujocoBackend):
+        contact_timeconst_solvers = (None, "euler")
+
+    assert MujocoBackend.has_setting("contact_timeconst_s", "rk4")
+    assert not RigidMujoco.has_setting("contact_timeconst_s") and RigidMujoco.has_setting("friction")
+    assert EulerOnly.has_setting("contact_timeconst_s") and not EulerOnly.has_setting("contact_timeconst_s", "rk4")
+    assert engine_has("dart", "friction") and not engine_has("dart", "contact_timeconst_s")

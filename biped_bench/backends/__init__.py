@@ -1,6 +1,13 @@
 """Engine backends, found through the ``biped_bench.backends`` entry-point group and imported
 lazily: only the engine you ask for is ever imported.
 
+Two words, kept apart: an *engine* is the physics library (PyBullet, MuJoCo, DART, Drake); a
+*backend* is biped-bench's adapter class for one engine (:class:`Backend`, e.g.
+``MujocoBackend``), registered under the engine's name. The command-line flag that picks one
+stays ``--backend``. What an engine can do (a contact softness to set, with which solver
+options) its backend class declares (``Backend.contact_timeconst``); shared code asks the class
+(:func:`engine_has`), never a list of names.
+
 >>> from biped_bench.backends import make_backend
 >>> backend = make_backend("mujoco")          # imports mujoco, and only mujoco
 
@@ -195,6 +202,37 @@ def engine_version(name: str) -> str | None:
         return None
 
 
+def engine_has(name: str, setting: str, solver: str | None = None) -> bool:
+    """Whether engine ``name`` has physics setting ``setting`` with solver option ``solver``
+    (None: its default), as its backend class declares (:meth:`Backend.has_setting`). A setting
+    every engine has is answered without importing the engine; the others import it (ImportError
+    with the install command if it is not installed)."""
+    from biped_bench.backends.base import PARTIAL_SETTINGS
+
+    if setting not in PARTIAL_SETTINGS:
+        return True
+    return backend_class(name).has_setting(setting, solver)
+
+
+def engines_with(setting: str) -> dict[str, tuple[str | None, ...] | None]:
+    """biped-bench's own engines that have physics setting ``setting``, in its order, each with
+    the solver options it has it with (None: every option); engines not installed are left out
+    (this imports the others)."""
+    found: dict[str, tuple[str | None, ...] | None] = {}
+    for name, entry in registry().items():
+        if not entry.builtin:
+            continue
+        try:
+            cls = backend_class(name)
+        except ImportError:
+            continue
+        options = (None, *cls.SOLVERS)
+        having = tuple(option for option in options if cls.has_setting(setting, option))
+        if having:
+            found[name] = None if having == options else having
+    return found
+
+
 def make_backend(name: str, spec: "WalkerSpec | None" = None,
                  physics: PhysicsConfig | None = None) -> Backend:
     """Build the walker in engine ``name`` (default walker, default physics)."""
@@ -204,5 +242,5 @@ def make_backend(name: str, spec: "WalkerSpec | None" = None,
 
 
 __all__ = ["BACKEND_NAMES", "ENTRY_POINT_GROUP", "REFERENCE_ENGINES", "Backend", "EngineEntry", "LoadedModel",
-           "PhysicsConfig", "UnknownBackendError", "backend_class", "check_backend_name", "engine_names",
-           "engine_version", "engines_of", "make_backend", "parse_backends", "parse_engine_set", "registry"]
+           "PhysicsConfig", "UnknownBackendError", "backend_class", "check_backend_name", "engine_has",
+           "engine_names", "engine_version", "engines_with", "engines_of", "make_backend", "parse_backends", "parse_engine_set", "registry"]

@@ -4,7 +4,7 @@ A backend is the dm_control-style "Physics" of biped-bench: it builds the walker
 :class:`~biped_bench.model.spec.WalkerSpec`, sets and reads the state in the canonical
 generalised coordinates ``q = (slide_x, slide_z, hipR, hipL, kneeR, kneeL)``, applies
 the four leg torques and advances one control step. Observation, reward and termination
-live above it, in :mod:`biped_bench.env.gym_env`, and never in a backend.
+live above it, in the task (:mod:`biped_bench.env.task`), and never in a backend.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ class PhysicsConfig:
     thigh_mass_scale: float = 1.0
     shank_mass_scale: float = 1.0
     # The time constant (s) of a soft, critically damped foot-ground contact, in the engines that
-    # have one (see CONTACT_TIMECONST_ENGINES); None keeps each engine's own contact. MuJoCo: its
+    # have one (Backend.contact_timeconst); None keeps each engine's own contact. MuJoCo: its
     # solref (timeconst, dampratio 1), by default 0.02 s. PyBullet: contactStiffness k = m / tc^2
     # and contactDamping b = 2 m / tc on every colliding link, m the robot's mass, boom excluded (the
     # same spring and damper per kilogram as MuJoCo's), by default rigid. Drake, with its SAP solver
@@ -220,11 +220,24 @@ class PhysicsConfig:
         return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.waist_link)))
 
 
-# The engines that have a contact softness to set (PhysicsConfig.contact_timeconst_s).
-CONTACT_TIMECONST_ENGINES = ("pybullet", "mujoco", "drake")
-# Of those, the ones that have it only with some solver options (None: the engine's default):
-# Drake's is SAP's linear contact, which its other solvers refuse (see drake_backend).
-CONTACT_TIMECONST_SOLVERS = {"drake": (None, "sap")}
+# The physics settings that only some engines have; each backend class says whether it has them
+# (Backend.contact_timeconst, Backend.has_setting). Every other setting every engine has.
+PARTIAL_SETTINGS = ("contact_timeconst_s",)
+
+
+def __getattr__(name: str) -> Any:
+    """``CONTACT_TIMECONST_ENGINES`` (the built-in engines that have a contact softness to set) and
+    ``CONTACT_TIMECONST_SOLVERS`` (of those, the ones that have it only with some solver options,
+    None their default: Drake's SAP), derived from the backend classes, which declare it; an engine
+    that is not installed is left out. Computed on first use: it imports the engines."""
+    if name not in ("CONTACT_TIMECONST_ENGINES", "CONTACT_TIMECONST_SOLVERS"):
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from biped_bench.backends import engines_with
+
+    having = engines_with("contact_timeconst_s")
+    if name == "CONTACT_TIMECONST_ENGINES":
+        return tuple(having)
+    return {engine: solvers for engine, solvers in having.items() if solvers is not None}
 
 
 def check_physics(values: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -280,11 +293,26 @@ class Backend(ABC):
     SOLVERS: ClassVar[dict[str, str]] = {}
     # The option that solver=None means (the engine's behaviour before the option existed).
     DEFAULT_SOLVER: ClassVar[str | None] = None
+    # Capabilities, declared by each engine's class (a plugin's too) rather than listed in shared
+    # code. contact_timeconst: whether PhysicsConfig.contact_timeconst_s sets a soft foot contact
+    # here; contact_timeconst_solvers: the solver options (None: the default) it is honoured
+    # with, or None for every option. An engine without it refuses a contact_timeconst_s.
+    contact_timeconst: ClassVar[bool] = False
+    contact_timeconst_solvers: ClassVar[tuple[str | None, ...] | None] = None
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         check_solver(type(self), physics.solver)  # before the engine builds anything
         self.spec = spec
         self.physics = physics
+
+    @classmethod
+    def has_setting(cls, name: str, solver: str | None = None) -> bool:
+        """Whether this engine has physics setting ``name`` with solver option ``solver`` (None:
+        its default); every setting but those of :data:`PARTIAL_SETTINGS` it always has."""
+        if name not in PARTIAL_SETTINGS:
+            return True
+        return cls.contact_timeconst and (cls.contact_timeconst_solvers is None
+                                          or solver in cls.contact_timeconst_solvers)
 
     @property
     def solver(self) -> str | None:

@@ -1,6 +1,6 @@
 """DART backend (dartpy 6.x): the URDF parsed by DartLoader, on a welded ground box.
 
-Quirks handled (see shared ENGINE-NOTES.md):
+Quirks handled:
 - The URDF keeps a ``world`` link with a fixed joint, so the root is welded, not free.
 - Joint limits are loaded but not enforced by default: enforcement is switched on. That
   also enforces the URDF's velocity limits (7 rad/s) as constraints, which neither PyBullet
@@ -42,12 +42,31 @@ class DartBackend(Backend):
                                  "of FCL: contacts that do not depend on what else the process allocated",
     }
     DEFAULT_SOLVER = "dantzig"
+    contact_timeconst = False  # rigid contact constraints: no stiffness or time constant to set
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
         if physics.contact_timeconst_s is not None:
             raise ValueError("dart: contact_timeconst_s is not available: DART's contacts are rigid constraints "
                              "with no stiffness or time constant to set (it is for pybullet and mujoco)")
+        world = self._make_world(physics)
+        robot = self._load_robot(spec, physics)
+        ground = self._make_ground(physics)
+        world.addSkeleton(robot)
+        world.addSkeleton(ground)
+        self.world, self.robot, self.ground = world, robot, ground
+        self._dof = np.array([robot.getJoint(j).getIndexInSkeleton(0) for j in spec.dof_joints])
+        self._legs = self._dof[2:]
+        self._feet = [robot.getBodyNode(f) for f in spec.foot_links]
+        self._forces = np.zeros(robot.getNumDofs())
+        self._nstep = physics.substeps
+        self._collision_option = dart.collision.CollisionOption()
+        self._reset_contacts: dart.collision.CollisionResult | None = None
+        self._held_contacts: np.ndarray | None = None  # a restored snapshot's, until the next step
+
+    def _make_world(self, physics: PhysicsConfig) -> "dart.simulation.World":
+        """The world: gravity, time step, the LCP solver pair and collision detector the solver
+        option names, and no deactivation."""
         world = dart.simulation.World()
         world.setGravity([0.0, 0.0, -physics.gravity_mps2])
         world.setTimeStep(physics.dt_s)
@@ -69,6 +88,12 @@ class DartBackend(Backend):
         sleep = world.getDeactivationOptions()
         sleep.mEnabled = False
         world.setDeactivationOptions(sleep)
+        return world
+
+    @staticmethod
+    def _load_robot(spec: WalkerSpec, physics: PhysicsConfig) -> "dart.dynamics.Skeleton":
+        """The URDF's skeleton: limits enforced (velocity limits lifted), no joint damping, friction
+        or springs, the configured friction on every shape, the links' masses scaled."""
         robot = dart.utils.DartLoader().parseSkeleton(str(spec.urdf_path))
         if robot is None:
             raise RuntimeError(f"DART could not parse {spec.urdf_path}")
@@ -96,6 +121,11 @@ class DartBackend(Backend):
                 inertia.setMass(inertia.getMass() * scale)
                 inertia.setMoment(np.asarray(inertia.getMoment()) * scale)
                 bn.setInertia(inertia)
+        return robot
+
+    @staticmethod
+    def _make_ground(physics: PhysicsConfig) -> "dart.dynamics.Skeleton":
+        """A welded box of half extent ``ground_half_extent_m``, 1 m thick, top face at z = 0."""
         ground = dart.dynamics.Skeleton("ground")
         _, body = ground.createWeldJointAndBodyNodePair()
         half = physics.ground_half_extent_m
@@ -108,17 +138,7 @@ class DartBackend(Backend):
         tf = dart.math.Isometry3()
         tf.set_translation([0.0, 0.0, -0.5])  # top face at z = 0
         node.setRelativeTransform(tf)
-        world.addSkeleton(robot)
-        world.addSkeleton(ground)
-        self.world, self.robot, self.ground = world, robot, ground
-        self._dof = np.array([robot.getJoint(j).getIndexInSkeleton(0) for j in spec.dof_joints])
-        self._legs = self._dof[2:]
-        self._feet = [robot.getBodyNode(f) for f in spec.foot_links]
-        self._forces = np.zeros(robot.getNumDofs())
-        self._nstep = physics.substeps
-        self._collision_option = dart.collision.CollisionOption()
-        self._reset_contacts: dart.collision.CollisionResult | None = None
-        self._held_contacts: np.ndarray | None = None  # a restored snapshot's, until the next step
+        return ground
 
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
         n = self.robot.getNumDofs()

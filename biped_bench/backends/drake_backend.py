@@ -86,10 +86,13 @@ class DrakeBackend(Backend):
                  "that 30 N m pushes 9 rad through",
     }
     DEFAULT_SOLVER: ClassVar[str] = "sap"
+    # SAP's linear contact only: the other solvers' Hunt-Crossley contact refuses it (see above).
+    contact_timeconst = True
+    contact_timeconst_solvers = (None, "sap")
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
-        if physics.contact_timeconst_s is not None and self.solver != "sap":
+        if physics.contact_timeconst_s is not None and not self.has_setting("contact_timeconst_s", physics.solver):
             raise ValueError(
                 f"drake: contact_timeconst_s needs solver 'sap' (got {self.solver!r}): only SAP's contact is a "
                 "linear spring-damper; the others' Hunt-Crossley contact has no time constant to set")

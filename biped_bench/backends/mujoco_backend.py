@@ -1,6 +1,6 @@
 """MuJoCo backend: the URDF read by ``MjSpec``, with floor, motors and contact sensors added.
 
-Quirks handled (see shared ENGINE-NOTES.md):
+Quirks handled:
 - ``MjSpec.from_file`` fuses fixed joints by default, which would merge each foot into its
   shank and lose its name: ``fusestatic`` is turned off.
 - A URDF brings no floor, no actuators and a 2 ms step: all are added here.
@@ -61,6 +61,7 @@ class MujocoBackend(Backend):
         "rk4": "fourth-order Runge-Kutta (four evaluations a step)",
     }
     DEFAULT_SOLVER = "euler"
+    contact_timeconst = True  # solref's time constant, with every integrator
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
@@ -110,8 +111,6 @@ class MujocoBackend(Backend):
         self._vadr = np.array([self.model.joint(j).dofadr[0] for j in spec.dof_joints])
         self._sensor_adr = np.array(
             [self.model.sensor(f"{f}_contact").adr[0] for f in spec.foot_links])
-        # True when MuJoCo's own order already is the canonical one (then reads need no gather).
-        self._identity = bool(np.all(self._qadr == np.arange(6)) and np.all(self._vadr == np.arange(6)))
         self._ctrl_order = np.array([self.model.actuator(j).id for j in spec.leg_joints])
         # Actuators are added in canonical order, so a slice (cheaper than fancy indexing) works.
         assert list(self._ctrl_order) == [0, 1, 2, 3]

@@ -1,6 +1,6 @@
 """PyBullet backend: the URDF loaded as a fixed-base multibody on a ground plane.
 
-Quirks handled (see shared ENGINE-NOTES.md):
+Quirks handled:
 - Inertias are taken from the file (``URDF_USE_INERTIA_FROM_FILE``), not recomputed from
   the collision shapes.
 - Every 1-DOF joint starts with a locking velocity motor: all are switched off.
@@ -39,6 +39,7 @@ class PybulletBackend(Backend):
         "iterations-200": "constraint solver with 200 iterations per step (slower, closer to converged)",
     }
     DEFAULT_SOLVER = "iterations-50"
+    contact_timeconst = True  # contactStiffness and contactDamping, with every solver option
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)

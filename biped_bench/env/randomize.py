@@ -7,7 +7,7 @@ adds (:class:`~biped_bench.env.perturb.Perturbations`), each with the units of i
 
 - ``friction`` (Coulomb coefficient), ``mass_scale`` (times every moving link's mass),
   ``waist_mass_scale``, ``thigh_mass_scale``, ``shank_mass_scale`` (times one body part's, on top),
-  ``contact_timeconst_s`` (s; PyBullet and MuJoCo only, see ``PhysicsConfig``), ``gravity_mps2``;
+  ``contact_timeconst_s`` (s; PyBullet, MuJoCo and Drake's SAP only, see ``PhysicsConfig``), ``gravity_mps2``;
 - ``action_delay_steps`` (control steps), ``torque_noise_nm`` (N m), ``obs_noise``,
   ``push_ns`` (N s), ``push_at_s`` (s).
 
@@ -25,8 +25,9 @@ from typing import Any, Iterable, Mapping, Sequence
 import gymnasium as gym
 import numpy as np
 
-from biped_bench.backends import check_backend_name
-from biped_bench.backends.base import CONTACT_TIMECONST_ENGINES, CONTACT_TIMECONST_SOLVERS, PhysicsConfig
+from biped_bench.backends import check_backend_name, engines_with
+from biped_bench.backends import engine_has as _engine_has
+from biped_bench.backends.base import PhysicsConfig
 from biped_bench.env.perturb import Perturbations
 
 # name -> where it lives: "physics" (PhysicsConfig) or "perturb" (Perturbations).
@@ -36,8 +37,6 @@ SETTINGS: dict[str, str] = {
     "action_delay_steps": "perturb", "torque_noise_nm": "perturb", "obs_noise": "perturb",
     "push_ns": "perturb", "push_at_s": "perturb",
 }
-# Settings only some engines have; the others run without them.
-ENGINES_WITH = {"contact_timeconst_s": CONTACT_TIMECONST_ENGINES}
 WHOLE = ("action_delay_steps",)  # drawn and stepped as whole numbers
 UNITS = {"friction": "", "mass_scale": "x", "waist_mass_scale": "x", "thigh_mass_scale": "x", "shank_mass_scale": "x",
          "contact_timeconst_s": "s", "gravity_mps2": "m/s^2",
@@ -51,13 +50,19 @@ NOMINAL: dict[str, float] = {"friction": 1.0, "mass_scale": 1.0, "waist_mass_sca
 MAX_POINTS = 101
 
 
-# Settings an engine has only with some of its solver options (None: its default has it).
-SOLVERS_WITH = {(engine, "contact_timeconst_s"): solvers for engine, solvers in CONTACT_TIMECONST_SOLVERS.items()}
-
-
 def engine_has(engine: str, name: str, solver: str | None = None) -> bool:
-    """Whether ``engine`` has setting ``name`` (with solver option ``solver``, None: its default)."""
-    return engine in ENGINES_WITH.get(name, (engine,)) and solver in SOLVERS_WITH.get((engine, name), (solver,))
+    """Whether ``engine`` has setting ``name`` (with solver option ``solver``, None: its default):
+    a disturbance every engine has; a physics setting as the engine's backend class declares it
+    (``Backend.has_setting``; settings only some engines have import the engine to ask)."""
+    return SETTINGS.get(name) != "physics" or _engine_has(engine, name, solver)
+
+
+def _engines_text(name: str) -> str:
+    """Which of biped-bench's engines have setting ``name``, and with which solvers where not all:
+    "pybullet, mujoco, drake; drake only with its sap solver"."""
+    having = engines_with(name)
+    return ", ".join(having) + "".join(f"; {e} only with its {', '.join(x for x in solvers if x)} solver"
+                                       for e, solvers in having.items() if solvers is not None)
 
 
 def solver_of(env_kwargs: Mapping[str, Any] | None) -> str | None:
@@ -70,11 +75,8 @@ def lacking(engines: Sequence[str], ranges: Sequence["Range"], solver: str | Non
     engine that has it): a run that randomises it would randomise nothing."""
     for r in ranges:
         if not any(engine_has(b, r.name, solver) for b in engines):
-            where = ", ".join(ENGINES_WITH[r.name]) + "".join(
-                f"; {e} only with its {', '.join(x for x in solvers if x)} solver"
-                for (e, name), solvers in SOLVERS_WITH.items() if name == r.name)
             return f"--randomize {r.name}: not in {'+'.join(engines)}" + (
-                f" with solver {solver!r}" if solver else "") + f" (it is for {where})"
+                f" with solver {solver!r}" if solver else "") + f" (it is for {_engines_text(r.name)})"
     return None
 
 

@@ -8,7 +8,8 @@ from biped_bench.backends.mujoco_backend import MujocoBackend
 
 
 class MujocoCopy(MujocoBackend):
-    """MuJoCo, registered by another package."""
+    """MuJoCo, registered by another package. A plugin declares what its engine can do as the
+    built-in backends do, in class attributes: these inherit MuJoCo's (``contact_timeconst``)."""
 
     name = "mujoco-copy"
 
