@@ -224,6 +224,144 @@ def draw_frame(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
                                  goal_distance_m=goal_distance_m, view=view, text=text))
 
 
+@dataclass(frozen=True)
+class _Camera:
+    """The supersampled canvas and where the world lands on it: ``k`` times the view's size,
+    ``ppm`` pixels per metre, the camera's x (m) and the ground line's row (px)."""
+
+    k: int
+    w: int
+    h: int
+    ppm: float
+    cam_x: float
+    ground_y: int
+
+    @classmethod
+    def following(cls, view: View, waist_x: float) -> "_Camera":
+        """The camera of ``view`` that follows a waist at ``waist_x`` (m), looking ``lead_m`` ahead."""
+        k = SUPERSAMPLE
+        h = view.height * k
+        return cls(k, view.width * k, h, h / view.metres_high, waist_x + view.lead_m,
+                   h - int(round(view.ground_frac * view.height)) * k)
+
+    def px(self, x: float, z: float) -> tuple[float, float]:
+        """World (x, z) in metres -> canvas (column, row) in pixels."""
+        return (self.w / 2 + (x - self.cam_x) * self.ppm, self.ground_y - z * self.ppm)
+
+
+def _draw_ground(d: ImageDraw.ImageDraw, cam: _Camera, x_start_m: float, goal_distance_m: float
+                 ) -> tuple[list[tuple[float, str]], float, bool]:
+    """Ground, distance ticks from the start (every 0.1 m, longer every metre) and the goal flag;
+    returns the metre labels to write (x at the final size, text), the goal's column and
+    whether the goal is near enough to draw."""
+    k, w, h, ppm, ground_y = cam.k, cam.w, cam.h, cam.ppm, cam.ground_y
+    d.rectangle((0, ground_y, w, h), fill=GROUND)
+    d.line((0, ground_y, w, ground_y), fill=GROUND_LINE, width=2 * k)
+    half_m = w / 2 / ppm
+    first = math.floor((cam.cam_x - half_m - x_start_m) * 10)
+    last = math.ceil((cam.cam_x + half_m - x_start_m) * 10)
+    labels: list[tuple[float, str]] = []
+    for i in range(first, last + 1):
+        xi = cam.px(x_start_m + i / 10, 0.0)[0]
+        major = i % 10 == 0
+        d.line((xi, ground_y, xi, ground_y + (10 if major else 5) * k), fill=TICK, width=(2 if major else 1) * k)
+        if major and i != round(goal_distance_m * 10):
+            labels.append((xi / k, f"{i // 10} m"))
+    gx = cam.px(x_start_m + goal_distance_m, 0.0)[0]
+    goal_in_view = -w < gx < 2 * w
+    if goal_in_view:
+        d.line((gx, ground_y, gx, ground_y - 0.5 * ppm), fill=GOAL, width=3 * k)
+        d.polygon([(gx, ground_y - 0.5 * ppm), (gx + 0.09 * ppm, ground_y - 0.47 * ppm),
+                   (gx, ground_y - 0.44 * ppm)], fill=GOAL)
+    return labels, gx, goal_in_view
+
+
+def _draw_trail(d: ImageDraw.ImageDraw, cam: _Camera, trail: np.ndarray | None, step_s: float) -> None:
+    """The waist's trail over the last :data:`TRAIL_S` seconds (a whole episode of stepping back
+    and forth would be a scribble)."""
+    if trail is not None and len(trail) > 1:
+        recent = np.asarray(trail, float)[-int(round(TRAIL_S / step_s)) - 1:]
+        points = np.column_stack([cam.w / 2 + (recent[:, 0] - cam.cam_x) * cam.ppm, cam.ground_y - recent[:, 1] * cam.ppm])
+        d.line(points.ravel().tolist(), fill=TRAIL, width=max(1, cam.k))  # px() for every point, in numpy
+
+
+def _draw_leg(d: ImageDraw.ImageDraw, cam: _Camera, drawing: WalkerDrawing, poses: dict, contacts: Sequence[float],
+              near: bool) -> None:
+    """The near (right, dark) or far (left, light) leg: capsule segments, and feet lit (with a
+    mark on the ground under them) while in contact."""
+    for limb in drawing.limbs:
+        if limb.near != near:
+            continue
+        lx, lz, p = poses[limb.link]
+        c, s = math.cos(p), math.sin(p)
+        a = cam.px(lx + limb.start[0] * c + limb.start[1] * s, lz - limb.start[0] * s + limb.start[1] * c)
+        r = limb.radius_m * cam.ppm
+        color = NEAR_LEG if near else FAR_LEG
+        if limb.end is None:  # a foot
+            side = 0 if limb.link == drawing.spec.foot_links[0] else 1
+            lit = float(contacts[side]) > 0
+            if lit:  # and a mark on the ground under it, visible at any size
+                d.line((a[0] - 2.5 * r, cam.ground_y, a[0] + 2.5 * r, cam.ground_y), fill=FOOT_ON, width=3 * cam.k)
+            d.ellipse((a[0] - r, a[1] - r, a[0] + r, a[1] + r), fill=FOOT_ON if lit else FOOT_OFF,
+                      outline=color, width=max(1, int(0.3 * r)))
+            continue
+        b = cam.px(lx + limb.end[0] * c + limb.end[1] * s, lz - limb.end[0] * s + limb.end[1] * c)
+        d.line((*a, *b), fill=color, width=int(round(2 * r)))
+        for e in (a, b):  # round ends: the segments meet as a capsule chain
+            d.ellipse((e[0] - r, e[1] - r, e[0] + r, e[1] + r), fill=color)
+
+
+def _draw_bodies(d: ImageDraw.ImageDraw, cam: _Camera, drawing: WalkerDrawing, poses: dict,
+                 contacts: Sequence[float]) -> None:
+    """The boom, the far leg, the waist (a box around its COM) and the near leg, back to front."""
+    wx, wz, _ = poses[drawing.spec.waist_link]
+    # The boom: the waist slides along it and never rotates (drawn as a stub going back).
+    d.line((*cam.px(wx - 0.6, wz + 0.03), *cam.px(wx, wz + 0.03)), fill=BOOM, width=2 * cam.k)
+    _draw_leg(d, cam, drawing, poses, contacts, near=False)
+    (cx, cz, _), (bw, bh) = drawing.spec.links[drawing.spec.waist_link].com_m, WAIST_BOX_M
+    x0, y0 = cam.px(wx + cx - bw / 2, wz + cz + bh / 2)
+    x1, y1 = cam.px(wx + cx + bw / 2, wz + cz - bh / 2)
+    d.rounded_rectangle((x0, y0, x1, y1), radius=4 * cam.k, fill=WAIST)
+    _draw_leg(d, cam, drawing, poses, contacts, near=True)
+
+
+def _draw_ground_labels(img: Image.Image, view: View, gy: float, size: int, labels: list[tuple[float, str]],
+                        gx: float | None, goal_distance_m: float) -> None:
+    """The metre labels under the ticks and the goal's label (``gx`` its column at the final
+    size, None when not in view), each left out where the edge would cut it."""
+    w = view.width
+    for xi, label in labels:
+        half = text_width(label, size - 2) / 2
+        if half <= xi <= w - half:  # a label the edge would cut is left out
+            paste_text(img, (xi, gy + 12), label, size - 2, TICK, anchor="mt")
+    if gx is not None:
+        label = f"goal {goal_distance_m:g} m"
+        half = text_width(label, size - 2) / 2
+        if half <= gx <= w - half:
+            paste_text(img, (gx, gy + 12), label, size - 2, GOAL, anchor="mt")
+
+
+def _draw_overlays(img: Image.Image, view: View, size: int, text: FrameText, t_s: float, distance: float,
+                   speed: float) -> None:
+    """Time, distance and speed (top left, as much as fits beside the label: small panels drop
+    the speed), the label (top right) and the status badge under it."""
+    w = view.width
+    room = w - 20 - (text_width(text.label, size + 1, True) if text.label else 0)
+    for line in (f"t {t_s:5.2f} s    x {distance:5.2f} m    v {speed:5.2f} m/s", f"t {t_s:5.2f} s   x {distance:5.2f} m",
+                 f"t {t_s:5.2f} s"):
+        if text_width(line, size) <= room:
+            break
+    paste_line(img, (7, 6), line, size, TEXT)
+    if text.label:
+        paste_text(img, (w - 7, 6), text.label, size + 1, text.label_color, bold=True, anchor="ra")
+    if text.status:
+        d = ImageDraw.Draw(img)
+        at = (w - 12, 12 + 2 * size)
+        box = d.textbbox(at, text.status, font=font(size, bold=True), anchor="ra")
+        d.rounded_rectangle((box[0] - 5, box[1] - 3, box[2] + 5, box[3] + 3), radius=4, fill=text.status_color)
+        paste_text(img, at, text.status, size, (255, 255, 255), bold=True, anchor="ra")
+
+
 def draw_image(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[float], t_s: float,
                trail: np.ndarray | None = None, *, step_s: float = 0.02, x_start_m: float = 0.0,
                goal_distance_m: float = 10.0, view: View = View(), text: FrameText = FrameText()) -> Image.Image:
@@ -235,108 +373,21 @@ def draw_image(drawing: WalkerDrawing, q: Sequence[float], contacts: Sequence[fl
     (mean over the last second).
     The camera follows the waist. The result depends on these arguments only.
     """
-    k = SUPERSAMPLE
-    w, h = view.width * k, view.height * k
-    ppm = h / view.metres_high  # pixels per metre
     poses = drawing.link_poses(q)
-    wx, wz, _ = poses[drawing.spec.waist_link]
-    cam_x = wx + view.lead_m
-    ground_y = h - int(round(view.ground_frac * view.height)) * k
-
-    def px(x: float, z: float) -> tuple[float, float]:
-        return (w / 2 + (x - cam_x) * ppm, ground_y - z * ppm)
-
+    wx = poses[drawing.spec.waist_link][0]
+    cam = _Camera.following(view, wx)
     # Shapes are drawn at k times the size and reduced; text is drawn after, at the final size
     # (FreeType smooths it already, and large text is the costliest part of a frame).
-    img = Image.new("RGB", (w, h), SKY)
+    img = Image.new("RGB", (cam.w, cam.h), SKY)
     d = ImageDraw.Draw(img)
-    d.rectangle((0, ground_y, w, h), fill=GROUND)
-    d.line((0, ground_y, w, ground_y), fill=GROUND_LINE, width=2 * k)
-    # Distance ticks from the start: every 0.1 m, labelled every metre; the goal line.
-    half_m = w / 2 / ppm
-    first = math.floor((cam_x - half_m - x_start_m) * 10)
-    last = math.ceil((cam_x + half_m - x_start_m) * 10)
-    labels: list[tuple[float, str]] = []
-    for i in range(first, last + 1):
-        xi = px(x_start_m + i / 10, 0.0)[0]
-        major = i % 10 == 0
-        d.line((xi, ground_y, xi, ground_y + (10 if major else 5) * k), fill=TICK, width=(2 if major else 1) * k)
-        if major and i != round(goal_distance_m * 10):
-            labels.append((xi / k, f"{i // 10} m"))
-    gx = px(x_start_m + goal_distance_m, 0.0)[0]
-    goal_in_view = -w < gx < 2 * w
-    if goal_in_view:
-        d.line((gx, ground_y, gx, ground_y - 0.5 * ppm), fill=GOAL, width=3 * k)
-        d.polygon([(gx, ground_y - 0.5 * ppm), (gx + 0.09 * ppm, ground_y - 0.47 * ppm),
-                   (gx, ground_y - 0.44 * ppm)], fill=GOAL)
-    # The waist's trail over the last few seconds (a whole episode of stepping back and forth
-    # would be a scribble).
-    if trail is not None and len(trail) > 1:
-        recent = np.asarray(trail, float)[-int(round(TRAIL_S / step_s)) - 1:]
-        points = np.column_stack([w / 2 + (recent[:, 0] - cam_x) * ppm, ground_y - recent[:, 1] * ppm])
-        d.line(points.ravel().tolist(), fill=TRAIL, width=max(1, k))  # px() for every point, in numpy
-    # The boom: the waist slides along it and never rotates (drawn as a stub going back).
-    d.line((*px(wx - 0.6, wz + 0.03), *px(wx, wz + 0.03)), fill=BOOM, width=2 * k)
-
-    def draw_limbs(near: bool) -> None:
-        for limb in drawing.limbs:
-            if limb.near != near:
-                continue
-            lx, lz, p = poses[limb.link]
-            c, s = math.cos(p), math.sin(p)
-            a = px(lx + limb.start[0] * c + limb.start[1] * s, lz - limb.start[0] * s + limb.start[1] * c)
-            r = limb.radius_m * ppm
-            color = NEAR_LEG if near else FAR_LEG
-            if limb.end is None:  # a foot
-                side = 0 if limb.link == drawing.spec.foot_links[0] else 1
-                lit = float(contacts[side]) > 0
-                if lit:  # and a mark on the ground under it, visible at any size
-                    d.line((a[0] - 2.5 * r, ground_y, a[0] + 2.5 * r, ground_y), fill=FOOT_ON, width=3 * k)
-                d.ellipse((a[0] - r, a[1] - r, a[0] + r, a[1] + r), fill=FOOT_ON if lit else FOOT_OFF,
-                          outline=color, width=max(1, int(0.3 * r)))
-                continue
-            b = px(lx + limb.end[0] * c + limb.end[1] * s, lz - limb.end[0] * s + limb.end[1] * c)
-            d.line((*a, *b), fill=color, width=int(round(2 * r)))
-            for e in (a, b):  # round ends: the segments meet as a capsule chain
-                d.ellipse((e[0] - r, e[1] - r, e[0] + r, e[1] + r), fill=color)
-
-    draw_limbs(False)
-    (cx, cz, _), (bw, bh) = drawing.spec.links[drawing.spec.waist_link].com_m, WAIST_BOX_M
-    x0, y0 = px(wx + cx - bw / 2, wz + cz + bh / 2)
-    x1, y1 = px(wx + cx + bw / 2, wz + cz - bh / 2)
-    d.rounded_rectangle((x0, y0, x1, y1), radius=4 * k, fill=WAIST)
-    draw_limbs(True)
-
-    img = img.reduce(k)
-    d = ImageDraw.Draw(img)
-    w, h, gy = view.width, view.height, ground_y / k
-    size = max(9, round(h / 20))  # 13-14 px at the default size
-    for xi, label in labels:
-        half = text_width(label, size - 2) / 2
-        if half <= xi <= w - half:  # a label the edge would cut is left out
-            paste_text(img, (xi, gy + 12), label, size - 2, TICK, anchor="mt")
-    if goal_in_view:
-        label = f"goal {goal_distance_m:g} m"
-        half = text_width(label, size - 2) / 2
-        if half <= gx / k <= w - half:
-            paste_text(img, (gx / k, gy + 12), label, size - 2, GOAL, anchor="mt")
-    distance = wx - x_start_m
-    speed = _speed(trail, step_s)
-    # As much of time, distance and speed as fits beside the label (small panels drop the speed).
-    room = w - 20 - (text_width(text.label, size + 1, True) if text.label else 0)
-    for line in (f"t {t_s:5.2f} s    x {distance:5.2f} m    v {speed:5.2f} m/s", f"t {t_s:5.2f} s   x {distance:5.2f} m",
-                 f"t {t_s:5.2f} s"):
-        if text_width(line, size) <= room:
-            break
-    paste_line(img, (7, 6), line, size, TEXT)
-    if text.label:
-        paste_text(img, (w - 7, 6), text.label, size + 1, text.label_color, bold=True, anchor="ra")
-    if text.status:
-        f = font(size, bold=True)
-        at = (w - 12, 12 + 2 * size)
-        box = d.textbbox(at, text.status, font=f, anchor="ra")
-        d.rounded_rectangle((box[0] - 5, box[1] - 3, box[2] + 5, box[3] + 3), radius=4, fill=text.status_color)
-        paste_text(img, at, text.status, size, (255, 255, 255), bold=True, anchor="ra")
+    labels, gx, goal_in_view = _draw_ground(d, cam, x_start_m, goal_distance_m)
+    _draw_trail(d, cam, trail, step_s)
+    _draw_bodies(d, cam, drawing, poses, contacts)
+    img = img.reduce(cam.k)
+    size = max(9, round(view.height / 20))  # 13-14 px at the default size
+    _draw_ground_labels(img, view, cam.ground_y / cam.k, size, labels, gx / cam.k if goal_in_view else None,
+                        goal_distance_m)
+    _draw_overlays(img, view, size, text, t_s, wx - x_start_m, _speed(trail, step_s))
     return img
 
 
