@@ -20,7 +20,7 @@ import pytest
 from biped_bench.backends import (BACKEND_NAMES, UnknownBackendError, backend_class, engine_names, parse_backends,
                                   parse_engine_set, registry)
 from biped_bench.backends.mujoco_backend import MujocoBackend
-from biped_bench.experiments.engines.conformance import run_conformance
+from biped_bench.experiments.engines.conformance import CHECKS, run_conformance
 from tests.conftest import ROOT, run_cli
 from tests.test_train import TINY
 
@@ -77,7 +77,7 @@ def test_every_reference_engine_passes_conformance(engine):
     failed = [(r.check, r.measured, r.tolerance, r.detail) for r in results if not r.passed]
     assert not failed
     by = {r.check: r for r in results}
-    assert len(results) == 12
+    assert len(results) == 12 and [r.check for r in results] == list(CHECKS)  # every check, in the table's order
     # The numbers are what the checks say they are.
     assert by["mass matrix"].measured < 1e-12 and by["mass matrix"].tolerance == 1e-9
     assert by["contact-free motion, 1 s"].measured < 1e-9
