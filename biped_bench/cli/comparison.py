@@ -90,7 +90,7 @@ def transfer(
             say_version_drift(paths)
         prepare(out, overwrite)
         if training:
-            tf.train_missing(paths[0], engines, training, out, note=_note)
+            console.print(tf.training_table(tf.train_missing(paths[0], engines, training, out, note=_note)))
         with err.status("evaluating") if progress_bar else contextlib.nullcontext() as status:
             result = tf.run(paths, engines, episodes, seed, out=out, overwrite=overwrite, changes=changes, trust=trust,
                             workers=workers, note=_note,

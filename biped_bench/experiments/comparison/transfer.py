@@ -342,18 +342,38 @@ def check_training(paths: Sequence[Path], training: Training) -> None:
         raise InputError(str(exc)) from exc
 
 
-def train_missing(folder: Path, backends: Sequence[str], training: Training, out: Path, note: Note = to_stderr) -> None:
+def train_missing(folder: Path, backends: Sequence[str], training: Training, out: Path,
+                  note: Note = to_stderr) -> Any:
     """Train into ``folder`` the runs ENGINE-ALGO-PRESET-sSEED that are missing, by the sweep
-    runner (finished runs kept, unfinished ones resumed); TrainingFailed if it fails."""
-    import subprocess
-    import sys
+    runner's Python API (:func:`biped_bench.experiments.training.sweep.run`: finished runs kept,
+    unfinished ones resumed, each stopping at its first walk); its SweepResult. TrainingFailed
+    (nothing written to ``out``) for a grid refused, a folder another sweep writes, a run that
+    failed, or a stop signal."""
+    from biped_bench.experiments.training import sweep
 
-    from biped_bench.experiments.training.sweep import sweep_args
+    spec = sweep.SweepSpec(out=Path(folder), backends=",".join(backends), algos=training.algo,
+                           presets=training.preset, seeds=training.seeds, steps=training.steps,
+                           workers=training.workers, overrides=tuple(training.overrides), eval_every=5000,
+                           stop_on_success=True)
+    try:
+        grid = sweep.plan(spec)
+        note(f"[transfer --train] sweep: {len(grid)} run{'' if len(grid) == 1 else 's'} x {spec.steps:,} steps "
+             f"into {folder}")
+        result = sweep.run(spec, grid)
+    except ValueError as exc:  # a grid refused, another sweep in the folder
+        raise TrainingFailed(f"training the missing runs failed ({exc}); nothing written to {out}", 2) from exc
+    except KeyboardInterrupt as exc:  # a stop signal: every run stays resumable
+        raise TrainingFailed(f"training the missing runs was stopped ({exc}; {folder}/sweep.csv has what is known, "
+                             f"every run is resumable); nothing written to {out}", 1) from exc
+    if result.failed:
+        raise TrainingFailed(f"training the missing runs failed ({result.failed} run(s) failed: see the error "
+                             f"column of {result.out / 'sweep.csv'}); nothing written to {out}", 1)
+    return result
 
-    argv = sweep_args(",".join(backends), training.algo, training.preset, training.seeds, training.steps, folder,
-                      eval_every=5000, workers=training.workers, overrides=list(training.overrides))
-    note(f"[transfer --train] biped-bench {' '.join(argv)}")
-    rc = subprocess.run([sys.executable, "-m", "biped_bench.cli", *argv]).returncode
-    if rc != 0:
-        raise TrainingFailed(f"training the missing runs failed (biped-bench sweep exited with {rc}); "
-                             f"nothing written to {out}", rc if rc in (1, 2) else 1)
+
+def training_table(result: Any) -> Table:
+    """The sweep's runs (finished, skipped, ...) as ``biped-bench sweep`` prints them."""
+    from biped_bench.experiments.training.sweep import results_table
+
+    return results_table(result.rows, f"sweep: {len(result.rows)} runs in {result.wall_s:.0f} s: "
+                                      + ", ".join(f"{n} {s}" for s, n in result.counts.items()))
