@@ -64,15 +64,19 @@ def train(
     fall_rate, all against environment steps. The folder is not recorded in the run: give
     --tensorboard DIR again with --resume to go on logging into it (the resume hint repeats it).
     """
+    from biped_bench import agents
     from biped_bench.store import runs
 
     try:  # a bad engine, preset, field, value, physics setting or --out: refused, not a run
+        if tensorboard is not None:
+            agents.require_tensorboard()  # before anything is made
+            check_out_dir(tensorboard, "--tensorboard")
         if resume is not None:
-            run, config = resume, _check_resume(resume, tensorboard)
+            run, config = resume, runs.read_config(resume)
         else:
             config = _train_config(backend, algo, preset, seed, steps, set_, eval_every, eval_every_episodes,
                                    eval_episodes, checkpoint_every, goal_distance, stop_on_success, randomize,
-                                   success_rule, tensorboard)
+                                   success_rule)
             run = runs.create_run(config, out, name, command=command_line())
     except ValueError as exc:
         fail(str(exc))
@@ -88,88 +92,28 @@ def train(
     except ValueError as exc:  # RunError (finished, locked, corrupt), an untrusted checkpoint
         fail(str(exc))
     except KeyboardInterrupt as exc:
-        _say_interrupted(run, tensorboard, exc)
+        err.print(tr.interrupted_line(run, tensorboard, exc), highlight=False)
         raise typer.Exit(130)
     except Exception as exc:
-        fail(f"training failed: {type(exc).__name__}: {exc} ({_fault_recorded(run, exc)})", code=1)
-    _say_finished(result.summary)
-
-
-def _check_tensorboard(tensorboard: Optional[Path]) -> None:
-    """ValueError for a --tensorboard folder that cannot be one, or the package missing."""
-    from biped_bench import agents
-
-    if tensorboard is not None:
-        agents.require_tensorboard()  # before anything is made
-        check_out_dir(tensorboard, "--tensorboard")
-
-
-def _check_resume(run: Path, tensorboard: Optional[Path]):
-    """The configuration of the run ``train --resume`` goes on with (ValueError: not a run)."""
-    from biped_bench.store import runs
-
-    _check_tensorboard(tensorboard)
-    return runs.read_config(run)
+        fail(f"training failed: {type(exc).__name__}: {exc} ({tr.fault_where(run, exc)})", code=1)
+    for line in tr.finished_lines(result.summary):
+        console.print(line)
 
 
 def _train_config(backend: str, algo: str, preset: str, seed: int, steps: int, set_: list[str], eval_every: int,
                   eval_every_episodes: int, eval_episodes: int, checkpoint_every: int, goal_distance: float,
-                  stop_on_success: bool, randomize: list[str], success_rule: str, tensorboard: Optional[Path]):
+                  stop_on_success: bool, randomize: list[str], success_rule: str):
     """The TrainConfig of ``train``'s options (ValueError for a bad one)."""
     from biped_bench import agents
     from biped_bench.backends import parse_engine_set
     from biped_bench.store import runs
 
-    _check_tensorboard(tensorboard)
     return runs.TrainConfig(
         backend=parse_engine_set(backend), algo=agents.check_algo(algo), preset=preset, seed=seed,
         total_steps=steps, overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
         eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
         checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
         stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule)
-
-
-def _say_interrupted(run: Path, tensorboard: Optional[Path], exc: BaseException) -> None:
-    """The interrupted run's line on stderr: where a resume starts, and its command."""
-    from rich.markup import escape
-
-    from biped_bench.store import runs
-
-    again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
-    try:  # what a resume starts from, read back from the run: the truth, not a hope
-        at = runs.resume_point(run)
-        start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
-    except ValueError as why:
-        start = f"its checkpoint cannot be read ({why})"
-    unrecorded = ("" if getattr(exc, "status_recorded", True)
-                  else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
-    err.print(f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
-              f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}", highlight=False)
-
-
-def _fault_recorded(run: Path, exc: BaseException) -> str:
-    """Whether (and where) a training failure was recorded, for its message."""
-    if getattr(exc, "status_recorded", False):
-        return f"recorded in {run}/status.json"
-    if hasattr(exc, "status_error"):
-        return f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
-    return f"not recorded in {run}/status.json: it failed before training began"
-
-
-def _say_finished(final: dict) -> None:
-    """A finished run's lines: steps, final evaluation, first walks, episodes per engine."""
-    fe = final["final_eval"]
-    console.print(f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
-                  f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "
-                  f"success {fe['success_rate']:.0%}")
-    if final["first_walk_timesteps"] is not None:
-        console.print(f"first walked the goal in every evaluation episode after {final['first_walk_timesteps']} steps "
-                      f"({final['first_walk_wall_s']:.0f} s)")
-    if final["robust_walk_timesteps"] is not None:
-        console.print(f"first walked robustly (at least 9 of 10 fresh episodes in every training engine) after "
-                      f"{final['robust_walk_timesteps']} steps ({final['robust_walk_wall_s']:.0f} s)")
-    if final.get("episodes_by_backend"):
-        console.print("episodes per engine: " + ", ".join(f"{b} {n}" for b, n in final["episodes_by_backend"].items()))
 
 
 @app.command("eval", rich_help_panel=PANEL)
@@ -204,23 +148,27 @@ def evaluate(
         engine = engine or config.backends[0]
         changes = {**ev.parse_physics(physics), **ev.parse_perturb(perturb)}
         say_version_drift([run])
+        _say_replay_note(run)
         with err.status(f"evaluating {run.name} on {engine}: {episodes} episodes"):
             out, eps = ev.evaluate_run(run, engine, episodes, seed, out, overwrite,
                                        command=command_line(), physics=changes, trust=trust)
     except (ValueError, ResultExistsError) as exc:  # RunError, bad --physics or --out, an untrusted pickle
         fail(str(exc))
-    files = [out / "eval.csv", out / "trajectory.csv"]
-    table = Table(title=f"{run.name}: trained on {config.backend}, evaluated on {engine}{ev.physics_tag(changes)}")
-    for col in ("episode", "return", "distance (m)", "speed (m/s)", "steps", "fell", "success"):
-        table.add_column(col, justify="right")
-    for e in eps:
-        table.add_row(str(e.episode), f"{e.ret:.1f}", f"{e.distance_m:.2f}", f"{e.mean_speed_mps:.3f}",
-                      str(e.steps), "yes" if e.fell else "no", "yes" if e.success else "no")
-    s = ev.summarize(eps)
-    table.add_row("mean", f"{s['return']:.1f}", f"{s['distance_m']:.2f}", f"{s['speed_mps']:.3f}", "",
-                  f"{s['fell']:.0%}", f"{s['success_rate']:.0%}")
-    console.print(table)
-    console.print(f"wrote {files[0]} and {files[1]}")
+    title = f"{run.name}: trained on {config.backend}, evaluated on {engine}{ev.physics_tag(changes)}"
+    console.print(ev.episodes_table(eps, title))
+    console.print(f"wrote {out / 'eval.csv'} and {out / 'trajectory.csv'}")
+
+
+def _say_replay_note(run: Path) -> None:
+    """One yellow line on stderr where ``run`` was trained on another walker than this checkout's."""
+    from rich.markup import escape
+
+    from biped_bench.model.versions import replay_note
+    from biped_bench.store import runs
+
+    note = replay_note(runs.read_config_json(run), run.name)
+    if note is not None:
+        err.print(f"[yellow]{escape(note)}[/]", highlight=False)
 
 
 @app.command(rich_help_panel=PANEL)

@@ -484,8 +484,12 @@ def create_run(config: TrainConfig, out: Path, name: str | None = None, command:
                                "pick another --name, or resume it with --resume") from None
             k += 1
             run = base.with_name(f"{base.name}-{k}")
+    from biped_bench.model.versions import current_record
+
+    # "walker": the walker trained on (URDF hash, version number), what replays compare with theirs.
     write_json(run / CONFIG, {"train": asdict(config), "preset": resolved, "env": config.env_kwargs(),
-                              "versions": versions(), "command": command, "created_utc": _utc(now)})
+                              "versions": versions(), "walker": current_record(), "command": command,
+                              "created_utc": _utc(now)})
     set_status(run, "created", timesteps=0)
     return run
 

@@ -415,6 +415,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
     ResultExistsError if ``out`` already holds a finished evaluation (unless ``overwrite``).
     The manifest records the evaluation's :func:`evaluation_key`.
     """
+    from biped_bench.model.versions import current_record
     from biped_bench.store import runs
     from biped_bench.store.paths import command_line, relative_to
 
@@ -441,7 +442,7 @@ def evaluate_run(run: Path, backend: str | None = None, episodes: int = 10, seed
              write_csv(out / "trajectory.csv", [r for e in eps for r in e.trajectory], TRAJECTORY_COLUMNS)]
     finish_out_dir(out, command or command_line(["eval", str(run), "--backend", engine, "--episodes", str(episodes),
                                                  "--seed", str(seed)]),
-                   files, {"run": relative_to(run, out), **key,
+                   files, {"run": relative_to(run, out), **key, "walker": current_record(),
                            "trained_on": config.backend, **({"physics": physics_changes} if physics_changes else {}),
                            # the training engine's solver option, which this engine does not offer
                            **({"solver_left_out": solver_left_out} if solver_left_out else {}),
@@ -498,3 +499,20 @@ def evaluation(run: Path, backend: str, episodes: int, seed: int,
     if len(rows) != episodes:
         raise ValueError(f"{out / 'eval.csv'}: {len(rows)} episodes, not the {episodes} of its name")
     return rows
+
+
+def episodes_table(eps: Sequence[Episode], title: str):
+    """The rich table ``biped-bench eval`` prints: one row per episode (return, distance in m,
+    mean speed in m/s, steps, fell, success), then their means."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("episode", "return", "distance (m)", "speed (m/s)", "steps", "fell", "success"):
+        table.add_column(col, justify="right")
+    for e in eps:
+        table.add_row(str(e.episode), f"{e.ret:.1f}", f"{e.distance_m:.2f}", f"{e.mean_speed_mps:.3f}",
+                      str(e.steps), "yes" if e.fell else "no", "yes" if e.success else "no")
+    s = summarize(eps)
+    table.add_row("mean", f"{s['return']:.1f}", f"{s['distance_m']:.2f}", f"{s['speed_mps']:.3f}", "",
+                  f"{s['fell']:.0%}", f"{s['success_rate']:.0%}")
+    return table

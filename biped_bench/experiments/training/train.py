@@ -207,6 +207,61 @@ def result_of(run_dir: Path, final: dict[str, Any]) -> TrainResult:
                        first_walk=final.get("first_walk_timesteps"), files=files, summary=dict(final))
 
 
+# -- what the command (and a sweep's worker) says --------------------------------------------
+
+def check_tensorboard(tensorboard: Path | None) -> None:
+    """ValueError for a ``--tensorboard`` folder that cannot be one, or the package missing."""
+    from biped_bench.store.paths import check_out_dir
+
+    if tensorboard is not None:
+        agents.require_tensorboard()  # before anything is made
+        check_out_dir(tensorboard, "--tensorboard")
+
+
+def finished_lines(final: dict[str, Any]) -> list[str]:
+    """A finished run's lines (status ``final``): steps, final evaluation, first walks, episodes
+    per engine."""
+    fe = final["final_eval"]
+    lines = [f"finished: {final['timesteps']} steps, {final['episodes']} episodes, {final['wall_s']:.0f} s; "
+             f"final evaluation: return {fe['return']:.1f}, distance {fe['distance_m']:.2f} m, "
+             f"success {fe['success_rate']:.0%}"]
+    if final["first_walk_timesteps"] is not None:
+        lines.append(f"first walked the goal in every evaluation episode after {final['first_walk_timesteps']} steps "
+                     f"({final['first_walk_wall_s']:.0f} s)")
+    if final["robust_walk_timesteps"] is not None:
+        lines.append(f"first walked robustly (at least 9 of 10 fresh episodes in every training engine) after "
+                     f"{final['robust_walk_timesteps']} steps ({final['robust_walk_wall_s']:.0f} s)")
+    if final.get("episodes_by_backend"):
+        lines.append("episodes per engine: " + ", ".join(f"{b} {n}" for b, n in final["episodes_by_backend"].items()))
+    return lines
+
+
+def interrupted_line(run: Path, tensorboard: Path | None, exc: BaseException) -> str:
+    """An interrupted run's line (rich markup, the rest escaped): where a resume starts, read
+    back from the run, and the command that resumes it."""
+    from rich.markup import escape
+
+    again = f" --tensorboard {tensorboard}" if tensorboard is not None else ""
+    try:  # what a resume starts from, read back from the run: the truth, not a hope
+        at = runs.resume_point(run)
+        start = f"a resume starts from step {at} (its last checkpoint)" if at else "a resume starts from step 0: no checkpoint yet"
+    except ValueError as why:
+        start = f"its checkpoint cannot be read ({why})"
+    unrecorded = ("" if getattr(exc, "status_recorded", True)
+                  else f"; status.json could not be updated ({getattr(exc, 'status_error', '?')})")
+    return (f"[yellow]interrupted[/]: {escape(str(run))}: {escape(start)}{escape(unrecorded)}; "
+            f"resume with: biped-bench train --resume {escape(str(run))}{escape(again)}")
+
+
+def fault_where(run: Path, exc: BaseException) -> str:
+    """Whether (and where) a training failure was recorded, for its message."""
+    if getattr(exc, "status_recorded", False):
+        return f"recorded in {run}/status.json"
+    if hasattr(exc, "status_error"):
+        return f"NOT recorded: writing {run}/status.json failed too ({exc.status_error})"
+    return f"not recorded in {run}/status.json: it failed before training began"
+
+
 def _refuse_finished(run: Path) -> dict[str, Any]:
     status = runs.read_status(run)
     if status["state"] == "finished":
