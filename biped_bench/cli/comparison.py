@@ -250,8 +250,8 @@ def curves_command(
     from biped_bench.store.io import ResultExistsError
 
     try:
-        result = cv.curves(paths, out, metric=metric, n_boot=n_boot, seed=seed, allow_mixed=allow_mixed,
-                           overwrite=overwrite)
+        result = cv.run(paths, out, metric=metric, n_boot=n_boot, seed=seed, allow_mixed=allow_mixed,
+                        overwrite=overwrite)
     except (ValueError, ResultExistsError) as exc:
         err.print(f"[bold red]error:[/] {exc}")
         if not isinstance(exc, ResultExistsError):
@@ -260,10 +260,10 @@ def curves_command(
     except Exception as exc:
         err.print(f"[bold red]error:[/] curves failed: {type(exc).__name__}: {exc}; {cv.nothing_finished(out)}")
         raise typer.Exit(1)
-    if unfinished := cv.unfinished_runs(result):
+    if unfinished := cv.unfinished_runs(result.summary["seeds"]):
         err.print(f"[yellow]note:[/] {len(unfinished)} run(s) not finished; their last evaluation "
                   f"counts as final: {', '.join(unfinished)}")
-    console.print(cv.final_table(result["final"], metric))
-    for line in cv.improvement_lines(result["improvement"]):
+    console.print(cv.final_table(result.rows, metric))
+    for line in cv.improvement_lines(result.summary["improvement"]):
         console.print(line, highlight=False)
-    console.print(f"wrote {', '.join(str(f) for f in result['files'])}")
+    _wrote(result)

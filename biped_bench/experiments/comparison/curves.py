@@ -506,6 +506,19 @@ def curves(paths: Sequence[Path], out: Path, metric: str = "return", n_boot: int
     return {"files": files, "final": final, "seeds": seeds, "groups": groups, "improvement": improvement}
 
 
+def run(paths: Sequence[Path], out: Path | None = None, metric: str = "return", n_boot: int = 2000, seed: int = 0,
+        allow_mixed: bool = False, overwrite: bool = False, command: str | None = None) -> Any:
+    """:func:`curves` as every experiment returns: a Result whose rows are final.csv's (one per
+    group), files those written, summary its "seeds", "groups", "improvement" and "metric"."""
+    from biped_bench.experiments.comparison.common import Result
+    from biped_bench.store.paths import default_out
+
+    got = curves(paths, default_out("curves") if out is None else out, metric, n_boot, seed, allow_mixed, overwrite,
+                 command)
+    return Result(got["final"], got["files"], {"seeds": got["seeds"], "groups": got["groups"],
+                                               "improvement": got["improvement"], "metric": metric})
+
+
 def _fmt(v: Any, spec: str) -> str:
     return "-" if v == "" or v is None else format(v, spec)
 
@@ -540,9 +553,9 @@ def nothing_finished(out: Path) -> str:
     return f"no manifest.json was written: {out} holds no finished curves result"
 
 
-def unfinished_runs(result: dict[str, Any]) -> list[str]:
-    """The runs of a :func:`curves` result that are not finished (their last evaluation counts)."""
-    return [s["run"] for rows in result["seeds"].values() for s in rows if s["run_state"] != "finished"]
+def unfinished_runs(seeds: dict[str, list[dict]]) -> list[str]:
+    """The runs among a result's seed rows that are not finished (their last evaluation counts)."""
+    return [s["run"] for rows in seeds.values() for s in rows if s["run_state"] != "finished"]
 
 
 def improvement_lines(improvement: Sequence[dict]) -> list[str]:
