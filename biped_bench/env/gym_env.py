@@ -38,6 +38,9 @@ class BipedBenchEnv(gym.Env):
     slide forward (x) and up and down (z) but never rotate. The task is to walk forward
     along +x without falling, as in the paper's DDPG experiment. The same URDF
     (``biped_bench/model/walker.urdf``) and the same physics settings run in every engine.
+    The task (actions to torques, observation, reward, episode end, starting state) is a
+    :class:`~biped_bench.env.task.WalkerTask`, ``env.unwrapped.task``; the env adapts it and one
+    engine's backend to gymnasium.
 
     ## Action space
     ``Box(-1, 1, (4,), float32)``; each value times ``torque_scale_nm`` is a joint torque.
