@@ -25,7 +25,7 @@ RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every traini
 
 @app.command(rich_help_panel=PANEL)
 def train(
-    backend: str = typer.Option("mujoco", help="Engine: pybullet, mujoco or dart; or several, 'pybullet,mujoco,dart' (or 'all'): each training episode then runs in one of them, drawn from the seed, and every evaluation runs in each."),
+    backend: str = typer.Option("mujoco", help="Engine: pybullet, mujoco or dart; or several joined by '+', 'pybullet+mujoco+dart' (or 'all'; 'a,b' is accepted too): each training episode then runs in one of them, drawn from the seed, and every evaluation runs in each."),
     algo: str = typer.Option("ddpg", help="Algorithm: ddpg (default), td3 or sac."),
     preset: str = typer.Option("paper", help="Preset from biped_bench/agents/presets.json: 'paper' (the paper's DDPG), 'fast', ...; td3/sprint-small walks soonest."),
     seed: int = typer.Option(0, help="Seed of the network, the noise and the env."),
@@ -48,7 +48,7 @@ def train(
 ) -> None:
     """Train DDPG (or TD3, SAC) on the walker in one engine, or several; writes a run folder.
 
-    --backend a,b trains in several engines (each episode in one, drawn from the seed; every
+    --backend a+b trains in several engines (each episode in one, drawn from the seed; every
     evaluation in each); --randomize varies physics or disturbances per episode. The run folder holds config.json (resolved configuration and versions), progress.csv
     (one row per training episode and per evaluation), checkpoints/ and, when finished,
     policy.json + policy.npz (the policy as data, to share) and model.zip (a pickle, to go on
@@ -138,9 +138,9 @@ def evaluate(
     from biped_bench.experiments.training import evaluate as ev
     from biped_bench.store.io import ResultExistsError
 
-    if backend and len(backend.split(",")) > 1:  # it evaluated the first engine alone, saying nothing
+    if backend and len(backend.replace("+", ",").split(",")) > 1:  # it evaluated the first engine alone, saying nothing
         fail(f"--backend {backend}: eval evaluates on one engine; for several, run "
-             f"'biped-bench transfer {run} --backends {backend}' (or one eval per engine)")
+             f"'biped-bench transfer {run} --backends {backend.replace('+', ',')}' (or one eval per engine)")
     engine = engine_list(backend)[0] if backend else None
     try:
         ev.check_counts(episodes, seed)
