@@ -164,7 +164,8 @@ class BipedBenchEnv(gym.Env):
         self._trail: list[tuple[float, float]] | None = None
         self._drawing = None
         self._ended = ""
-        self.action_space = spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32)
+        self._n_actions = self.task.action_size  # looked up on every step
+        self.action_space = spaces.Box(-1.0, 1.0, (self._n_actions,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.observation_size,), np.float32)
         self.backend: Backend = make_backend(self.backend_name, self.spec_, self.physics)
         # Why step() refuses to go on ("" while an episode runs): no reset yet, a termination,
@@ -245,7 +246,7 @@ class BipedBenchEnv(gym.Env):
         """The action as plain floats clipped to [-1, 1]; ValueError (the state unchanged) for one
         of the wrong shape or with a NaN or infinite value."""
         # The hot path: plain Python floats are several times cheaper than small numpy operations.
-        n = self.task.action_size
+        n = self._n_actions
         if getattr(action, "shape", None) != (n,):
             labels = ", ".join(self.task.action_labels)
             try:  # a list or tuple of numbers is an action too

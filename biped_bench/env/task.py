@@ -237,6 +237,127 @@ class WalkerTask(Task):
         distance = x - self.x_start
         fell = z < self._z_fall
         reached = distance >= self.goal_distance_m
+        w, a = self.rewards, action  # the terms in REWARD_TERMS order (see RewardConfig)
+        r_time = -w.time_penalty
+        r_progress = w.progress_weight * dx if dx > w.progress_threshold_m else 0.0
+        r_velocity = w.velocity_weight * vx
+        r_ctrl = -w.ctrl_cost_weight * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
+        r_fall = -w.fall_penalty if fell else 0.0
+        r_goal = w.goal_bonus if reached and not fell else 0.0
+        reward = r_time + r_progress + r_velocity + r_ctrl + r_fall + r_goal
+        c_r, c_l = contacts.tolist()
+        obs = self._observation(ql, vl, c_r, c_l, vx, vz)
+        info = {"x_position": x, "z_position": z, "x_velocity": vx, "z_velocity": vz,
+                "distance_m": distance, "contact_footR": c_r > 0, "contact_footL": c_l > 0,
+                "fell": fell, "reached_goal": reached,
+                "reward_time": r_time, "reward_progress": r_progress, "reward_velocity": r_velocity,
+                "reward_ctrl": r_ctrl, "reward_fall": r_fall, "reward_goal": r_goal}
+        return obs, reward, "fell" if fell else "goal" if reached else "", info
+
+    def get_state(self) -> dict[str, Any]:
+        """What the task keeps between steps, for :meth:`set_state`."""
+
+    @abstractmethod
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Return to a :meth:`get_state` snapshot (given as a dict with at least its keys)."""
+
+
+class WalkerTask(Task):
+    """The paper's task for the planar 5-link boom biped: walk forward along +x without falling.
+
+    Actions are the four leg torques over ``torque_scale_nm``; the observation is the paper's 12
+    values; the reward is ``time + progress + velocity + ctrl + fall + goal`` (see
+    :class:`RewardConfig`); the episode ends on a fall (the waist ``fall_drop_m`` below standing
+    height) or on reaching ``goal_distance_m``. It starts with straight legs, the feet on the
+    ground, at rest, with uniform noise of +-``reset_noise_scale`` (rad, rad/s) on the leg joints.
+    """
+
+    action_labels = LEG_LABELS
+    observation_names = OBSERVATION_NAMES
+    reward_terms = REWARD_TERMS
+    noised_observations = 10  # the velocities, angles and angular velocities; not the contacts
+    END_TEXT = {"fell": "fell", "goal": "reached the goal"}
+
+    def __init__(self, urdf_path: str | Path = DEFAULT_URDF, *, torque_scale_nm: float = 1.0,
+                 reward: str = "original", goal_distance_m: float = 10.0, fall_drop_m: float = 0.10,
+                 reset_noise_scale: float = 0.01, **reward_weights: float) -> None:
+        self._check(torque_scale_nm, goal_distance_m, reset_noise_scale)
+        self.spec = spec = load_spec(urdf_path)
+        check_range("fall_drop_m", fall_drop_m, 0.0, spec.standing_height_m, "m", low_open=True, high_open=True)
+        efforts = [spec.joints[j].effort for j in spec.leg_joints]
+        if torque_scale_nm > min(efforts):
+            raise ValueError(f"torque_scale_nm {torque_scale_nm} exceeds the URDF's effort limit {min(efforts)} N m")
+        self.rewards = RewardConfig.preset(reward, **reward_weights)
+        self.reward_name = reward
+        self.torque_scale_nm = float(torque_scale_nm)
+        self.goal_distance_m = float(goal_distance_m)
+        self.fall_drop_m = float(fall_drop_m)
+        self.reset_noise_scale = float(reset_noise_scale)
+        # The control period (s), over which the waist's velocities are differences: the env
+        # sets it from its physics settings (which are checked after the task's).
+        self.dt = 0.02
+        self._lower, self._upper = spec.lower_limits, spec.upper_limits
+        self._x0, self._z0 = spec.waist_origin_m
+        self._z_fall = spec.standing_height_m - self.fall_drop_m
+        # The vertical slider's value that puts the feet of straight legs on the ground.
+        self._q_stand = np.zeros(6)
+        self._q_stand[1] = spec.standing_height_m - self._z0
+        self.x = self.z = 0.0  # the waist's world position (m) after the last step
+        self.x_start = 0.0  # and at the reset
+
+    @staticmethod
+    def _check(torque_scale_nm: float, goal_distance_m: float, reset_noise_scale: float) -> None:
+        """The checks that need no URDF, in the order the env has always made them."""
+        if not (is_number(torque_scale_nm) and torque_scale_nm > 0 and math.isfinite(torque_scale_nm)):
+            raise ValueError(f"torque_scale_nm must be a positive number, got {torque_scale_nm!r}")
+        check_range("goal_distance_m", goal_distance_m, 0.0, MAX_GOAL_DISTANCE_M, "m", low_open=True)
+        check_range("reset_noise_scale", reset_noise_scale, 0.0, 1.0, "rad, rad/s")
+
+    @staticmethod
+    def _observation(ql: list[float], vl: list[float], c_r: float, c_l: float,
+                     vx: float, vz: float) -> np.ndarray:
+        """The paper's 12 values, in its order, as a fresh float32 array (consecutive
+        observations share no memory)."""
+        return np.array((vx, vz, ql[2], vl[2], ql[3], vl[3], ql[4], vl[4], ql[5], vl[5], c_r, c_l),
+                        np.float32)
+
+    def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        s = self.reset_noise_scale
+        q, qd = self._q_stand.copy(), np.zeros(6)
+        if s > 0:  # the angles first, then the velocities: the order of the draws is the seed's meaning
+            q[2:] = np.clip(rng.uniform(-s, s, 4), self._lower, self._upper)
+            qd[2:] = rng.uniform(-s, s, 4)
+        return q, qd
+
+    def begin(self, q: np.ndarray, qd: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        self.x, self.z = self._x0 + float(q[0]), self._z0 + float(q[1])
+        self.x_start = self.x
+        ql, vl, (c_r, c_l) = q.tolist(), qd.tolist(), contacts.tolist()
+        obs = self._observation(ql, vl, c_r, c_l, vl[0], vl[1])
+        info = {"x_position": self.x, "z_position": self.z, "x_velocity": float(qd[0]),
+                "z_velocity": float(qd[1]), "distance_m": 0.0,
+                "contact_footR": bool(contacts[0]), "contact_footL": bool(contacts[1])}
+        return obs, info
+
+    def torques(self, action: list[float]) -> tuple[float, ...]:
+        s = self.torque_scale_nm
+        return (action[0] * s, action[1] * s, action[2] * s, action[3] * s)
+
+    def after_step(self, q: np.ndarray, qd: np.ndarray, contacts: np.ndarray, action: list[float]
+                   ) -> tuple[np.ndarray, float, str, dict[str, Any]]:
+        # The hot path: plain Python floats for the scalar terms are several times cheaper
+        # than small numpy operations.
+        ql, vl = q.tolist(), qd.tolist()
+        x, z = self._x0 + ql[0], self._z0 + ql[1]
+        if not math.isfinite(x + z + sum(vl)):  # NaN or inf anywhere in the state
+            raise PhysicsDivergedError(f"non-finite state after a step (q={ql}, qd={vl})")
+        dt = self.dt
+        dx, dz = x - self.x, z - self.z
+        self.x, self.z = x, z
+        vx, vz = dx / dt, dz / dt
+        distance = x - self.x_start
+        fell = z < self._z_fall
+        reached = distance >= self.goal_distance_m
         terms = self._reward_terms(dx, vx, action, fell, reached)
         reward = terms[0] + terms[1] + terms[2] + terms[3] + terms[4] + terms[5]
         c_r, c_l = contacts.tolist()
