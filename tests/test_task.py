@@ -69,6 +69,8 @@ def test_the_env_is_an_adapter_around_a_walker_task():
     env = gym.make("BipedBench-v0", backend="mujoco", torque_scale_nm=0.5, goal_distance_m=3.0).unwrapped
     task = env.task
     assert isinstance(task, WalkerTask) and isinstance(task, Task)
+    with pytest.raises(TypeError, match="abstract"):  # a robot's task implements the steps
+        Task()
     assert task.action_labels == LEG_LABELS and task.observation_names == OBSERVATION_NAMES
     assert task.reward_terms == REWARD_TERMS
     assert env.action_space.shape == (task.action_size,) == (4,)

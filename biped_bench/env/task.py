@@ -103,6 +103,11 @@ class Task(ABC):
     END_TEXT: ClassVar[dict[str, str]] = {}
 
     spec: WalkerSpec
+    # The world position (m) of the body the task follows (the waist), after the last reset or
+    # step, and where it was at the reset: the env's render trail and frame read them.
+    x: float
+    z: float
+    x_start: float
 
     @property
     def action_size(self) -> int:
