@@ -12,8 +12,8 @@ from biped_bench.experiments.publishing.report.folder import (SECTIONS, Folder, 
                                                               runs_from_manifests, show)
 from biped_bench.experiments.publishing.report.html import render_html
 from biped_bench.experiments.publishing.report.markdown import render_markdown
-from biped_bench.experiments.publishing.report.sections import (RUN_COLUMNS, VERSION_KEYS, _bench_section,
-                                                                _result_section, run_rows)
+from biped_bench.experiments.publishing.report.sections import (RUN_COLUMNS, VERSION_KEYS, bench_section,
+                                                                result_section, run_rows)
 from biped_bench.experiments.publishing.result import Result
 from biped_bench.store.paths import portable_arg, relative_to
 
@@ -56,7 +56,7 @@ def _results(doc: Doc, folder: Path, by_kind: dict[str, list[SubResult]]) -> Non
         if not by_kind[kind]:
             doc.p(f"_not in this folder: no finished {kind} result (biped-bench {kind})_")
         for res in by_kind[kind]:
-            _result_section(doc, res, folder, many=len(by_kind[kind]) > 1)
+            result_section(doc, res, folder, many=len(by_kind[kind]) > 1)
     if by_kind["other"]:
         # Evaluations mostly (one per run and engine): a table, not a section each.
         doc.h(2, "Other results")
@@ -140,7 +140,7 @@ def run(folder: Path, out: Path | None = None, embed: bool = False) -> Result:
     warn_at = len(doc.blocks)  # the refused entries go here, once all are known
     if unfinished:
         doc.p("Unfinished results (no manifest.json), not shown: " + ", ".join(show(p, folder) for p in unfinished))
-    _bench_section(doc, reader)
+    bench_section(doc, reader)
     _results(doc, folder, by_kind)
     _runs(doc, folder, runs, reader)
     if embed:

@@ -214,7 +214,7 @@ def _transfer_section(doc: Doc, res: SubResult, folder: Path) -> bool:
     return True
 
 
-def _result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
+def result_section(doc: Doc, res: SubResult, folder: Path, many: bool) -> None:
     if many:
         doc.h(3, show(res.path, folder))
     else:
@@ -251,7 +251,7 @@ RUN_COLUMNS = ("run", "engine", "algo", "preset", "seed", "steps (done / budget)
                "overrides", "task (env)")
 
 
-def _bench_section(doc: Doc, reader: Folder) -> None:
+def bench_section(doc: Doc, reader: Folder) -> None:
     """The wall-clock of the bench that made the folder, session by session, from its bench.json
     (nothing where there is none)."""
     from biped_bench.experiments.training.bench import BENCH_JSON, sessions_of, total_s
