@@ -34,11 +34,16 @@ from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager as ContextManager, nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from biped_bench.analysis.style import REFERENCE_COLOR, STYLE_RC, engine_color
+
+if TYPE_CHECKING:  # the experiment's types; this module is imported by every train process for its columns
+    from rich.table import Table
+
+    from biped_bench.experiments.comparison.common import Result
 
 
 def _detrend(x: np.ndarray, type: str = "linear") -> np.ndarray:
@@ -628,7 +633,7 @@ def labels(configs: dict[Path, Any]) -> dict[Path, str]:
 def run(paths: Sequence[Path], reference: Path | dict[str, np.ndarray] | None = None, seed: int = 0, *,
         out: Path | None = None, overwrite: bool = False, changes: dict[str, Any] | None = None,
         trust: bool = False, status: Callable[[str], ContextManager] | None = None,
-        note: Callable[[str], None] | None = None, command: str | None = None):
+        note: Callable[[str], None] | None = None, command: str | None = None) -> Result:
     """The gait of one deterministic evaluation episode (reset seed ``seed``, with ``changes``)
     of each run under ``paths`` on its own engine, made now where there is none, into ``out``:
     gait.csv (one row per run: the Result's rows), gait.png (with ``reference`` overlaid), the
@@ -674,7 +679,7 @@ def _evaluate_runs(configs: dict[Path, Any], seed: int, changes: dict[str, Any],
     return trajectories
 
 
-def table(result: Any) -> Any:
+def table(result: Result) -> Table:
     """The gait of each run against the paper's, as the command prints it."""
     from rich.table import Table
 
