@@ -23,7 +23,27 @@ RANDOMIZE_HELP = ("Domain randomisation: draw this setting anew for every traini
                   "gravity_mps2, action_delay_steps, torque_noise_nm, obs_noise, push_ns, push_at_s.")
 
 
-@app.command(rich_help_panel=PANEL)
+TRAIN_HELP = """Train DDPG (or TD3, SAC) on the walker in one engine, or several; writes a run folder.
+
+--backend a+b trains in several engines (each episode in one, drawn from the seed; every
+evaluation in each); --randomize varies physics or disturbances per episode. The run folder holds config.json (resolved configuration and versions), progress.csv
+(one row per training episode and per evaluation), checkpoints/ and, when finished,
+policy.json + policy.npz (the policy as data, to share) and model.zip (a pickle, to go on
+training). Ctrl-C or a kill loses at most the steps since the last checkpoint:
+'biped-bench train --resume RUN' goes on from there; one process trains a run at a time. An SBX preset (-sbx, td3/sprint,
+td3/sprint-small) runs on one CPU, the idlest free one, so that a seed gives the same
+curve anywhere; pin it yourself with taskset -c N.
+
+--tensorboard DIR also logs the run for TensorBoard, into DIR/RUN-NAME ('tensorboard
+--logdir DIR'): SB3's own scalars (rollout/ep_rew_mean, train/* losses, time/fps), each
+training episode's rollout/ep_return, ep_distance_m, ep_speed_mps, ep_success, ep_fell and
+time/steps_per_s, each evaluation's eval/return, distance_m, speed_mps, success_rate,
+fall_rate, all against environment steps. The folder is not recorded in the run: give
+--tensorboard DIR again with --resume to go on logging into it (the resume hint repeats it).
+"""
+
+
+@app.command(rich_help_panel=PANEL, help=TRAIN_HELP)
 def train(
     backend: str = typer.Option("mujoco", help="Engine: pybullet, mujoco or dart; or several joined by '+', 'pybullet+mujoco+dart' (or 'all'; 'a,b' is accepted too): each training episode then runs in one of them, drawn from the seed, and every evaluation runs in each."),
     algo: str = typer.Option("ddpg", help="Algorithm: ddpg (default), td3 or sac."),
@@ -46,24 +66,7 @@ def train(
     trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
     tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help=TENSORBOARD_HELP),
 ) -> None:
-    """Train DDPG (or TD3, SAC) on the walker in one engine, or several; writes a run folder.
-
-    --backend a+b trains in several engines (each episode in one, drawn from the seed; every
-    evaluation in each); --randomize varies physics or disturbances per episode. The run folder holds config.json (resolved configuration and versions), progress.csv
-    (one row per training episode and per evaluation), checkpoints/ and, when finished,
-    policy.json + policy.npz (the policy as data, to share) and model.zip (a pickle, to go on
-    training). Ctrl-C or a kill loses at most the steps since the last checkpoint:
-    'biped-bench train --resume RUN' goes on from there; one process trains a run at a time. An SBX preset (-sbx, td3/sprint,
-    td3/sprint-small) runs on one CPU, the idlest free one, so that a seed gives the same
-    curve anywhere; pin it yourself with taskset -c N.
-
-    --tensorboard DIR also logs the run for TensorBoard, into DIR/RUN-NAME ('tensorboard
-    --logdir DIR'): SB3's own scalars (rollout/ep_rew_mean, train/* losses, time/fps), each
-    training episode's rollout/ep_return, ep_distance_m, ep_speed_mps, ep_success, ep_fell and
-    time/steps_per_s, each evaluation's eval/return, distance_m, speed_mps, success_rate,
-    fall_rate, all against environment steps. The folder is not recorded in the run: give
-    --tensorboard DIR again with --resume to go on logging into it (the resume hint repeats it).
-    """
+    """``biped-bench train`` (its help: TRAIN_HELP): a thin parser of :func:`biped_bench.experiments.training.train.resume`."""
     from biped_bench import agents
     from biped_bench.store import runs
 
@@ -193,28 +196,11 @@ def bench(
     from biped_bench.experiments.training import bench as bn
     from biped_bench.store.runs import RunLockedError
 
-    import dataclasses
-
-    plan = bn.PLANS["quick" if quick else "full"]
-    changes = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps), ("preset", preset))
-               if v is not None}
-    if set_:
-        changes["overrides"] = (*plan.overrides, *set_)
-    plan = dataclasses.replace(plan, **changes)
     if backends:
         engine_list(backends)
     try:
         check_out_dir(out)
-        if preset or set_:
-            from biped_bench import agents
-
-            # With --set, checked in full (the constructor's signature: SB3 or SBX is imported), so that
-            # a bad or out-of-bounds value is refused before bench.json or any run is written.
-            agents.resolve(plan.algo, plan.preset, agents.parse_overrides(list(plan.overrides)), check=bool(set_))
-        if seeds:
-            from biped_bench.experiments.training.sweep import parse_seeds
-
-            parse_seeds(seeds)
+        plan = bn.plan_of(quick, backends, seeds, steps, preset, set_)
     except ValueError as exc:
         fail(str(exc))
     try:
@@ -227,10 +213,8 @@ def bench(
         err.print(f"[yellow]interrupted[/]: every finished step and run is kept in {out}; "
                   "run the same command again to go on")
         raise typer.Exit(130)
-    sessions = f" ({result['sessions']} sessions)" if result["sessions"] > 1 else ""
-    console.print(f"bench {plan.name} finished: {result['total_s'] / 60:.1f} min of wall-clock in all{sessions}; "
-                  "this session: " + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()))
-    console.print(f"report: {out / 'report.md'} and {out / 'report.html'}")
+    for line in bn.finished_lines(plan, result, out):
+        console.print(line)
 
 
 @app.command(rich_help_panel=PANEL)
@@ -249,8 +233,6 @@ def status(
     """
     import json
 
-    from rich.markup import escape
-
     from biped_bench.experiments.training import status as st
 
     try:
@@ -262,31 +244,8 @@ def status(
         print(json.dumps({"runs": st.as_dicts(rows), "summary": info}, indent=2))
         return
 
-    def num(v: float | int | None, fmt: str = "{:,}") -> str:
-        return "-" if v is None else fmt.format(v)
-
-    colour = {"finished": "green", "running": "cyan", "not started": "dim", "dead": "red", "failed": "red", "unreadable": "red",
-              "interrupted": "yellow", "created": "white"}
-    table = Table(title=f"{len(rows)} runs")
-    for col in ("run", "state", "steps", "of", "first walk", "robust walk", "best eval", "at", "last eval",
-                "steps/s", "hours"):
-        table.add_column(col, justify="left" if col in ("run", "state") else "right")
-    for r in rows:
-        state = f"[{colour.get(r.state, 'white')}]{r.state}[/]" + (f": {escape(r.error)}" if r.error else "")
-        table.add_row(escape(r.run), state, num(r.steps), num(r.total_steps), num(r.first_walk_steps),
-                      num(r.robust_walk_steps), num(r.best_success, "{:.0%}"), num(r.best_at_steps),
-                      num(r.last_success, "{:.0%}"), num(r.steps_per_s, "{:.0f}"), f"{r.wall_s / 3600:.2f}")
-    console.print(table)
-    states = ", ".join(f"{n} {k}" for k, n in sorted(info["states"].items()))
-    line = (f"{states}; {info['walked']} of {info['runs']} walked (first walk), {info['walked_robustly']} robustly; "
-            f"{info['steps_done']:,} steps done, {info['steps_left']:,} to go")
-    if info["core_hours_left"] is not None and info["steps_left"]:
-        line += (f" at most, {info['core_hours_left']:.1f} h of one core at the runs' median "
-                 f"{info['median_steps_per_s']:.0f} steps/s")
-        if info["expected_core_hours_left"] is not None:
-            line += (f"; about {info['expected_core_hours_left']:.1f} h if each run takes the "
-                     f"{info['finished_mean_steps']:,.0f} steps the finished ones took on average")
-    console.print(line)
+    console.print(st.status_table(rows))
+    console.print(st.summary_line(info))
 
 
 @app.command("export", rich_help_panel=PANEL)
@@ -324,9 +283,9 @@ def export(
 def _register_sweep() -> None:
     """`sweep`, whose typer function lives beside its experiment (that module imports nothing
     heavy at import time, so --help stays quick)."""
-    from biped_bench.experiments.training.sweep import sweep_command
+    from biped_bench.experiments.training.sweep.command import SWEEP_HELP, sweep_command
 
-    app.command("sweep", rich_help_panel=PANEL)(sweep_command)
+    app.command("sweep", rich_help_panel=PANEL, help=SWEEP_HELP)(sweep_command)
 
 
 _register_sweep()

@@ -13,12 +13,18 @@ timing:
   default handler, restored as the command exited, and turn its exit status 130 into -15
   after it had said "interrupted". Called from Python (a notebook), the handlers are put back
   when the block ends, so the next Ctrl-C interrupts the notebook as before.
+
+A command that checks its input for a while before it begins (a sweep) catches the stop
+signals from its start with :func:`catch_stop_signals`: before :func:`stoppable` begins, a stop
+signal exits 130 at once (nothing was made); inside, it is a KeyboardInterrupt.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 from typing import Iterator
 
@@ -90,3 +96,67 @@ def deferred() -> Iterator[None]:
     if pending:  # only when the block ended normally: an error in it goes on as it was
         _ignore_further_stops()
         raise KeyboardInterrupt(f"signal {pending[0]} (held until the checkpoint was written)")
+
+
+# -- a command that begins after checking its input (a sweep) --------------------------------
+
+EXIT_INTERRUPTED = 130
+_begun = threading.Event()  # the command's work has begun: before it, a stop signal exits at once
+_what = ["the command"]  # what begins, for the message of a signal before it
+
+
+def _caught_stop_signals() -> list[int]:
+    """The signals :func:`catch_stop_signals` takes: :func:`stop_signals`, or both where its
+    handler is installed already (SIGINT then is ours, not inherited ignored)."""
+    if signal.getsignal(signal.SIGINT) is _on_stop_signal:
+        return [signal.SIGTERM, signal.SIGINT]
+    return stop_signals()
+
+
+def _on_stop_signal(signum: int, frame: object) -> None:
+    """The first stop signal stops the command (KeyboardInterrupt; before it began: exit 130 at
+    once, nothing was made); every later one is ignored, to the process's end. A second
+    SIGTERM used to meet the default handler, restored as the command exited, and turn its
+    exit status 130 into -15 (or cut a results file's write): one stop, one outcome, whatever
+    the timing."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        if signal.getsignal(sig) is _on_stop_signal:
+            signal.signal(sig, signal.SIG_IGN)
+    if not _begun.is_set():
+        sys.stderr.write(f"interrupted (signal {signum}) before {_what[0]} began: nothing was started or written\n")
+        sys.stderr.flush()
+        os._exit(EXIT_INTERRUPTED)
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def catch_stop_signals(what: str = "the sweep") -> None:
+    """From now on SIGTERM (and SIGINT, unless ignored) stop this process's command with exit
+    status 130 (see :func:`_on_stop_signal`); ``what`` names it in the message of a signal that
+    comes before it began. Main thread only (signals arrive there)."""
+    _what[0] = what
+    if threading.current_thread() is threading.main_thread():
+        for sig in _caught_stop_signals():
+            signal.signal(sig, _on_stop_signal)
+
+
+@contextlib.contextmanager
+def stoppable(what: str = "the sweep") -> Iterator[None]:
+    """The command's work itself: a stop signal raises KeyboardInterrupt inside. Handlers
+    installed here (a caller other than the command) are put back when the block ends without
+    a stop; after a stop the signals stay ignored (the caller is on its way out)."""
+    main = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.getsignal(sig) for sig in _caught_stop_signals()} if main else {}
+    catch_stop_signals(what)
+    _begun.set()
+    stopped = False
+    try:
+        yield
+    except KeyboardInterrupt:
+        stopped = True
+        raise
+    finally:
+        _begun.clear()
+        if main and not stopped:
+            for sig, handler in previous.items():
+                if handler is not None:
+                    signal.signal(sig, handler)

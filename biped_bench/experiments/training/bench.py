@@ -9,6 +9,7 @@ command that reproduces it, and a bench that was interrupted picks up where it s
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import signal
@@ -17,7 +18,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from biped_bench.store import runs
 from biped_bench.process.interrupt import interruptible
@@ -57,6 +58,39 @@ PLANS = {
     "full": BenchPlan("full", algo="ddpg", preset="paper-jax", seeds="0-9", steps=250_000, eval_every=5000, eval_episodes=5,
                       transfer_episodes=10, speed_args=("--steps", "500", "--rounds", "31", "--train-steps", "0")),
 }
+
+
+def plan_of(quick: bool = True, backends: str | None = None, seeds: str | None = None, steps: int | None = None,
+            preset: str | None = None, overrides: Sequence[str] = ()) -> BenchPlan:
+    """The quick (or full) plan with the given fields changed (None: the plan's own), checked:
+    ValueError for an unknown preset, a bad or out-of-bounds ``--set`` value or bad seeds,
+    before bench.json or any run is written."""
+    plan = PLANS["quick" if quick else "full"]
+    changes: dict = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps), ("preset", preset))
+                     if v is not None}
+    if overrides:
+        changes["overrides"] = (*plan.overrides, *overrides)
+    plan = dataclasses.replace(plan, **changes)
+    if preset or overrides:
+        from biped_bench import agents
+
+        # With --set, checked in full (the constructor's signature: SB3 or SBX is imported), so that
+        # a bad or out-of-bounds value is refused before bench.json or any run is written.
+        agents.resolve(plan.algo, plan.preset, agents.parse_overrides(list(plan.overrides)), check=bool(overrides))
+    if seeds:
+        from biped_bench.experiments.training.sweep import parse_seeds
+
+        parse_seeds(seeds)
+    return plan
+
+
+def finished_lines(plan: BenchPlan, result: dict, out: Path) -> list[str]:
+    """A finished bench's lines: its wall-clock over every session, this session's steps (s),
+    and where the report is."""
+    sessions = f" ({result['sessions']} sessions)" if result["sessions"] > 1 else ""
+    return [f"bench {plan.name} finished: {result['total_s'] / 60:.1f} min of wall-clock in all{sessions}; "
+            "this session: " + ", ".join(f"{k} {v:.0f} s" for k, v in result["timings_s"].items()),
+            f"report: {Path(out) / 'report.md'} and {Path(out) / 'report.html'}"]
 
 
 def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str, list[str]]]:

@@ -136,3 +136,44 @@ def summary(rows: Sequence[RunStatus]) -> dict[str, Any]:
 
 def as_dicts(rows: Sequence[RunStatus]) -> list[dict[str, Any]]:
     return [{**asdict(r), "steps_per_s": r.steps_per_s, "steps_left": r.steps_left} for r in rows]
+
+
+def _num(v: float | int | None, fmt: str = "{:,}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+STATE_COLOURS = {"finished": "green", "running": "cyan", "not started": "dim", "dead": "red", "failed": "red",
+                 "unreadable": "red", "interrupted": "yellow", "created": "white"}
+
+
+def status_table(rows: Sequence[RunStatus]):
+    """The rich table ``biped-bench status`` prints: one row per run (state, steps, first and
+    robust walk, best and last evaluation, steps/s, hours of training so far)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=f"{len(rows)} runs")
+    for col in ("run", "state", "steps", "of", "first walk", "robust walk", "best eval", "at", "last eval",
+                "steps/s", "hours"):
+        table.add_column(col, justify="left" if col in ("run", "state") else "right")
+    for r in rows:
+        state = f"[{STATE_COLOURS.get(r.state, 'white')}]{r.state}[/]" + (f": {escape(r.error)}" if r.error else "")
+        table.add_row(escape(r.run), state, _num(r.steps), _num(r.total_steps), _num(r.first_walk_steps),
+                      _num(r.robust_walk_steps), _num(r.best_success, "{:.0%}"), _num(r.best_at_steps),
+                      _num(r.last_success, "{:.0%}"), _num(r.steps_per_s, "{:.0f}"), f"{r.wall_s / 3600:.2f}")
+    return table
+
+
+def summary_line(info: dict[str, Any]) -> str:
+    """The line under the table: states, how many walked, steps done and to go, and the hours of
+    one core the rest needs at the runs' median rate (:func:`summary`'s ``info``)."""
+    states = ", ".join(f"{n} {k}" for k, n in sorted(info["states"].items()))
+    line = (f"{states}; {info['walked']} of {info['runs']} walked (first walk), {info['walked_robustly']} robustly; "
+            f"{info['steps_done']:,} steps done, {info['steps_left']:,} to go")
+    if info["core_hours_left"] is not None and info["steps_left"]:
+        line += (f" at most, {info['core_hours_left']:.1f} h of one core at the runs' median "
+                 f"{info['median_steps_per_s']:.0f} steps/s")
+        if info["expected_core_hours_left"] is not None:
+            line += (f"; about {info['expected_core_hours_left']:.1f} h if each run takes the "
+                     f"{info['finished_mean_steps']:,.0f} steps the finished ones took on average")
+    return line
