@@ -259,7 +259,8 @@ def test_ray_sweep_gives_the_same_runs_as_the_local_one(local_sweep, tmp_path):
 
 
 def _train_pids(run_name: str) -> list[int]:
-    """Processes running ``biped-bench train`` on ``run_name`` (from /proc: psutil is not needed)."""
+    """Processes training ``run_name``: a sweep's worker or ``biped-bench train`` (from /proc:
+    psutil is not needed)."""
     pids = []
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
@@ -268,7 +269,9 @@ def _train_pids(run_name: str) -> list[int]:
             argv = (proc / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"biped_bench.cli" in argv and b"train" in argv and any(run_name.encode() in a for a in argv):
+        # A sweep's training worker (its spec file is named by the run), or 'biped-bench train'.
+        trains = b"biped_bench.experiments.training.worker" in argv or (b"biped_bench.cli" in argv and b"train" in argv)
+        if trains and any(run_name.encode() in a for a in argv):
             pids.append(int(proc.name))
     return pids
 

@@ -1,7 +1,8 @@
 """``biped-bench bench``: the whole pipeline in one command.
 
-Trains every engine x seed through the sweep runner, then runs curves, speed, transfer,
-gait and report, each as the real command line writes it, into one results folder. Every
+Trains every engine x seed through the sweep runner (its Python API, in this process), then
+runs curves, speed, transfer, gait and report, each as the real command line writes it, into
+one results folder. Every
 step is a ``biped-bench`` command of its own, so each sub-folder's manifest names the
 command that reproduces it, and a bench that was interrupted picks up where it stopped
 (the sweep resumes unfinished runs; finished steps are kept and skipped).
@@ -15,6 +16,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -171,6 +173,50 @@ def _run_step(argv: list[str], heartbeat: Callable[[], None] = lambda: None, eve
         raise
 
 
+def _beat(heartbeat: Callable[[], None], every_s: float, stop: threading.Event) -> None:
+    """Call ``heartbeat`` every ``every_s`` seconds until ``stop`` is set (a thread's loop)."""
+    while not stop.wait(every_s):
+        heartbeat()
+
+
+def _sweep_step(plan: BenchPlan, out: Path, workers: int | None, heartbeat: Callable[[], None] = lambda: None,
+                every_s: float = HEARTBEAT_S) -> int:
+    """The bench's training, in this process (no CLI): :func:`~biped_bench.experiments.training.sweep.run`
+    of the plan's grid into ``out/runs``, its table printed as ``biped-bench sweep`` prints it,
+    ``heartbeat`` called every ``every_s`` seconds meanwhile. Returns the sweep command's exit
+    status: 0, 1 (a run failed) or 2 (the grid refused: bad input, another run in a folder,
+    another sweep writing it). Ctrl-C and SIGTERM stop the sweep's runs (resumable), then go on
+    up as KeyboardInterrupt."""
+    from rich.markup import escape
+
+    from biped_bench.experiments.training import sweep as sw
+    from biped_bench.process.console import make_console
+
+    err = make_console(stderr=True)
+    spec = sw.SweepSpec(out=Path(out) / "runs", backends=plan.backends, algos=plan.algo, presets=plan.preset,
+                        seeds=plan.seeds, steps=plan.steps, workers=workers, overrides=tuple(plan.overrides),
+                        eval_every=plan.eval_every, eval_episodes=plan.eval_episodes,
+                        stop_on_success=plan.stop_on_success)
+    err.print(f"sweep: {plan.steps:,} steps per run into {spec.out} "
+              f"({'local, ' + str(workers) + ' workers' if workers else 'local'})", highlight=False)
+    stop = threading.Event()
+    beating = threading.Thread(target=_beat, args=(heartbeat, every_s, stop), name="bench-heartbeat", daemon=True)
+    beating.start()
+    try:
+        result = sw.run(spec)
+    except ValueError as exc:  # a refused grid (SweepRefusedError), another sweep's lock (RunLockedError)
+        err.print(f"[bold red]error:[/] {escape(str(exc))}; nothing was started or written", highlight=False)
+        return 2
+    finally:
+        stop.set()
+        beating.join()
+    make_console().print(sw.results_table(result.rows, f"sweep: {len(result.rows)} runs in {result.wall_s:.0f} s: "
+                                          + ", ".join(f"{n} {s}" for s, n in result.counts.items())))
+    if result.failed:
+        err.print(f"[bold red]{result.failed} run(s) failed[/]; see the error column of {spec.out}/sweep.csv")
+    return 1 if result.failed else 0
+
+
 def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) -> dict:
     """Run every step of ``plan`` into ``out``; returns this session's timings and the total wall-clock
     over every session of the bench (seconds). Raises RuntimeError naming the step that failed (the
@@ -210,7 +256,8 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
                 echo(f"[{name}] {shlex.join(command)}")
                 t0 = time.perf_counter()
                 try:
-                    rc = _run_step([sys.executable, "-m", "biped_bench.cli", *args], lambda: record("running"))
+                    rc = (_sweep_step(plan, out, workers, lambda: record("running")) if name == "sweep" else
+                          _run_step([sys.executable, "-m", "biped_bench.cli", *args], lambda: record("running")))
                 finally:  # an interrupted step counts for the time it ran
                     session["timings_s"][name] = time.perf_counter() - t0
                 if rc != 0:

@@ -89,11 +89,7 @@ def sweep_command(
         os.kill(os.getpid(), signal.SIGTERM)
 
     def fail(message: str) -> NoReturn:
-        from rich.markup import escape
-
-        # Escaped: rich would take "[ray]" in "pip install 'biped-bench[ray]'" for markup.
-        err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
-        raise typer.Exit(EXIT_BAD_INPUT)
+        _refuse(err, message)
 
     spec = SweepSpec(out=out, backends=backends, algos=algos, presets=presets, seeds=seeds, steps=steps,
                      workers=workers, executor=executor, address=address, retries=retries, overrides=tuple(set_),
@@ -120,6 +116,15 @@ def sweep_command(
         _signal_again_failpoint()  # where a second SIGTERM once ended the process with -15
         raise typer.Exit(EXIT_INTERRUPTED)
     _print_result(result, err)
+
+
+def _refuse(err, message: str) -> NoReturn:
+    """The sweep's bad-input error on stderr, exit status 2."""
+    from rich.markup import escape
+
+    # Escaped: rich would take "[ray]" in "pip install 'biped-bench[ray]'" for markup.
+    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
+    raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _print_result(result: SweepResult, err) -> None:

@@ -297,7 +297,8 @@ def _one_attempt(spec: RunSpec, run: Path, steps: int, overrides: Sequence[str],
     header = (f"{earlier_log}== biped-bench sweep: {which}, {utc_timestamp(started)}, "
               f"host {os.uname().nodename}: biped-bench {' '.join(argv)}\n")
     with tempfile.TemporaryDirectory(prefix="biped-bench-worker-") as tmp:
-        spec_file = write_spec(Path(tmp) / "spec.json", **spec_json)
+        # Named by the run: its process list (ps, /proc) says which run a worker trains.
+        spec_file = write_spec(Path(tmp) / f"{run.name}.json", **spec_json)
         rc, tail = _attempt(_worker_command(spec_file), run, header)
     return rc, ("" if rc == 0 else _error_text(rc, tail, _status(run), started, run))
 
