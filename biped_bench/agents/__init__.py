@@ -253,16 +253,6 @@ def constructor_fields(algo: str, impl: str = "sb3") -> dict[str, Any]:
     return out
 
 
-def settable_fields(algo: str, impl: str = "sb3") -> dict[str, str]:
-    """Every field a preset or ``--set`` may give for ``algo``, name -> what it takes, in words."""
-    own = {"policy": " or ".join(map(repr, POLICIES)), "impl": " or ".join(map(repr, IMPLEMENTATIONS)),
-           "net_arch": NET_ARCH_WANTED, "activation": " or ".join(map(repr, ACTIVATIONS)),
-           "noise": f"null or a JSON object with {', '.join(NOISE_KEYS)}", "reward": "a reward name of the env",
-           "env": "a JSON object of env keyword arguments"}
-    fields = constructor_fields(check_algo(algo), impl)
-    return {**own, **{k: _RANGES[k][1] if k in _RANGES else _describe(a) for k, a in fields.items()}}
-
-
 def _is_callable_ann(ann: Any) -> bool:
     import collections.abc
     import typing
