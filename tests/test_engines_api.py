@@ -13,7 +13,7 @@ from biped_bench.experiments.engines import check as chk
 from biped_bench.experiments.engines import conformance as cf
 from biped_bench.experiments.engines import listing
 from biped_bench.experiments.engines import speed as sp
-from biped_bench.experiments.engines.result import InputError
+from biped_bench.experiments.result import InputError
 
 
 def read(path):

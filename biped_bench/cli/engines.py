@@ -10,7 +10,7 @@ import typer
 
 from biped_bench.store.paths import command_line, default_out
 from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift
-from biped_bench.experiments.engines.result import InputError
+from biped_bench.experiments.result import InputError
 
 PANEL = 'Engines'
 

@@ -1,29 +1,18 @@
-"""What the comparison experiments share: their :class:`Result` (rows, files written, summary),
-the :class:`InputError` a command turns into exit status 2, and the walker notes of the runs
-they replay (a policy trained on another walker than this checkout's answers another task).
-
-``Result``, ``InputError`` and ``prepare`` are the engines group's (one shape for every
-experiment a notebook calls); they are re-exported here so that the comparison modules name one
-place."""
+"""What the comparison experiments share: the walker notes of the runs they replay (a policy
+trained on another walker than this checkout's answers another task); and, re-exported from
+:mod:`biped_bench.experiments.result` so that the comparison modules name one place, the
+:class:`Result`, :class:`InputError`, ``prepare`` and notes every experiment has."""
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
-from biped_bench.experiments.engines.result import InputError, Result, prepare
+from biped_bench.experiments.result import InputError, Note, Result, prepare, to_stderr
 
 __all__ = ["InputError", "Result", "prepare", "replay_notes", "to_stderr", "Note"]
 
-Note = Callable[[str], None]  # where a note for the user goes (the CLI: its stderr console)
-
 _NAME = "\0run\0"  # a run name no folder has: the note of every run of one walker, the same text
-
-
-def to_stderr(text: str) -> None:
-    """The default :data:`Note`: a line on stderr (a notebook shows it as a warning-like line)."""
-    print(text, file=sys.stderr)
 
 
 def replay_notes(runs: Sequence[Path]) -> list[str]:

@@ -21,7 +21,7 @@ from rich.table import Table
 
 from biped_bench.backends import make_backend
 from biped_bench.env.gym_env import LEG_LABELS
-from biped_bench.experiments.engines.result import Result, prepare
+from biped_bench.experiments.result import Result, prepare
 from biped_bench.experiments.engines.torques import open_loop_torques
 from biped_bench.model.spec import WalkerSpec, load_spec
 

@@ -39,7 +39,7 @@ from rich.table import Table
 from biped_bench.backends import BACKEND_NAMES, Backend, make_backend
 from biped_bench.backends.base import LoadedModel, PhysicsConfig, PhysicsDivergedError, quiet_c_output
 from biped_bench.experiments.engines.check import bent_start
-from biped_bench.experiments.engines.result import InputError, Result, prepare
+from biped_bench.experiments.result import InputError, Result, prepare
 from biped_bench.experiments.engines.torques import noise_torques, open_loop_torques
 from biped_bench.model.spec import DEFAULT_URDF, WalkerSpec, load_spec
 

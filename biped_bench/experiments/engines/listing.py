@@ -8,7 +8,7 @@ import warnings
 from rich.markup import escape
 from rich.table import Table
 
-from biped_bench.experiments.engines.result import Result
+from biped_bench.experiments.result import Result
 
 
 def engine_row(name: str, entry) -> dict:

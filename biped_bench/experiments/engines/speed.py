@@ -26,7 +26,7 @@ import numpy as np
 from rich.table import Table
 
 from biped_bench.backends.base import PhysicsConfig
-from biped_bench.experiments.engines.result import InputError, Result, prepare
+from biped_bench.experiments.result import InputError, Result, prepare
 from biped_bench.experiments.engines.torques import open_loop_torques
 from biped_bench.process import placement
 

@@ -40,7 +40,7 @@ from typing import Any
 
 from biped_bench.store.io import MANIFEST, ResultExistsError, parse_json, write_json
 from biped_bench.store.io import utc_timestamp
-from biped_bench.experiments.publishing.result import Result
+from biped_bench.experiments.result import Result
 
 DATA_SUFFIXES = (".csv", ".json", ".png", ".md", ".html", ".npz", ".mp4", ".gif")
 # Folders that are never data: resumable state, caches, TensorBoard's binary event logs.

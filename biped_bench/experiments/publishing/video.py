@@ -13,7 +13,6 @@ episodes, so a film shows the very episodes of an evaluation with the same seed.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from biped_bench.experiments.publishing.result import Result
+from biped_bench.experiments.result import Result, to_stderr
 from biped_bench.store.io import finish_out_dir, prepare_out_dir, write_csv
 from biped_bench.render.film import GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
 from biped_bench.render.frame import View
@@ -152,16 +151,13 @@ def _film_episode(shoot: _Shoot, ep_seed: int, files: list[Path], events: list[d
     return info
 
 
-def _to_stderr(text: str) -> None:
-    print(text, file=sys.stderr)
-
 
 def run(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1,
         out: Path | None = None, overwrite: bool = False, command: str = "",
         max_steps: int | None = None, trust: bool = False, gif: bool = True,
         panel: View = View(360, 202), gif_max_bytes: int = GIF_MAX_BYTES,
         on_step: Callable[[str, int, int], None] | None = None,
-        note: Callable[[str], None] = _to_stderr) -> Result:
+        note: Callable[[str], None] = to_stderr) -> Result:
     """Films of the runs in ``paths`` (rows) in ``backends`` (columns), one MP4 (and GIF) per
     episode, ``events.csv`` and the manifest in ``out``. ``on_step(phase, done, total)``
     reports progress ("simulate": episodes recorded; "film": frames drawn); ``note`` gets one

@@ -1,26 +1,23 @@
 """``biped-bench bench``: the whole pipeline in one command.
 
-Trains every engine x seed through the sweep runner (its Python API, in this process), then
-runs curves, speed, transfer, gait and report, each as the real command line writes it, into
-one results folder. Every
-step is a ``biped-bench`` command of its own, so each sub-folder's manifest names the
-command that reproduces it, and a bench that was interrupted picks up where it stopped
+Trains every engine x seed through the sweep runner, then runs curves, speed, transfer, gait
+and report into one results folder, each through its experiment's Python API in this process
+(no CLI in a subprocess). Each step stands for a ``biped-bench`` command of its own, which its
+sub-folder's manifest records as the command that reproduces it, and a bench that was interrupted picks up where it stopped
 (the sweep resumes unfinished runs; finished steps are kept and skipped).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import shlex
-import signal
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 from biped_bench.store import runs
 from biped_bench.process.interrupt import interruptible
@@ -149,34 +146,23 @@ def read_sessions(out: Path) -> list[dict]:
 HEARTBEAT_S = 60.0  # how often bench.json's wall-clock is brought up to date during a step
 
 
-def _run_step(argv: list[str], heartbeat: Callable[[], None] = lambda: None, every_s: float = HEARTBEAT_S) -> int:
-    """Run ``argv`` (a ``biped-bench`` step) as a child process and return its exit code, calling
-    ``heartbeat`` every ``every_s`` seconds while it runs (a killed bench then keeps its time up
-    to the last call). On KeyboardInterrupt (Ctrl-C, or SIGTERM through :func:`interruptible`)
-    the child is sent SIGTERM and waited for, so that it marks its runs interrupted instead of
-    going on alone; then the interrupt goes on up."""
-    proc = subprocess.Popen(argv)
+@contextlib.contextmanager
+def beating(heartbeat: Callable[[], None], every_s: float = HEARTBEAT_S) -> Iterator[None]:
+    """Call ``heartbeat`` every ``every_s`` seconds, from a thread, while the block runs (a step:
+    a killed bench then keeps its time up to the last call)."""
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(every_s):
+            heartbeat()
+
+    thread = threading.Thread(target=beat, name="bench-heartbeat", daemon=True)
+    thread.start()
     try:
-        while True:
-            try:
-                return proc.wait(timeout=every_s)
-            except subprocess.TimeoutExpired:
-                heartbeat()
-    except KeyboardInterrupt:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)  # Ctrl-C reached it already (one process group); SIGTERM did not
-            try:
-                proc.wait(timeout=300)  # a sweep stops its training runs first
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        raise
-
-
-def _beat(heartbeat: Callable[[], None], every_s: float, stop: threading.Event) -> None:
-    """Call ``heartbeat`` every ``every_s`` seconds until ``stop`` is set (a thread's loop)."""
-    while not stop.wait(every_s):
-        heartbeat()
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 def _sweep_step(plan: BenchPlan, out: Path, workers: int | None, heartbeat: Callable[[], None] = lambda: None,
@@ -199,22 +185,86 @@ def _sweep_step(plan: BenchPlan, out: Path, workers: int | None, heartbeat: Call
                         stop_on_success=plan.stop_on_success)
     err.print(f"sweep: {plan.steps:,} steps per run into {spec.out} "
               f"({'local, ' + str(workers) + ' workers' if workers else 'local'})", highlight=False)
-    stop = threading.Event()
-    beating = threading.Thread(target=_beat, args=(heartbeat, every_s, stop), name="bench-heartbeat", daemon=True)
-    beating.start()
     try:
-        result = sw.run(spec)
+        with beating(heartbeat, every_s):
+            result = sw.run(spec)
     except ValueError as exc:  # a refused grid (SweepRefusedError), another sweep's lock (RunLockedError)
         err.print(f"[bold red]error:[/] {escape(str(exc))}; nothing was started or written", highlight=False)
         return 2
-    finally:
-        stop.set()
-        beating.join()
     make_console().print(sw.results_table(result.rows, f"sweep: {len(result.rows)} runs in {result.wall_s:.0f} s: "
                                           + ", ".join(f"{n} {s}" for s, n in result.counts.items())))
     if result.failed:
         err.print(f"[bold red]{result.failed} run(s) failed[/]; see the error column of {spec.out}/sweep.csv")
     return 1 if result.failed else 0
+
+
+def _step_call(name: str, plan: BenchPlan, out: Path, command: str) -> Callable[[], list[Path]]:
+    """Step ``name`` of the bench (not its training) as its experiment's Python API, its manifest
+    recording ``command`` (the biped-bench command that remakes it); the call returns the files
+    it wrote."""
+    from biped_bench.backends import parse_backends
+
+    out, runs_dir = Path(out), Path(out) / "runs"
+    engines = parse_backends(plan.backends)
+    if name == "curves":
+        from biped_bench.experiments.comparison import curves
+
+        # Its manifest's command is curves' own (every option spelled out), as the command's is.
+        return lambda: curves.run([runs_dir], out / "curves").files
+    if name == "speed":
+        from biped_bench.experiments.engines import speed
+
+        opts = dict(zip(plan.speed_args[::2], plan.speed_args[1::2]))
+        return lambda: speed.run(engines, out / "speed", int(opts["--steps"]), int(opts["--rounds"]),
+                                 train_steps=int(opts["--train-steps"]), runs=[runs_dir], command=command).files
+    if name in ("transfer", "gait"):
+        return _comparison_call(name, plan, out, engines, command)
+    from biped_bench.experiments.publishing import report
+
+    return lambda: report.run(out, out).files
+
+
+def _comparison_call(name: str, plan: BenchPlan, out: Path, engines: list[str], command: str) -> Callable[[], list[Path]]:
+    """The transfer or gait step: its folder prepared as the command prepares it, then the run."""
+    from biped_bench.experiments.comparison import gait, transfer
+    from biped_bench.experiments.comparison.common import prepare
+
+    runs_dir, target = Path(out) / "runs", Path(out) / name
+
+    def transfer_step() -> list[Path]:
+        prepare(target, False)
+        return transfer.run([runs_dir], engines, plan.transfer_episodes, 0, out=target, changes={},
+                            command=command).files
+
+    def gait_step() -> list[Path]:
+        configs = gait.runs_of(sorted(runs_dir.glob("*-s0")) or [runs_dir])
+        prepare(target, False)
+        return gait.run(list(configs), None, 0, out=target, changes={}, command=command).files
+
+    return transfer_step if name == "transfer" else gait_step
+
+
+def _call_step(name: str, plan: BenchPlan, out: Path, command: str, heartbeat: Callable[[], None] = lambda: None,
+               every_s: float = HEARTBEAT_S) -> int:
+    """Run step ``name`` in this process (:func:`_step_call`), ``heartbeat`` every ``every_s``
+    seconds meanwhile; returns the exit status its command would give: 0, 2 (bad input, said
+    as ``error: ...``) or 1 (it failed)."""
+    from rich.markup import escape
+
+    from biped_bench.process.console import make_console
+
+    err = make_console(stderr=True)
+    try:
+        with beating(heartbeat, every_s):
+            files = _step_call(name, plan, out, command)()
+    except ValueError as exc:  # InputError, a folder or runs it cannot take
+        err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
+        return 2
+    except Exception as exc:  # noqa: BLE001  a step that failed: the bench says which
+        err.print(f"[bold red]error:[/] {name} failed: {escape(f'{type(exc).__name__}: {exc}')}", highlight=False)
+        return 1
+    make_console().print(f"wrote {', '.join(str(f) for f in files)}", highlight=False)
+    return 0
 
 
 def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) -> dict:
@@ -257,7 +307,7 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
                 t0 = time.perf_counter()
                 try:
                     rc = (_sweep_step(plan, out, workers, lambda: record("running")) if name == "sweep" else
-                          _run_step([sys.executable, "-m", "biped_bench.cli", *args], lambda: record("running")))
+                          _call_step(name, plan, out, command_line(args), lambda: record("running")))
                 finally:  # an interrupted step counts for the time it ran
                     session["timings_s"][name] = time.perf_counter() - t0
                 if rc != 0:

@@ -21,7 +21,7 @@ from biped_bench.experiments.engines.accuracy.measures import (EnergyMeter, meas
 from biped_bench.experiments.engines.accuracy.reference import limit_margin, motion_torques, reference_motion
 from biped_bench.experiments.engines.accuracy.speed import measure_speed
 from biped_bench.experiments.engines.accuracy.variants import Variants
-from biped_bench.experiments.engines.result import InputError, Result, prepare
+from biped_bench.experiments.result import InputError, Result, prepare
 
 Progress = Callable[[str, int, int], None]  # (what, settings done, settings in all)
 

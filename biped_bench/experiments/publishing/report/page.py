@@ -14,7 +14,7 @@ from biped_bench.experiments.publishing.report.html import render_html
 from biped_bench.experiments.publishing.report.markdown import render_markdown
 from biped_bench.experiments.publishing.report.sections import (RUN_COLUMNS, VERSION_KEYS, bench_section,
                                                                 result_section, run_rows)
-from biped_bench.experiments.publishing.result import Result
+from biped_bench.experiments.result import Result
 from biped_bench.store.paths import portable_arg, relative_to
 
 

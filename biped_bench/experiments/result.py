@@ -1,7 +1,10 @@
-"""What an experiment of the engines group returns to its caller (a command or a notebook)."""
+"""What every experiment returns to its caller (a command or a notebook), the error a command turns
+into exit status 2, and where an experiment's notes for the user go."""
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -9,8 +12,9 @@ from typing import Any
 
 @dataclass
 class Result:
-    """One finished experiment: its rows (what its main CSV holds, as dicts), the files it wrote
-    (the manifest last, not listed) and a summary of named values (what the command reports)."""
+    """One finished experiment: its rows (what its main CSV or table holds, as dicts), the files it
+    wrote (the manifest, written last, is not listed) and a summary of named values (what the
+    command reports)."""
 
     rows: list[dict]
     files: list[Path] = field(default_factory=list)
@@ -31,3 +35,11 @@ def prepare(out: Path, overwrite: bool = False) -> Path:
         return prepare_out_dir(out, overwrite)
     except (ValueError, ResultExistsError) as exc:
         raise InputError(str(exc)) from exc
+
+
+Note = Callable[[str], None]  # where a note for the user goes (the CLI: its stderr)
+
+
+def to_stderr(text: str) -> None:
+    """The default :data:`Note`: a line on stderr (a notebook shows it as a warning-like line)."""
+    print(text, file=sys.stderr)
