@@ -104,15 +104,17 @@ def test_full_plan_is_the_papers_ddpg_on_jax_over_ten_seeds(tmp_path):
 
 
 def test_a_step_beats_while_it_runs_and_a_session_left_running_reads_as_killed(tmp_path):
-    from biped_bench.experiments.training.bench import BENCH_JSON, _run_step, read_sessions
+    from biped_bench.experiments.training.bench import BENCH_JSON, beating, read_sessions
     from biped_bench.store.io import write_json
 
     beats = []
     t0 = time.perf_counter()
-    rc = _run_step([sys.executable, "-c", "import time, sys; time.sleep(2.2); sys.exit(3)"],
-                   lambda: beats.append(time.perf_counter()), every_s=0.5)
-    elapsed = time.perf_counter() - t0  # more than 2.2 s on a busy machine: the child starts slowly
-    assert rc == 3 and 3 <= len(beats) <= elapsed / 0.5 + 1
+    with beating(lambda: beats.append(time.perf_counter()), every_s=0.5):
+        time.sleep(2.2)  # a step at work
+    elapsed = time.perf_counter() - t0
+    n = len(beats)
+    time.sleep(1.0)
+    assert 3 <= n <= elapsed / 0.5 + 1 and len(beats) == n  # it beat meanwhile, and stopped with the block
     write_json(tmp_path / BENCH_JSON, {"total_s": 130.0, "sessions": [
         {"wall_s": 100.0, "ended": "running"}, {"wall_s": 30.0, "ended": "interrupted"}]})
     assert [s["ended"] for s in read_sessions(tmp_path)] == ["killed", "interrupted"]
