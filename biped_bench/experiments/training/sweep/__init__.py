@@ -54,14 +54,14 @@ when they come.
 The parts: :mod:`.grid` (the runs and their names), :mod:`.folder` (what a results folder may
 take, sweep.csv's rows), :mod:`.local` (a run's attempts, the local executor), :mod:`.ray_tasks`
 (the Ray executor), :mod:`.live` (the live summary), :mod:`.api` (:func:`run`, :func:`sweep`),
-:mod:`.command` (``biped-bench sweep``); the stop signals are
+:mod:`.table` (what ``biped-bench sweep``, in :mod:`biped_bench.cli.training`, prints); the stop signals are
 :func:`biped_bench.process.interrupt.catch_stop_signals` and :func:`~biped_bench.process.interrupt.stoppable`.
 """
 
 from biped_bench.experiments.training.sweep.api import (EXECUTORS, SweepResult, SweepSpec, plan, run,  # noqa: F401
                                                         sweep, sweep_args)
-from biped_bench.experiments.training.sweep.command import (EXIT_INTERRUPTED, SIGNAL_AT_START_ENV,  # noqa: F401
-                                                            results_table, sweep_command)
+from biped_bench.experiments.training.sweep.table import (EXIT_INTERRUPTED, SIGNAL_AT_START_ENV,  # noqa: F401
+                                                            results_table)
 from biped_bench.experiments.training.sweep.folder import (LOG_NAME, SWEEP_COLUMNS, SWEEP_LOCK,  # noqa: F401
                                                            SweepRefusedError, check_grid)
 from biped_bench.experiments.training.sweep.grid import (MAX_RUNS, MAX_SEEDS, RunSpec, check_randomized,  # noqa: F401
