@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import pytest
 
@@ -42,7 +43,11 @@ def test_check_run_returns_what_it_wrote(tmp_path):
 
 
 def test_speed_run_measures_each_engine_and_dt(tmp_path):
+    cpus = os.sched_getaffinity(0)
     result = sp.run(["mujoco"], tmp_path / "speed", steps=10, rounds=1, dt="0.001,0.002", train_steps=0)
+    # Measured on one core, and the caller's CPUs given back: a bench or a notebook that called it
+    # was left pinned to one core (the placement tests after an in-process bench then failed).
+    assert result.summary["cpu_core"] in cpus and os.sched_getaffinity(0) == cpus
     assert [(r["engine"], r["dt_s"]) for r in result.rows] == [("mujoco", 0.001), ("mujoco", 0.002)]
     assert all(r["raw_steps_per_s"] > 0 and r["env_steps_per_s"] > 0 for r in result.rows)
     assert [f.name for f in result.files] == ["speed.csv", "speed.png"]

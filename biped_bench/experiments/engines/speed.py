@@ -38,7 +38,9 @@ SPEED_COLUMNS = ("engine", "dt_s", "raw_steps_per_s", "env_steps_per_s", "env_ov
 
 
 def pin_to_one_core() -> int | None:
-    """Run on one CPU core, the idlest (the figures are per core); returns it, or None if not possible."""
+    """Run on one CPU core, the idlest (the figures are per core), until this process ends (for a
+    benchmark script; in a library call use :func:`biped_bench.process.placement.one_cpu`, which
+    gives the CPUs back); returns it, or None if not possible."""
     try:
         core, _lock = placement.choose_cpu()  # its lock, if any, is held until this process ends
         os.sched_setaffinity(0, {core})
@@ -268,11 +270,10 @@ def run(engines: list[str], out: Path, steps: int = 500, rounds: int = 21, dt: s
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     prepare(out, overwrite)
-    core = pin_to_one_core()
-    rows = []
-    for engine in engines:
-        for dt_s in dts:
-            rows.append(measure_row(engine, dt_s, dt_s == dts[0], steps, rounds, train_steps, preset, rates, progress))
+    # One core for the measuring, given back after: a bench or a notebook that calls this is not left pinned.
+    with placement.one_cpu() as core:
+        rows = [measure_row(engine, dt_s, dt_s == dts[0], steps, rounds, train_steps, preset, rates, progress)
+                for engine in engines for dt_s in dts]
     files = [write_csv(out / "speed.csv", rows, SPEED_COLUMNS), plot_speed(rows, out / "speed.png")]
     finish_out_dir(out, command, files, {"cpu_core": core})
     return Result(rows, files, {"cpu_core": core})

@@ -99,7 +99,7 @@ def run(engines: list[str], out: Path, dt: str | None = None, solvers: str = "al
     ``out`` are checked first (:class:`InputError`). The speed rounds run pinned to one core.
     Result: rows are accuracy.csv's; summary has ``cpu_core``, ``dt_s`` and ``reference``.
     """
-    from biped_bench.experiments.engines.speed import pin_to_one_core
+    from biped_bench.process import placement
     from biped_bench.store.io import atomic_write_text, finish_out_dir, write_csv
 
     try:
@@ -109,8 +109,8 @@ def run(engines: list[str], out: Path, dt: str | None = None, solvers: str = "al
         raise InputError(str(exc)) from exc
     prepare(out, overwrite)
     steps, rounds = speed_steps or (50 if quick else 100), speed_rounds or (2 if quick else 5)
-    core = pin_to_one_core()
-    rows, reference = run_accuracy(engines, dts, grid, steps, rounds, progress)
+    with placement.one_cpu() as core:  # the speed rounds on one core, given back after
+        rows, reference = run_accuracy(engines, dts, grid, steps, rounds, progress)
     files = [write_csv(out / "accuracy.csv", rows, ACCURACY_COLUMNS),
              plot_tradeoff(rows, out / "tradeoff.png"), plot_energy(rows, out / "energy.png"),
              plot_contacts(rows, out / "contacts.png"), plot_friction(rows, out / "friction.png"),
