@@ -3,6 +3,9 @@ the engine-list option, the progress bar and the version-drift warning."""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
+from typing import Any
 from pathlib import Path
 from typing import NoReturn
 
@@ -67,15 +70,22 @@ def say_version_drift(paths: list[Path] | None = None) -> None:
         err.print(f"[yellow]note:[/] {warning}", highlight=False)
 
 
+def progress_bar(enabled: bool, *columns: Any):
+    """The one rich progress bar of every command, on stderr: what, a bar, done/total, any extra
+    ``columns``, time spent and left. ``enabled`` False (``--no-progress``, or not a terminal):
+    it prints nothing."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), *columns,
+                    TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
+                    disable=not enabled)
+
+
 def live_progress(total: int, label: str, enabled: bool):
     """A rich progress bar: steps, steps/s, the last evaluation, time left."""
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)
+    from rich.progress import TextColumn
 
-    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                        TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[last_eval]}"),
-                        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
-                        console=err, disable=not enabled, transient=False)
+    progress = progress_bar(enabled, TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[last_eval]}"))
     task = progress.add_task(label, total=total, rate="", last_eval="no evaluation yet")
     start = {"t": None, "steps": None}
 
@@ -91,3 +101,19 @@ def live_progress(total: int, label: str, enabled: bool):
             f"success {last_eval['success_rate']:.0%}")
         progress.update(task, completed=steps, rate=f"{rate:,.0f} steps/s", last_eval=text)
     return progress, update
+
+
+@contextlib.contextmanager
+def spinner() -> Iterator[Callable[[str], None]]:
+    """A spinner on stderr that shows from the first line the work says (so nothing spins before
+    the inputs have passed their checks), with that line; gone when the block ends."""
+    status = err.status("")
+
+    def say(text: str) -> None:
+        status.start()
+        status.update(text)
+
+    try:
+        yield say
+    finally:
+        status.stop()

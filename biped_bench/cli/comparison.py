@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 
 from biped_bench.store.paths import default_out
-from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP
+from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP, progress_bar as make_progress
 from biped_bench.experiments.comparison.common import prepare
 
 PANEL = 'Comparison'
@@ -170,13 +170,10 @@ def robustness(
     where it stopped.
     """
     from biped_bench.experiments.comparison import robustness as rb
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     engines = engine_list(backends)
-    progress = Progress(TextColumn("[bold]evaluating grid points"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
-                        disable=not (progress_bar and err.is_terminal))
-    task = progress.add_task("grid", total=None)
+    progress = make_progress(progress_bar and err.is_terminal)
+    task = progress.add_task("evaluating grid points", total=None)
     with _failing(out):
         params = rb.parse_params(param, engines)
         say_version_drift(paths)

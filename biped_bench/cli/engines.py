@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from biped_bench.store.paths import command_line, default_out
-from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift
+from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, spinner, progress_bar as make_progress
 from biped_bench.experiments.result import InputError
 
 PANEL = 'Engines'
@@ -91,18 +91,11 @@ def conformance(
     """
     from biped_bench.experiments.engines import conformance as cf
 
-    status = err.status("")
-
-    def checking(name: str) -> None:
-        status.start()  # at the first check, once the inputs have passed
-        status.update(f"checking {name}")
-
-    try:
-        result = cf.run(backend, out, physics, overwrite, command_line(), checking)
-    except InputError as exc:
-        fail(str(exc))
-    finally:
-        status.stop()
+    with spinner() as say:
+        try:
+            result = cf.run(backend, out, physics, overwrite, command_line(), lambda name: say(f"checking {name}"))
+        except InputError as exc:
+            fail(str(exc))
     console.print(cf.table(result))
     console.print(f"wrote {result.files[0]}")
     engine, failed, n = result.summary["engine"], result.summary["failed"], len(result.rows)
@@ -134,18 +127,11 @@ def speed(
     from biped_bench.experiments.engines import speed as sp
 
     engines = engine_list(backends)
-    status = err.status("measuring")
-
-    def measuring(what: str) -> None:
-        status.start()  # at the first measurement, once the inputs have passed
-        status.update(what)
-
-    try:
-        result = sp.run(engines, out, steps, rounds, dt, train_steps, preset, runs, overwrite, command_line(), measuring)
-    except InputError as exc:
-        fail(str(exc))
-    finally:
-        status.stop()
+    with spinner() as say:
+        try:
+            result = sp.run(engines, out, steps, rounds, dt, train_steps, preset, runs, overwrite, command_line(), say)
+        except InputError as exc:
+            fail(str(exc))
     console.print(sp.table(result))
     console.print(f"wrote {', '.join(str(f) for f in result.files)}")
 
@@ -180,12 +166,9 @@ def accuracy(
     test is built and why.
     """
     from biped_bench.experiments.engines import accuracy as acc
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     engines = engine_list(backends)
-    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=err,
-                        disable=not (progress_bar and err.is_terminal))
+    progress = make_progress(progress_bar and err.is_terminal)
     task = progress.add_task("accuracy", total=None)
 
     def update(what: str, done: int, total: int) -> None:

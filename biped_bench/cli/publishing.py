@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from biped_bench.store.paths import check_out_dir, command_line, default_out
-from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP
+from biped_bench.cli.app import app, console, err, fail, engine_list, say_version_drift, TRUST_HELP, progress_bar as make_progress
 
 PANEL = 'Publishing'
 
@@ -74,12 +74,9 @@ def _note(text: str) -> None:
 def _film_progress(enabled: bool):
     """(a rich progress bar on stderr, its ``on_step(phase, done, total)``): one bar for the
     episodes simulated, one per film drawn and encoded."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
     label = {"simulate": "simulating episodes", "film": "drawing and encoding frames"}
     task: dict[str, int] = {}
-    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                        TextColumn("left"), TimeRemainingColumn(), console=err, disable=not enabled)
+    progress = make_progress(enabled)
 
     def on_step(phase: str, done: int, total: int) -> None:
         if phase not in task or done == 1:  # one bar for the episodes, one per film
