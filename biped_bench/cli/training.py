@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import typer
 from rich.table import Table
@@ -320,19 +320,11 @@ def sweep_command(
 ) -> None:
     """``biped-bench sweep`` (its help: SWEEP_HELP): a thin parser of
     :class:`~biped_bench.experiments.training.sweep.SweepSpec` for its ``run``."""
-    import os
-    import signal
-
-    from biped_bench.experiments.training.sweep import (SIGNAL_AT_START_ENV, SweepRefusedError, SweepSpec,
-                                                        default_workers, plan, run)
+    from biped_bench.experiments.training.sweep import SweepRefusedError, SweepSpec, default_workers, plan, run
     from biped_bench.experiments.training.sweep.folder import _plural
-    from biped_bench.process.interrupt import catch_stop_signals
     from biped_bench.store import runs
 
-    catch_stop_signals()  # a stop signal from here on exits 130, whenever it comes
-    if os.environ.get(SIGNAL_AT_START_ENV):
-        os.kill(os.getpid(), signal.SIGTERM)
-
+    _sweep_stops()
     spec = SweepSpec(out=out, backends=backends, algos=algos, presets=presets, seeds=seeds, steps=steps,
                      workers=workers, executor=executor, address=address, retries=retries, overrides=tuple(set_),
                      eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
@@ -353,13 +345,32 @@ def sweep_command(
     except SweepRefusedError as exc:  # a folder of the grid holds another run: nothing was started or written
         fail(f"{exc}; nothing was started or written")
     except KeyboardInterrupt as exc:  # SIGTERM, or SIGINT unless ignored; any later one is ignored
-        err.print(f"[yellow]interrupted[/] ({exc}): {out}/sweep.csv has what is known; every run folder is "
-                  "resumable: run the same command again to go on", highlight=False)
-        from biped_bench.experiments.training.sweep.local import _signal_again_failpoint
-
-        _signal_again_failpoint()  # where a second SIGTERM once ended the process with -15
-        raise typer.Exit(EXIT_INTERRUPTED)
+        _sweep_interrupted(exc, out)
     _print_sweep(result)
+
+
+def _sweep_stops() -> None:
+    """From here on a stop signal exits the sweep with 130, whenever it comes (and the failpoint
+    that sends one as the command starts)."""
+    import os
+    import signal
+
+    from biped_bench.experiments.training.sweep import SIGNAL_AT_START_ENV
+    from biped_bench.process.interrupt import catch_stop_signals
+
+    catch_stop_signals()
+    if os.environ.get(SIGNAL_AT_START_ENV):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _sweep_interrupted(exc: BaseException, out: Path) -> NoReturn:
+    """A stopped sweep: what is kept and how to go on; exit status 130."""
+    from biped_bench.experiments.training.sweep.local import _signal_again_failpoint
+
+    err.print(f"[yellow]interrupted[/] ({exc}): {out}/sweep.csv has what is known; every run folder is "
+              "resumable: run the same command again to go on", highlight=False)
+    _signal_again_failpoint()  # where a second SIGTERM once ended the process with -15
+    raise typer.Exit(EXIT_INTERRUPTED)
 
 
 def _print_sweep(result) -> None:
