@@ -48,7 +48,7 @@ class DartBackend(Backend):
         super().__init__(spec, physics)
         if physics.contact_timeconst_s is not None:
             raise ValueError("dart: contact_timeconst_s is not available: DART's contacts are rigid constraints "
-                             "with no stiffness or time constant to set (it is for pybullet and mujoco)")
+                             "with no stiffness or time constant to set (it is for pybullet, mujoco and drake)")
         world = self._make_world(physics)
         robot = self._load_robot(spec, physics)
         ground = self._make_ground(physics)
