@@ -1,5 +1,5 @@
 # Two commands do all of the set-up themselves on a fresh machine with Python 3.11:
-#   make demo   - create .venv, install, run the main job (the quick benchmark, about 7-8 min after the install)
+#   make demo   - create .venv, install, run the main job (the quick benchmark, 7-13 min after the install)
 #   make test   - create .venv, install, run the test suite
 # Both install the exact versions of requirements.lock (the ones results/ was made with).
 #   make lock   - regenerate requirements.lock in a fresh venv (see the target below)
@@ -28,7 +28,7 @@ install: $(BIN)/biped-bench
 
 demo: install
 	@echo "make demo: biped-bench check, then the quick benchmark (biped-bench bench --quick) into $(OUT);"
-	@echo "  about 7-8 minutes on an idle 2-core machine after the install (measured: 7 min 24 s)."
+	@echo "  7-13 minutes on an idle 2-core machine after the install (measured: 7 min 24 s on one CPU, 12 min 38 s on a slower one)."
 	$(BIN)/biped-bench check --out $(OUT)/check --overwrite
 	$(BIN)/biped-bench bench --quick --out $(OUT)
 	@echo "make demo: done. The report: $(OUT)/report.md and $(OUT)/report.html (the check: $(OUT)/check)."
