@@ -10,7 +10,7 @@ from pathlib import Path
 
 from biped_bench.experiments.result import InputError, Note, Result, prepare, to_stderr
 
-__all__ = ["InputError", "Result", "prepare", "replay_notes", "to_stderr", "Note"]
+__all__ = ["InputError", "Result", "prepare", "replay_notes", "settled", "to_stderr", "Note"]
 
 _NAME = "\0run\0"  # a run name no folder has: the note of every run of one walker, the same text
 
@@ -36,3 +36,9 @@ def replay_notes(runs: Sequence[Path]) -> list[str]:
         else:  # one run, or a note worded otherwise than this grouping knows: each run its own line
             notes += [text.replace(_NAME, name) for name in group]
     return notes
+
+
+def settled(row: dict) -> str:
+    """``"  (settled: 0.5 outside)"`` where a probability of improvement's 95 % interval
+    ``[low, high]`` leaves out 0.5 (the two sides told apart), else ``""``."""
+    return "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"

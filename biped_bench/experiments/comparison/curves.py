@@ -560,11 +560,12 @@ def unfinished_runs(seeds: dict[str, list[dict]]) -> list[str]:
 
 def improvement_lines(improvement: Sequence[dict]) -> list[str]:
     """One line per probability of improvement, "(settled: 0.5 outside)" where its interval says."""
+    from biped_bench.experiments.comparison.common import settled
+
     lines = []
     for row in improvement:
-        settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
         lines.append(f"P({row['group_x']} beats {row['group_y']} on {row['score']}) = {row['probability']:.2f} "
-                     f"[{row['low']:.2f}, {row['high']:.2f}]{settled}")
+                     f"[{row['low']:.2f}, {row['high']:.2f}]{settled(row)}")
     return lines
 
 

@@ -298,11 +298,12 @@ def table(result: Result) -> Table:
 
 def improvement_lines(improvement: Sequence[dict]) -> list[str]:
     """One line per probability of improvement, "(settled: 0.5 outside)" where its interval says."""
+    from biped_bench.experiments.comparison.common import settled
+
     lines = []
     for row in improvement:
-        settled = "" if row["low"] <= 0.5 <= row["high"] else "  (settled: 0.5 outside)"
         lines.append(f"P({row['x']} beats {row['y']}) = {row['probability']:.2f} [{row['low']:.2f}, "
-                     f"{row['high']:.2f}] over {row['tasks']}{settled}")
+                     f"{row['high']:.2f}] over {row['tasks']}{settled(row)}")
     return lines
 
 
