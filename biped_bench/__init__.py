@@ -21,6 +21,8 @@ ENGINE_ENV_IDS = {
     "drake": "BipedBench-Drake-v0",  # registered always; made only where drake is installed
 }
 
+ROBOT_ENV_IDS = {"hopper": "BipedBench-Hopper-v0", "walker2d": "BipedBench-Walker2d-v0"}
+
 
 def _register() -> None:
     from biped_bench.env.gym_env import MAX_EPISODE_STEPS
@@ -34,6 +36,10 @@ def _register() -> None:
     for backend, env_id in ENGINE_ENV_IDS.items():
         if env_id not in registry:
             register(id=env_id, kwargs={"backend": backend}, **common)
+    # Gymnasium's robots, with their time limit (Hopper-v5's and Walker2d-v5's 1,000 steps).
+    for robot, env_id in ROBOT_ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, kwargs={"robot": robot}, **{**common, "max_episode_steps": 1000})
 
 
 _register()

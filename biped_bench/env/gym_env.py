@@ -20,8 +20,10 @@ from gymnasium import spaces
 from biped_bench.backends import Backend, PhysicsConfig, check_backend_name, make_backend
 from biped_bench.backends.base import PhysicsDivergedError
 from biped_bench.env.perturb import Perturbations
+from biped_bench.env.locomotion import LocomotionTask
 from biped_bench.env.task import (LEG_LABELS, MAX_GOAL_DISTANCE_M, OBSERVATION_NAMES, REWARD_TERMS, RewardConfig,
-                                  WalkerTask)
+                                  Task, WalkerTask)
+from biped_bench.model.robots import Robot, load_robot
 from biped_bench.model.spec import DEFAULT_URDF
 
 MAX_EPISODE_STEPS = 1600  # 32 s at 50 Hz, as the original training script
@@ -112,6 +114,7 @@ class BipedBenchEnv(gym.Env):
     | argument | default | meaning |
     |---|---|---|
     | backend | "mujoco" | "pybullet", "mujoco" or "dart"; "drake" where installed, or a plugin's engine |
+    | robot | "walker" | the robot: "walker" (this one), "hopper", "walker2d", a plugin's, or a folder with a robot.toml |
     | torque_scale_nm | 1.0 | torque for action 1 (N m); the original policy used about +-1 N m |
     | reward | "original" | reward preset: "original" or "shaped" |
     | reward weights | preset | any RewardConfig field as a keyword, e.g. ``velocity_weight=2.0`` |
@@ -131,24 +134,39 @@ class BipedBenchEnv(gym.Env):
     is the control rate (50), so gymnasium's ``RecordVideo`` films in real time. Without a
     ``render_mode`` the env keeps nothing for rendering.
 
+    ## Other robots
+    ``robot="hopper"`` or ``"walker2d"`` run Gymnasium's Hopper-v5 and Walker2d-v5 (their URDF copies
+    in ``biped_bench/model/``) with Gymnasium's v5 task (:mod:`biped_bench.env.locomotion`): its
+    observation, reward and termination, its keyword arguments (``forward_reward_weight``,
+    ``ctrl_cost_weight``, ``healthy_reward``, ``terminate_when_unhealthy``, ``healthy_z_range``,
+    ``healthy_angle_range``, ``healthy_state_range`` (Hopper), ``reset_noise_scale``,
+    ``exclude_current_positions_from_observation``) in place of the walker's, and the robot's own
+    physics (2 ms steps, 4 a control step, MuJoCo's RK4) under any ``physics`` given. Its time limit
+    is the robot's (1,000 steps): ``gym.make("BipedBench-Hopper-v0", backend=...)`` has it, or pass
+    ``max_episode_steps=1000`` to ``gym.make("BipedBench-v0", robot="hopper")``.
+
     ## Version history
     - v0: first release.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, backend: str = "mujoco", *, torque_scale_nm: float = 1.0,
-                 reward: str = "original", goal_distance_m: float = 10.0,
-                 fall_drop_m: float = 0.10, reset_noise_scale: float = 0.01,
-                 physics: PhysicsConfig | dict | None = None,
-                 urdf_path: str | Path = DEFAULT_URDF, render_mode: str | None = None,
-                 render_width: int = 480, render_height: int = 270,
-                 perturb: Perturbations | dict | None = None, **reward_weights: float) -> None:
+    def __init__(self, backend: str = "mujoco", *, robot: "str | Robot | None" = None,
+                 physics: PhysicsConfig | dict | None = None, urdf_path: str | Path | None = None,
+                 render_mode: str | None = None, render_width: int = 480, render_height: int = 270,
+                 perturb: Perturbations | dict | None = None, **task_kwargs: Any) -> None:
         self.backend_name = check_backend_name(backend)
         self._check_render(render_mode, render_width, render_height)
-        self.task = WalkerTask(urdf_path, torque_scale_nm=torque_scale_nm, reward=reward,
-                               goal_distance_m=goal_distance_m, fall_drop_m=fall_drop_m,
-                               reset_noise_scale=reset_noise_scale, **reward_weights)
+        self.robot = load_robot(robot)
+        if self.robot.is_walker:  # the paper's task: torque_scale_nm, reward, goal_distance_m, ... (WalkerTask)
+            self.task: Task = WalkerTask(DEFAULT_URDF if urdf_path is None else urdf_path, **task_kwargs)
+        else:
+            if urdf_path is not None:
+                raise ValueError(f"urdf_path is the walker's; robot {self.robot.name!r} brings its own URDF "
+                                 f"({self.robot.urdf_path.name}): pass robot=FOLDER for another one")
+            self.task = LocomotionTask(self.robot, **task_kwargs)
+            if physics is None or isinstance(physics, dict):  # the robot's defaults under what was given
+                physics = self.robot.physics_for(self.backend_name, physics)
         self.spec_ = self.task.spec  # gym.Env.spec is the registration spec
         self.physics = PhysicsConfig.from_dict(physics) if isinstance(physics, dict) else (physics or PhysicsConfig())
         self.task.dt = self.physics.control_dt_s  # set_physics keeps it
@@ -166,7 +184,8 @@ class BipedBenchEnv(gym.Env):
         self._ended = ""
         self._n_actions = self.task.action_size  # looked up on every step
         self.action_space = spaces.Box(-1.0, 1.0, (self._n_actions,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.observation_size,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.observation_size,),
+                                            getattr(self.task, "observation_dtype", np.float32))
         self.backend: Backend = make_backend(self.backend_name, self.spec_, self.physics)
         # Why step() refuses to go on ("" while an episode runs): no reset yet, a termination,
         # a divergence. Gymnasium's OrderEnforcing only knows about the first.
