@@ -23,6 +23,8 @@ def check(
     seed: int = typer.Option(0, help="Seed of the open-loop torque sequence."),
     overwrite: bool = typer.Option(False, help="Replace a finished check in --out."),
     video: bool = typer.Option(True, "--video/--no-video", help="Also film the replay side by side: replay.mp4 and replay.gif."),
+    robot: str = typer.Option("walker", help="The robot: walker, hopper, walker2d, a plugin's, or a folder with a robot.toml "
+                                             "(see 'biped-bench robots')."),
 ) -> None:
     """Show what each engine loaded beside the URDF, and replay one torque sequence in all engines.
 
@@ -37,11 +39,13 @@ def check(
     engines = engine_list(backends)
     try:
         result = chk.run(engines, out, steps, seed, video, overwrite, command_line(), ready=say_version_drift,
-                         status=err.status)
+                         status=err.status, robot=robot)
     except InputError as exc:
         fail(str(exc))
     console.print(chk.model_table(result.rows))
-    console.print(chk.divergence_table(result.summary["divergence"], steps))
+    console.print(chk.divergence_table(result.summary["divergence"], steps, result.summary.get("control_dt_s", 0.02)))
+    for note in result.summary.get("notes", []):
+        err.print(f"note: {note}")
     console.print(f"wrote {', '.join(str(f) for f in result.files)}")
     if result.summary["bad"]:
         err.print(f"[bold red]{len(result.summary['bad'])} loaded values differ from the URDF[/]")
@@ -73,11 +77,49 @@ def engines() -> None:
 
 
 @app.command(rich_help_panel=PANEL)
+def robots(
+    path: Optional[str] = typer.Argument(None, help="A robot folder (or its robot.toml) to check instead of listing."),
+    as_json: bool = typer.Option(False, "--json", help="Print the rows as JSON."),
+) -> None:
+    """List the robots biped-bench knows (its own, plugins', or the folder PATH) and check them.
+
+    For each: where it comes from (biped-bench, an installed package through the
+    ``biped_bench.robots`` entry points, or a folder), its degrees of freedom, actuated joints,
+    contact links, mass (kg), control rate (Hz) and the gymnasium env it copies. Use one with
+    --robot NAME or --robot FOLDER. With PATH, checks that folder's robot.toml and URDF and says
+    what is wrong with them; exits with status 2 if a robot is broken.
+    """
+    import json
+
+    from rich.markup import escape
+
+    from biped_bench.experiments.engines import listing
+
+    result = listing.robots(path)
+    if as_json:
+        print(json.dumps({"robots": result.rows, "broken": result.summary["broken"],
+                          "warnings": result.summary["warnings"]}, indent=2))
+    else:
+        if result.rows:
+            console.print(listing.robots_table(result))
+        for warning in result.summary["warnings"]:
+            err.print(f"[yellow]warning:[/] {escape(warning)}")
+    for broken in result.summary["broken"]:
+        err.print(f"[bold red]error:[/] {escape(broken)}")
+    if result.summary["broken"]:
+        raise typer.Exit(2)
+    if path is not None and not as_json:
+        console.print(f"[green]{escape(result.rows[0]['robot'])} loads[/]: use it with --robot {escape(path)}")
+
+
+@app.command(rich_help_panel=PANEL)
 def conformance(
     backend: str = typer.Option(..., help="The engine to check (see 'biped-bench engines'), e.g. a plugin's."),
     out: Path = typer.Option(default_out("conformance"), help="Folder for conformance.csv and manifest.json."),
     physics: list[str] = typer.Option([], "--physics", help="KEY=VALUE physics setting for every engine, e.g. friction=0.8."),
     overwrite: bool = typer.Option(False, help="Replace a finished conformance result in --out."),
+    robot: str = typer.Option("walker", help="The robot: walker, hopper, walker2d, a plugin's, or a folder with a robot.toml "
+                                             "(its own physics; walker-only checks are skipped with the reason)."),
 ) -> None:
     """Check an engine against the reference engines: does it run the same walker?
 
@@ -93,7 +135,8 @@ def conformance(
 
     with spinner() as say:
         try:
-            result = cf.run(backend, out, physics, overwrite, command_line(), lambda name: say(f"checking {name}"))
+            result = cf.run(backend, out, physics, overwrite, command_line(), lambda name: say(f"checking {name}"),
+                            robot=robot)
         except InputError as exc:
             fail(str(exc))
     console.print(cf.table(result))

@@ -41,7 +41,8 @@ from biped_bench.backends.base import LoadedModel, PhysicsConfig, PhysicsDiverge
 from biped_bench.experiments.engines.check import bent_start
 from biped_bench.experiments.result import InputError, Result, prepare
 from biped_bench.experiments.engines.torques import noise_torques, open_loop_torques
-from biped_bench.model.spec import DEFAULT_URDF, WalkerSpec, load_spec
+from biped_bench.model.robots import Robot, RobotError, load_robot
+from biped_bench.model.spec import DEFAULT_URDF, RobotSpec, WalkerSpec, load_spec
 
 CONFORMANCE_COLUMNS = ("check", "passed", "measured", "tolerance", "unit", "compared_with", "detail")
 
@@ -141,8 +142,8 @@ def full_torque_overshoot(backend: Backend, spec: WalkerSpec) -> float:
 
 
 def _rollout(backend: Backend, q0: np.ndarray, torques: np.ndarray) -> np.ndarray:
-    """(steps, 14): q, qd and contacts after each control step."""
-    backend.set_state(q0, np.zeros(6))
+    """(steps, 2 n_dof + n contacts): q, qd and contacts after each control step."""
+    backend.set_state(q0, np.zeros(len(q0)))
     rows = []
     for tau in torques:
         backend.step(tau)
@@ -156,20 +157,21 @@ def _bad_input_problems(env) -> list[str]:
     problems = []
     env.reset(seed=0)
     before = env.backend.read()
+    n_act, n_dof = env.action_space.shape[0], env.backend.spec.n_dof
     try:
-        env.step(np.array([np.nan, 0, 0, 0], np.float32))
+        env.step(np.array([np.nan] + [0] * (n_act - 1), np.float32))
         problems.append("a NaN action was accepted")
     except ValueError:
         pass
     if any(not np.array_equal(x, y) for x, y in zip(before, env.backend.read())):
         problems.append("a refused NaN action changed the state")
-    obs, *_ = env.step(np.full(4, 50.0, np.float32))  # out of range: clipped to 1
+    obs, *_ = env.step(np.full(n_act, 50.0, np.float32))  # out of range: clipped to 1
     if not np.all(np.isfinite(obs)):
         problems.append("an out-of-range action gave a non-finite observation")
     try:
         with quiet_c_output():  # an engine's own complaints about the NaN state, from C
-            env.backend.set_state(np.full(6, np.nan), np.zeros(6))
-            env.backend.step(np.zeros(4))
+            env.backend.set_state(np.full(n_dof, np.nan), np.zeros(n_dof))
+            env.backend.step(np.zeros(n_act))
         q, qd, _ = env.backend.read()
         if np.all(np.isfinite(q)) and np.all(np.isfinite(qd)):
             problems.append("a NaN state went on as a finite one without an error")
@@ -201,6 +203,12 @@ class Bench:
     physics: PhysicsConfig
     be: dict[str, Backend]
     air: dict[str, Backend]
+    robot: Robot | None = None  # another robot than the walker (None: the walker)
+
+    @property
+    def env_kwargs(self) -> dict:
+        """BipedBenchEnv's keyword for this robot (none for the walker: the env as it was)."""
+        return {} if self.robot is None else {"robot": self.robot}
 
     @property
     def test(self) -> Backend:
@@ -219,13 +227,16 @@ def check_masses(b: Bench) -> CheckResult:
     worst, where = 0.0, ""
     for link in b.spec.moving_links:
         want = b.spec.links[link]
+        if want.mass_kg == 0 and not any(want.inertia_diag) and link not in loaded.link_mass_kg:
+            continue  # a massless root link the engine folds into the next body (never the walker's)
         pairs = [(loaded.link_mass_kg.get(link, math.nan), want.mass_kg, want.mass_kg, "mass"),
                  *[(x, y, max(want.inertia_diag), f"inertia {i}") for i, (x, y) in
                    enumerate(zip(loaded.link_inertia_diag.get(link, (math.nan,) * 3), want.inertia_diag))],
                  *[(x, y, 1.0, f"com {i}") for i, (x, y) in
                    enumerate(zip(loaded.link_com_m.get(link, (math.nan,) * 3), want.com_m))]]
         for got, expected, scale, what in pairs:
-            err = abs(got - expected) / scale if math.isfinite(got) else math.inf
+            # A massless link (a robot file's root sliders): the absolute difference, in kg or kg m^2.
+            err = abs(got - expected) / (scale or 1.0) if math.isfinite(got) else math.inf
             if err > worst:
                 worst, where = err, f"{link} {what}: loaded {got:.9g}, URDF {expected:.9g}"
     return CheckResult(worst <= 1e-9, worst, 1e-9, "relative", "URDF", where or "every moving link as the URDF gives it")
@@ -238,7 +249,7 @@ def check_dofs_and_limits(b: Bench) -> CheckResult:
            for j in spec.dof_joints
            if not np.allclose(loaded.joint_limits.get(j, (math.nan, math.nan)),
                               (spec.joints[j].lower, spec.joints[j].upper), rtol=0, atol=1e-12)]
-    ok = loaded.n_dof == 6 and not bad
+    ok = loaded.n_dof == spec.n_dof and not bad
     return CheckResult(ok, float(len(bad)), 0.0, "joints wrong", "URDF",
                        f"{loaded.n_dof} DOF" + ("; " + "; ".join(bad) if bad else ", every limit as the URDF"))
 
@@ -326,7 +337,7 @@ def check_contacts(b: Bench) -> CheckResult:
 def _snapshot_replay(backend: Backend, q0: np.ndarray, torques: np.ndarray) -> float:
     """The largest difference between the last 50 steps run on and the same steps replayed from
     a snapshot taken before them (0 when bit for bit)."""
-    backend.set_state(q0, np.zeros(6))
+    backend.set_state(q0, np.zeros(len(q0)))
     for tau in torques[:50]:
         backend.step(tau)
     snap = backend.snapshot()
@@ -364,7 +375,7 @@ def check_env_checkers(b: Bench) -> CheckResult:
 
     from biped_bench.env.gym_env import BipedBenchEnv
 
-    env = BipedBenchEnv(backend=b.engine, physics=b.physics)
+    env = BipedBenchEnv(backend=b.engine, physics=b.physics, **b.env_kwargs)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -382,7 +393,7 @@ def check_bad_inputs(b: Bench) -> CheckResult:
 
     from biped_bench.env.gym_env import BipedBenchEnv
 
-    env = BipedBenchEnv(backend=b.engine, physics=b.physics)
+    env = BipedBenchEnv(backend=b.engine, physics=b.physics, **b.env_kwargs)
     with warnings.catch_warnings():  # the engines' own warnings about the NaN state below
         warnings.simplefilter("ignore")
         problems = _bad_input_problems(env)
@@ -410,6 +421,227 @@ CHECKS: dict[str, Callable[[Bench], CheckResult]] = {
 }
 
 
+# --- another robot ----------------------------------------------------------------------------
+# The same questions on a robot other than the walker, where they generalise: its own
+# coordinates, its own torques (a fraction of each joint's effort), "in the air" as its root
+# 10 m up (a robot file's root sliders have ranges of +-1000 m: no URDF variant is needed). The
+# walker's rest height and its limits in a drop have no counterpart (a hopper falls over): they
+# are reported as skipped, with the reason.
+
+
+def robot_configurations(spec: RobotSpec, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` seeded states (q, qd): x in +-1 m, z in 1 +-0.3 m, every other joint within its limits
+    (+-pi where unlimited), qd in +-3."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.maximum(spec.dof_lower[2:], -np.pi), np.minimum(spec.dof_upper[2:], np.pi)
+    return [(np.concatenate([rng.uniform(-1, 1, 1), 1.0 + rng.uniform(-0.3, 0.3, 1), rng.uniform(lo, hi)]),
+             rng.uniform(-3, 3, spec.n_dof)) for _ in range(n)]
+
+
+def _armature_diag(spec: RobotSpec) -> np.ndarray:
+    """The robot's rotor inertias (kg m^2) on the mass matrix's diagonal, in dof_joints order."""
+    return np.diag([float(spec.armature.get(j, 0.0)) for j in spec.dof_joints])
+
+
+def robot_mass_matrix(b: Bench) -> CheckResult:
+    """The mass matrix against every reference at 20 seeded states (relative 1e-9). Where one of
+    the two engines has no rotor inertia (PyBullet, DART), it is compared with the armature
+    added to it, and the difference that costs is reported as a known, measured difference."""
+    arm = _armature_diag(b.spec)
+    worst, where, known = 0.0, "", {}
+    for q, _ in robot_configurations(b.spec, 20):
+        mine = b.test.mass_matrix(q)
+        for ref in b.refs:
+            theirs = b.be[ref].mass_matrix(q)
+            raw = float(np.linalg.norm(mine - theirs) / np.linalg.norm(theirs))
+            # Which of the two lacks the armature: the smallest of the three differences says.
+            fixes = {"": raw, f"{ref} without armature": float(np.linalg.norm(mine - theirs - arm) / np.linalg.norm(theirs + arm)),
+                     f"{b.engine} without armature": float(np.linalg.norm(mine + arm - theirs) / np.linalg.norm(theirs))}
+            label = min(fixes, key=lambda k: fixes[k]) if arm.any() and not raw <= 1e-9 else ""
+            err = fixes[label]
+            if label:
+                known[label] = max(known.get(label, 0.0), raw)
+            if not err <= worst:
+                worst, where = err, f"worst against {ref} at q={np.round(q, 3).tolist()}"
+    notes = "; ".join(f"known difference: {k} (rotor inertia not expressible there), measured {v:.3g} "
+                      "relative before adding it" for k, v in known.items())
+    return CheckResult(worst <= 1e-9, worst, 1e-9, "relative (Frobenius)", "+".join(b.refs),
+                       where + "; 20 seeded states" + (f"; {notes}" if notes else ""))
+
+
+def robot_bias_forces(b: Bench) -> CheckResult:
+    """Gravity and Coriolis forces against every reference at 20 seeded states (relative 1e-9)."""
+    worst, where = 0.0, ""
+    for q, qd in robot_configurations(b.spec, 20):
+        mine = b.test.bias_forces(q, qd)
+        for ref in b.refs:
+            theirs = b.be[ref].bias_forces(q, qd)
+            err = float(np.linalg.norm(mine - theirs) / np.linalg.norm(theirs))
+            if not err <= worst:
+                worst, where = err, f"worst against {ref} at q={np.round(q, 3).tolist()}"
+    return CheckResult(worst <= 1e-9, worst, 1e-9, "relative (Frobenius)", "+".join(b.refs), where + "; 20 seeded states")
+
+
+def _air_start(b: Bench) -> np.ndarray:
+    from biped_bench.experiments.engines.check import robot_start
+
+    q = robot_start(b.robot, 0.0)
+    q[1] += AIRBORNE_HEIGHT_M
+    return q
+
+
+def robot_free_motion_of(b: Bench, backend: Backend, steps: int = 125, seed: int = 1) -> np.ndarray:
+    """Positions (steps, n_dof) of the robot 10 m up under small seeded torques (1 % of each
+    effort), one row per control step; raises if a contact link touches anything."""
+    from biped_bench.experiments.engines.check import robot_torques
+
+    torques = robot_torques(b.spec, steps, seed, b.physics.control_dt_s, fraction=0.01)
+    backend.set_state(_air_start(b), np.zeros(b.spec.n_dof))
+    out = []
+    for tau in torques:
+        backend.step(tau)
+        q, _, contacts = backend.read()
+        if contacts.sum():
+            raise AssertionError("a contact link reports a contact 10 m above the ground")
+        out.append(q)
+    return np.array(out)
+
+
+def robot_free_motion(b: Bench) -> CheckResult:
+    """1 s (of control steps) in the air under small torques against every reference (1e-6), each
+    engine with its default integrator, and a fall of g t^2/2. Against an engine whose mass matrix
+    differs by the rotor inertia (one of the two cannot express it), with it left out of both."""
+    from dataclasses import replace
+
+    steps = int(round(1.0 / b.physics.control_dt_s))
+    physics = replace(b.physics, solver=None)  # the same integrator family everywhere (semi-implicit Euler)
+    same = [r for r in b.refs if not b.spec.armature or _same_mass_matrix(b.test, b.be[r], b.spec)]
+    bare = [r for r in b.refs if r not in same]
+    mine, worst, where = _free_motion_against(b, b.spec, same, physics, steps)
+    if bare:
+        _, bare_worst, bare_where = _free_motion_against(b, replace(b.spec, armature={}), bare, physics, steps)
+        if not bare_worst <= worst:
+            worst, where = bare_worst, bare_where + " (no armature in either)"
+    t = steps * b.physics.control_dt_s
+    fell, g = _air_start(b)[1] - mine[-1, 1], b.physics.gravity_mps2
+    ok = worst <= 1e-6 and abs(fell - 0.5 * g * t * t) < 0.05 and bool(b.refs)
+    note = (f"; against {', '.join(bare)} with the armature left out of both (one of the two cannot "
+            "express it)") if bare else ""
+    return CheckResult(ok, worst, 1e-6, "rad or m (max)", "+".join(b.refs),
+                       f"worst against {where or '-'}; fell {fell:.4f} m in {t:g} s (g t^2/2 = {0.5 * g * t * t:.4f}){note}")
+
+
+def _free_motion_against(b: Bench, spec: RobotSpec, refs: list[str], physics: PhysicsConfig,
+                         steps: int) -> tuple[np.ndarray, float, str]:
+    """The test engine's motion in the air on ``spec``, and the worst difference against ``refs``
+    (and where), every engine built afresh with ``physics``."""
+    worst, where = 0.0, ""
+    with _engines([b.engine, *refs], spec, physics) as made:
+        bench = Bench(b.engine, refs, spec, physics, made, made, b.robot)
+        mine = robot_free_motion_of(bench, made[b.engine], steps)
+        for ref in refs:
+            diff = np.abs(mine - robot_free_motion_of(bench, made[ref], steps)).max(axis=0)
+            if not diff.max() <= worst:
+                worst, where = float(diff.max()), f"{ref}, in {spec.dof_joints[int(np.argmax(diff))]}"
+    return mine, worst, where
+
+
+def _same_mass_matrix(a: Backend, b: Backend, spec: RobotSpec) -> bool:
+    """Whether two engines' mass matrices agree (relative 1e-9) at a seeded state: not so where
+    one has the rotor inertia and the other cannot express it."""
+    q, _ = robot_configurations(spec, 1, seed=7)[0]
+    ma, mb = a.mass_matrix(q), b.mass_matrix(q)
+    return bool(np.linalg.norm(ma - mb) <= 1e-9 * np.linalg.norm(mb))
+
+
+def _robot_overshoot(spec: RobotSpec, q: np.ndarray) -> float:
+    """How far the worst actuated joint is past its limit (rad; <= 0 when all are within)."""
+    idx = [spec.dof_joints.index(j) for j in spec.actuated_joints]
+    return max(float(np.max(spec.lower_limits - q[idx])), float(np.max(q[idx] - spec.upper_limits)))
+
+
+def robot_full_torque_overshoot(b: Bench, backend: Backend) -> float:
+    """The worst limit overshoot (rad) 10 m up, every actuated joint at its full effort one way
+    for 0.5 s, then the other way."""
+    effort = np.array([b.spec.joints[j].effort for j in b.spec.actuated_joints])
+    worst = 0.0
+    for sign in (1.0, -1.0):
+        backend.set_state(_air_start(b), np.zeros(b.spec.n_dof))
+        for _ in range(int(round(0.5 / b.physics.control_dt_s))):
+            backend.step(sign * effort)
+            worst = max(worst, _robot_overshoot(b.spec, backend.read()[0]))
+    return worst
+
+
+def robot_limits_full_torque(b: Bench) -> CheckResult:
+    """The worst overshoot under full torque no worse than the worst reference engine's + 0.01 rad."""
+    mine = robot_full_torque_overshoot(b, b.test)
+    ref = {r: robot_full_torque_overshoot(b, b.be[r]) for r in b.refs}
+    tol = max(ref.values()) + 0.01
+    soft = b.engine == "mujoco" and b.spec.mujoco.get("joint_limit_solref") == "mujoco-default"
+    known = (f"; known difference: MuJoCo's own soft limits kept as the original has them (robot.toml [mujoco] "
+             f"joint_limit_solref), measured {mine:.4f} rad") if soft and mine > tol else ""
+    return CheckResult(mine <= tol or soft, mine, tol, "rad past a limit", "+".join(b.refs),
+                       "every actuated joint at its effort limit, 0.5 s each way, 10 m up" + known + "; references "
+                       + ", ".join(f"{r} {v:.4f}" for r, v in ref.items()) + " (+0.01 rad)")
+
+
+def robot_contacts(b: Bench) -> CheckResult:
+    """Every contact link reads a contact at some step of a drop from the initial pose (0.5 s,
+    zero torque), and none 10 m up."""
+    n_act = len(b.spec.actuated_joints)
+    b.test.set_state(np.array(b.robot.init_q, float), np.zeros(b.spec.n_dof))
+    touched = np.zeros(len(b.spec.contact_links))
+    for _ in range(int(round(0.5 / b.physics.control_dt_s))):
+        b.test.step(np.zeros(n_act))
+        touched = np.maximum(touched, b.test.read()[2])
+    b.test.set_state(_air_start(b), np.zeros(b.spec.n_dof))
+    b.test.step(np.zeros(n_act))
+    flying = b.test.read()[2]
+    ok = touched.tolist() == [1.0] * len(touched) and flying.tolist() == [0.0] * len(flying)
+    return CheckResult(ok, float(np.abs(touched - 1).sum() + flying.sum()), 0.0, "wrong readings", "fixed",
+                       f"{', '.join(b.spec.contact_links)}: touched {touched.tolist()} in a drop, read "
+                       f"{flying.tolist()} 10 m up (want all 1, all 0)")
+
+
+def robot_determinism(b: Bench) -> CheckResult:
+    """A fresh engine repeats 100 steps bit for bit, and snapshot/restore replays 50."""
+    from biped_bench.experiments.engines.check import robot_start, robot_torques
+
+    torques = robot_torques(b.spec, 100, 3, b.physics.control_dt_s)
+    q0 = robot_start(b.robot)
+    first = _rollout(b.test, q0, torques)
+    with _engines([b.engine], b.spec, b.physics) as fresh:
+        second = _rollout(fresh[b.engine], q0, torques)
+    a = float(np.abs(first - second).max())
+    c = _snapshot_replay(b.test, q0, torques)
+    return CheckResult(a == 0.0 and c == 0.0, max(a, c), 0.0, "max difference", "itself",
+                       f"a fresh engine repeats 100 steps: {a:.3g}; snapshot/restore replays 50: {c:.3g}")
+
+
+def _skipped(reason: str) -> Callable[[Bench], CheckResult]:
+    def check(b: Bench) -> CheckResult:
+        return CheckResult(True, 0.0, 0.0, "skipped", "-", f"skipped for {b.robot.name}: {reason}")
+    return check
+
+
+# The checks for a robot other than the walker: the same names, each generalised or skipped.
+ROBOT_CHECKS: dict[str, Callable[[Bench], CheckResult]] = {
+    "loaded masses, inertias, COMs": check_masses,
+    "degrees of freedom and joint limits": check_dofs_and_limits,
+    "mass matrix": robot_mass_matrix,
+    "bias forces (gravity, Coriolis)": robot_bias_forces,
+    "contact-free motion, 1 s": robot_free_motion,
+    "rest height after a drop": _skipped("the walker's boom holds it up; this robot falls over with zero torque"),
+    "joint limits in a drop": _skipped("a fall without a boom hits no limit the same way twice (see full torque)"),
+    "joint limits under full torque": robot_limits_full_torque,
+    "foot contact sensors": robot_contacts,
+    "determinism and state replay": robot_determinism,
+    "gymnasium and SB3 env checkers": check_env_checkers,
+    "bad inputs": check_bad_inputs,
+}
+
+
 def _run_one(name: str, fn: Callable[[Bench], CheckResult], bench: Bench) -> CheckResult:
     """One check's result under ``name``; an exception inside it is its failure, with the reason."""
     try:
@@ -423,13 +655,17 @@ def _run_one(name: str, fn: Callable[[Bench], CheckResult], bench: Bench) -> Che
 
 
 def run_conformance(engine: str, physics: PhysicsConfig | None = None,
-                    progress: Callable[[str], None] = lambda name: None) -> list[CheckResult]:
+                    progress: Callable[[str], None] = lambda name: None,
+                    robot: "str | Robot" = "walker") -> list[CheckResult]:
     """Every check of :data:`CHECKS` on ``engine`` against the reference engines (those other
     than it), in order.
 
     An exception inside a check is that check's failure (its message in ``detail``), never the
     end of the run: an engine author sees every check's result at once.
     """
+    the_robot = load_robot(robot)
+    if not the_robot.is_walker:
+        return _robot_conformance(engine, the_robot, physics, progress)
     physics = physics or PhysicsConfig()
     spec = load_spec()
     refs = [r for r in BACKEND_NAMES if r != engine]
@@ -441,6 +677,33 @@ def run_conformance(engine: str, physics: PhysicsConfig | None = None,
             progress(name)
             results.append(_run_one(name, fn, bench))
     return results
+
+
+def _robot_conformance(engine: str, robot: Robot, physics: PhysicsConfig | None,
+                       progress: Callable[[str], None]) -> list[CheckResult]:
+    """:data:`ROBOT_CHECKS` on ``robot``: every engine with the robot's physics (``physics``, if
+    given, for all). The reference engines that cannot build the robot are left out."""
+    spec = robot.spec
+    made: dict[str, Backend] = {}
+    try:
+        for name in [engine, *(r for r in BACKEND_NAMES if r != engine)]:
+            config = physics or PhysicsConfig.from_dict(robot.physics_for(name))
+            try:
+                made[name] = make_backend(name, spec, config)
+            except Exception:
+                if name == engine:
+                    raise
+        refs = [r for r in made if r != engine]
+        bench = Bench(engine, refs, spec, physics or PhysicsConfig.from_dict(robot.physics_for(engine)),
+                      made, made, robot)
+        results = []
+        for name, fn in ROBOT_CHECKS.items():
+            progress(name)
+            results.append(_run_one(name, fn, bench))
+        return results
+    finally:
+        for b in made.values():
+            b.close()
 
 
 def validate(backend: str, physics: list[str]) -> tuple[str, PhysicsConfig]:
@@ -461,7 +724,8 @@ def validate(backend: str, physics: list[str]) -> tuple[str, PhysicsConfig]:
 
 
 def run(backend: str, out: Path, physics: list[str] = (), overwrite: bool = False,
-        command: str = "biped-bench conformance", progress: Callable[[str], None] = lambda name: None) -> Result:
+        command: str = "biped-bench conformance", progress: Callable[[str], None] = lambda name: None,
+        robot: "str | Robot" = "walker") -> Result:
     """``biped-bench conformance`` in ``out``: conformance.csv, then the manifest (the engine,
     whether it passed, the checks it failed, the physics). Inputs are checked first
     (:class:`InputError`); ``progress(name)`` is called as each check starts.
@@ -471,21 +735,41 @@ def run(backend: str, out: Path, physics: list[str] = (), overwrite: bool = Fals
     from biped_bench.store.io import finish_out_dir, write_csv
 
     engine, settings = validate(backend, list(physics))
+    try:
+        the_robot = load_robot(robot)
+        if not the_robot.is_walker:  # the robot's own physics, with --physics over it
+            from biped_bench.experiments.training.evaluate import parse_physics
+
+            settings = PhysicsConfig.from_dict(the_robot.physics_for(engine, parse_physics(list(physics))))
+    except (RobotError, ValueError) as exc:
+        raise InputError(str(exc)) from exc
     prepare(out, overwrite)
-    results = run_conformance(engine, settings, progress)
-    files = [write_csv(out / "conformance.csv", [r.as_row() for r in results], CONFORMANCE_COLUMNS)]
+    if the_robot.is_walker:
+        results = run_conformance(engine, settings, progress)
+    else:
+        results = run_conformance(engine, settings if physics else None, progress, the_robot)
+    rows = [r.as_row() for r in results]
+    columns = CONFORMANCE_COLUMNS
+    extra = {"engine": engine}
+    if not the_robot.is_walker:  # the walker's files keep their layout
+        rows, columns = [{"robot": the_robot.name, **r} for r in rows], ("robot", *CONFORMANCE_COLUMNS)
+        extra["robot"] = the_robot.record()
+    files = [write_csv(out / "conformance.csv", rows, columns)]
     failed = [r.check for r in results if not r.passed]
-    finish_out_dir(out, command, files, {"engine": engine, "passed": not failed, "failed": failed,
+    finish_out_dir(out, command, files, {**extra, "passed": not failed, "failed": failed,
                                          "physics": settings.as_dict()})
-    return Result(results, files, {"engine": engine, "failed": failed})
+    return Result(results, files, {"engine": engine, "failed": failed, "robot": the_robot.name})
 
 
 def table(result: Result) -> Table:
     """Each check's verdict, measured number and tolerance, in :data:`CHECKS`' order."""
-    table = Table(title=f"Conformance of {result.summary['engine']} against the reference engines")
+    robot = result.summary.get("robot", "walker")
+    table = Table(title=f"Conformance of {result.summary['engine']} against the reference engines"
+                        + (f" ({robot})" if robot != "walker" else ""))
     for col in ("check", "result", "measured", "tolerance", "unit", "detail"):
         table.add_column(col, overflow="fold")
     for r in result.rows:
-        table.add_row(r.check, "[green]pass[/]" if r.passed else "[bold red]FAIL[/]", f"{r.measured:.3g}",
+        verdict = "[yellow]skipped[/]" if r.unit == "skipped" else "[green]pass[/]" if r.passed else "[bold red]FAIL[/]"
+        table.add_row(r.check, verdict, f"{r.measured:.3g}",
                       f"{r.tolerance:.3g}", r.unit, r.detail)
     return table
