@@ -217,7 +217,7 @@ class PhysicsConfig:
     def robot_mass_kg(self, spec: "WalkerSpec") -> float:
         """The robot's mass (kg) as the engines load it: the URDF's, boom excluded, scaled."""
         scale = self.link_mass_scales(spec)
-        return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.waist_link)))
+        return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.root_link)))
 
 
 # The physics settings that only some engines have; each backend class says whether it has them

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any
+import os
 from pathlib import Path
 from typing import NoReturn
 
@@ -117,3 +118,21 @@ def spinner() -> Iterator[Callable[[str], None]]:
         yield say
     finally:
         status.stop()
+
+
+ROBOT_HELP = ("Robot: 'walker' (the paper's, the default), 'hopper' or 'walker2d' (Gymnasium's Hopper-v5 and "
+              "Walker2d-v5 in every engine), a plugin's name, or a folder with a robot.toml and its URDF "
+              "('biped-bench robots' lists them).")
+
+
+def robot_ref(text: str) -> str:
+    """A ``--robot`` value as a run records it: a registered name as typed, a folder relative to the
+    working directory (no written file holds an absolute path). RobotError (a ValueError) for one
+    that does not load."""
+    from biped_bench.model.robots import load_robot, registry
+
+    key = str(text).strip()
+    load_robot(key)
+    if key in registry():
+        return key
+    return os.path.relpath(Path(key).expanduser().resolve())

@@ -12,7 +12,8 @@ from biped_bench.agents import BOUNDS_HELP
 from biped_bench.experiments.training.sweep.grid import MAX_RUNS, MAX_SEEDS
 from biped_bench.experiments.training.sweep.table import EXIT_INTERRUPTED
 from biped_bench.store.paths import DEFAULT_OUT_ROOT, check_out_dir, command_line, default_out
-from biped_bench.cli.app import app, console, err, fail, engine_list, live_progress, say_version_drift, TENSORBOARD_HELP, TRUST_HELP
+from biped_bench.cli.app import (ROBOT_HELP, TENSORBOARD_HELP, TRUST_HELP, app, console, engine_list, err, fail, live_progress,
+                                 robot_ref, say_version_drift)
 
 PANEL = 'Training'
 
@@ -63,6 +64,7 @@ def train(
     stop_on_success: bool = typer.Option(False, help="Stop once the run walks, by --success-rule."),
     success_rule: str = typer.Option("eval", help="When a run walks: 'eval' (an evaluation's episodes all walk the goal without a fall) or 'robust' (then also at least 9 of 10 fresh episodes, in every training engine)."),
     randomize: list[str] = typer.Option([], "--randomize", metavar="NAME=LO:HI", help=RANDOMIZE_HELP),
+    robot: str = typer.Option("walker", metavar="NAME|FOLDER", help=ROBOT_HELP),
     resume: Optional[Path] = typer.Option(None, help="Resume this interrupted run folder from its last checkpoint (other options are ignored)."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a live progress bar."),
     trust: bool = typer.Option(False, "--trust", help="With --resume: open a checkpoint (pickles) this machine did not write. A pickle runs code when opened."),
@@ -81,7 +83,7 @@ def train(
         else:
             config = _train_config(backend, algo, preset, seed, steps, set_, eval_every, eval_every_episodes,
                                    eval_episodes, checkpoint_every, goal_distance, stop_on_success, randomize,
-                                   success_rule)
+                                   success_rule, robot)
             run = runs.create_run(config, out, name, command=command_line())
     except ValueError as exc:
         fail(str(exc))
@@ -107,7 +109,7 @@ def train(
 
 def _train_config(backend: str, algo: str, preset: str, seed: int, steps: int, set_: list[str], eval_every: int,
                   eval_every_episodes: int, eval_episodes: int, checkpoint_every: int, goal_distance: float,
-                  stop_on_success: bool, randomize: list[str], success_rule: str):
+                  stop_on_success: bool, randomize: list[str], success_rule: str, robot: str = "walker"):
     """The TrainConfig of ``train``'s options (ValueError for a bad one)."""
     from biped_bench import agents
     from biped_bench.backends import parse_engine_set
@@ -118,7 +120,8 @@ def _train_config(backend: str, algo: str, preset: str, seed: int, steps: int, s
         total_steps=steps, overrides=agents.parse_overrides(set_), eval_every_steps=eval_every,
         eval_every_episodes=eval_every_episodes, eval_episodes=eval_episodes,
         checkpoint_every_steps=checkpoint_every, goal_distance_m=goal_distance,
-        stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule)
+        stop_on_success=stop_on_success, randomize=list(randomize), success_rule=success_rule,
+        robot=robot_ref(robot))
 
 
 @app.command("eval", rich_help_panel=PANEL)

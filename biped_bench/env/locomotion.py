@@ -150,7 +150,8 @@ class LocomotionTask(Task):
         reward = (forward + survive) - ctrl  # Gymnasium's order of the sums
         end = "unhealthy" if (not healthy and self.terminate_when_unhealthy) else ""
         info = {"x_position": x, "z_distance_from_origin": self.z - self.init_q[1], "x_velocity": x_velocity,
-                "distance_m": x - self.x_start, "healthy": healthy, "reward_forward": forward,
+                "distance_m": x - self.x_start, "healthy": healthy, "fell": bool(end),
+                "reward_forward": forward,
                 "reward_ctrl": -ctrl, "reward_survive": survive, **self._contact_info(contacts)}
         return self._observation(q, qd), float(reward), end, info
 

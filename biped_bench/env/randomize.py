@@ -247,8 +247,10 @@ class TrainingEnv(gym.Env):
 
 def make_training_env(backends: Sequence[str], randomize: Sequence[Range], seed: int,
                       env_kwargs: Mapping[str, Any]) -> gym.Env:
-    """A :class:`TrainingEnv` under the registered env's time limit (1600 steps)."""
+    """A :class:`TrainingEnv` under the registered env's time limit (1600 steps; another
+    robot's own, Hopper's and Walker2d's 1,000)."""
     from biped_bench.env.gym_env import MAX_EPISODE_STEPS
 
-    return gym.wrappers.TimeLimit(TrainingEnv(EpisodePlan(backends, randomize, seed), env_kwargs),
-                                  MAX_EPISODE_STEPS)
+    env = TrainingEnv(EpisodePlan(backends, randomize, seed), env_kwargs)
+    steps = MAX_EPISODE_STEPS if env.env.robot.is_walker else env.env.robot.max_episode_steps
+    return gym.wrappers.TimeLimit(env, steps)

@@ -228,11 +228,6 @@ class WalkerSpec(RobotSpec):
     def waist_link(self) -> str:
         return self.root_link
 
-    @property
-    def robot_mass_kg(self) -> float:
-        """Mass of the five links and the feet: what the boom carries, boom excluded."""
-        return float(sum(self.links[name].mass_kg for name in self.subtree(self.waist_link)))
-
     def link_groups(self) -> dict[str, tuple[str, ...]]:
         """The moving links by body part: ``waist`` (the waist and what is fixed to it),
         ``thigh`` (both thighs) and ``shank`` (both shanks with their feet); the boom's slider

@@ -106,6 +106,10 @@ class TrainConfig:
     # When a run has walked: "eval" (an evaluation's episodes all walk) or "robust" (at least
     # 9 of 10 fresh episodes walk, in every training engine); stop_on_success stops there.
     success_rule: str = "eval"
+    # The robot (biped_bench.model.robots): "walker" (the paper's), "hopper", "walker2d", a
+    # plugin's name, or a robot folder. Another robot brings its own task (Gymnasium's v5
+    # locomotion task) in place of the walker's reward and goal.
+    robot: str = "walker"
 
     @property
     def backends(self) -> list[str]:
@@ -126,9 +130,19 @@ class TrainConfig:
         return agents.resolve(self.algo, self.preset, self.overrides, check=check)
 
     def env_kwargs(self) -> dict[str, Any]:
+        """The env's settings for this run. The walker's are its reward, goal and the preset's env
+        (as every walker run has always had them); another robot's are its name and the preset's
+        physics, since the walker's reward and goal do not apply to it."""
         preset = self.resolved()
-        return {"reward": preset.get("reward", "original"), "goal_distance_m": self.goal_distance_m,
-                **preset.get("env", {})}
+        if self.robot == "walker":
+            return {"reward": preset.get("reward", "original"), "goal_distance_m": self.goal_distance_m,
+                    **preset.get("env", {})}
+        env = preset.get("env", {})
+        return {"robot": self.robot, **({"physics": env["physics"]} if "physics" in env else {})}
+
+    @property
+    def is_walker(self) -> bool:
+        return self.robot == "walker"
 
     @property
     def impl(self) -> str:
@@ -152,6 +166,11 @@ class TrainConfig:
 
         self.backend = parse_engine_set(self.backend)
         self.algo = agents.check_algo(self.algo)
+        from biped_bench.model.robots import load_robot
+
+        if not isinstance(self.robot, str):
+            raise ValueError(f"robot must be a robot's name or folder, got {self.robot!r}")
+        load_robot(self.robot)  # RobotError (a ValueError) naming the robot or its file
         if not isinstance(self.randomize, list) or not all(isinstance(t, str) for t in self.randomize):
             raise ValueError(f"randomize must be a list of NAME=LO:HI texts, got {self.randomize!r}")
         ranges = self.randomize_ranges()
@@ -487,8 +506,13 @@ def create_run(config: TrainConfig, out: Path, name: str | None = None, command:
     from biped_bench.model.versions import current_record
 
     # "walker": the walker trained on (URDF hash, version number), what replays compare with theirs.
+    extra: dict[str, Any] = {}
+    if not config.is_walker:  # another robot: its name, provider and file hashes
+        from biped_bench.model.robots import load_robot
+
+        extra["robot"] = load_robot(config.robot).record()
     write_json(run / CONFIG, {"train": asdict(config), "preset": resolved, "env": config.env_kwargs(),
-                              "versions": versions(), "walker": current_record(), "command": command,
+                              "versions": versions(), "walker": current_record(), **extra, "command": command,
                               "created_utc": _utc(now)})
     set_status(run, "created", timesteps=0)
     return run

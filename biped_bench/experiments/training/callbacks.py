@@ -74,6 +74,14 @@ def sigterm_self() -> None:
     os.kill(os.getpid(), signal.SIGTERM)
 
 
+def _walked(info: dict[str, Any]) -> bool:
+    """Whether a training episode succeeded: the walker reached its goal; another robot stayed
+    healthy to its time limit (SB3's ``TimeLimit.truncated``)."""
+    if "reached_goal" in info:
+        return bool(info["reached_goal"])
+    return bool(info.get("TimeLimit.truncated", False)) and not info.get("fell", False)
+
+
 def _empty_episode() -> dict[str, Any]:
     return {"length": 0, "return": 0.0, "distance_m": 0.0}
 
@@ -197,7 +205,7 @@ class ProgressCallback(BaseCallback):
             ep = info["episode"]
             row = train_row(self.num_timesteps, state.episodes, state.wall_s(), ep["r"], int(ep["l"]),
                             info["distance_m"], self.dt, bool(info.get("fell", False)),
-                            bool(info.get("reached_goal")), info.get("backend", state.config.backend))
+                            _walked(info), info.get("backend", state.config.backend))
             state.rows.append(row)
             self.log_episode(row)
         if self.num_timesteps % UPDATE_EVERY_STEPS == 0:

@@ -74,7 +74,13 @@ class Episode:
 
 
 def make_env(backend: str, env_kwargs: dict[str, Any]) -> gym.Env:
-    """The registered env (with its TimeLimit) for ``backend`` and a run's env settings."""
+    """The registered env (with its TimeLimit: the robot's, for a robot other than the walker)
+    for ``backend`` and a run's env settings."""
+    if env_kwargs.get("robot", "walker") != "walker":
+        from biped_bench.model.robots import load_robot
+
+        steps = load_robot(env_kwargs["robot"]).max_episode_steps
+        return gym.make("BipedBench-v0", backend=backend, max_episode_steps=steps, **env_kwargs)
     return gym.make("BipedBench-v0", backend=backend, **env_kwargs)
 
 
@@ -89,7 +95,8 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.Env, n_episod
     """
     base = env.unwrapped
     backend, dt = base.backend_name, base.dt
-    scale = base.torque_scale_nm
+    n_actions = base.action_space.shape[0]
+    walker = base.robot.is_walker
     out = []
     for i in range(n_episodes):
         obs, info = env.reset(seed=seed + i)
@@ -101,29 +108,53 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.Env, n_episod
             if max_steps is not None and ep.steps >= max_steps:
                 ep.cut = True
                 break
-            action = np.asarray(act(obs), dtype=np.float32).reshape(4)
+            action = np.asarray(act(obs), dtype=np.float32).reshape(n_actions)
             obs, reward, terminated, truncated, info = env.step(action)
             ep.ret += float(reward)
             ep.steps += 1
             done = terminated or truncated
             if on_state is not None:
                 on_state(base)
-            if record:
-                q, qd = base.joint_state
-                row = {"episode": i, "t_s": ep.steps * dt, "x_m": info["x_position"], "z_m": info["z_position"],
-                       "vx_mps": info["x_velocity"], "vz_mps": info["z_velocity"],
-                       "contact_footR": int(info["contact_footR"]), "contact_footL": int(info["contact_footL"])}
-                clipped = np.clip(action, -1.0, 1.0) * scale
-                for k, n in enumerate(LEG_LABELS):
-                    row[f"q_{n}_rad"] = q[2 + k]
-                    row[f"qd_{n}_radps"] = qd[2 + k]
-                    row[f"tau_{n}_nm"] = float(clipped[k])
-                ep.trajectory.append(row)
+            if record and walker:
+                _record_walker(ep, base, i, info, action)
+            elif record:
+                ep.trajectory.append(_robot_row(base, i, ep.steps * dt, info, action))
         ep.distance_m = float(info["distance_m"])
         ep.fell = bool(info.get("fell", False))
-        ep.reached_goal = bool(info.get("reached_goal", False))
+        # The walker succeeds on reaching its goal; another robot by staying healthy to the time limit.
+        ep.reached_goal = bool(info.get("reached_goal", truncated and not ep.fell and not ep.cut))
         out.append(ep)
     return out
+
+
+def _robot_row(base: gym.Env, episode: int, t_s: float, info: dict[str, Any], action: np.ndarray) -> dict[str, Any]:
+    """One trajectory row of a robot other than the walker: time, root, every coordinate and
+    velocity, contacts and torques, named after the robot's joints."""
+    q, qd = base.joint_state
+    spec = base.spec_
+    row: dict[str, Any] = {"episode": episode, "t_s": t_s, "x_m": info["x_position"], "z_m": float(q[1])}
+    for k, joint in enumerate(spec.dof_joints):
+        row[f"q_{joint}"], row[f"qd_{joint}"] = float(q[k]), float(qd[k])
+    for link in spec.contact_links:
+        row[f"contact_{link}"] = int(info[f"contact_{link}"])
+    for joint, tau in zip(spec.actuated_joints, base.task.torques(np.clip(action, -1.0, 1.0).tolist())):
+        row[f"tau_{joint}_nm"] = float(tau)
+    return row
+
+
+def _record_walker(ep: "Episode", base: gym.Env, i: int, info: dict[str, Any], action: np.ndarray) -> None:
+    """One trajectory row of the walker, in its columns (gait analysis reads them)."""
+    dt, scale = base.dt, base.torque_scale_nm
+    q, qd = base.joint_state
+    row = {"episode": i, "t_s": ep.steps * dt, "x_m": info["x_position"], "z_m": info["z_position"],
+           "vx_mps": info["x_velocity"], "vz_mps": info["z_velocity"],
+           "contact_footR": int(info["contact_footR"]), "contact_footL": int(info["contact_footL"])}
+    clipped = np.clip(action, -1.0, 1.0) * scale
+    for k, n in enumerate(LEG_LABELS):
+        row[f"q_{n}_rad"] = q[2 + k]
+        row[f"qd_{n}_radps"] = qd[2 + k]
+        row[f"tau_{n}_nm"] = float(clipped[k])
+    ep.trajectory.append(row)
 
 
 def sb3_actor(model) -> Callable[[np.ndarray], np.ndarray]:

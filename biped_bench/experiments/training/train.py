@@ -163,6 +163,7 @@ def train_argv(config: TrainConfig, out: Path, name: str | None = None) -> list[
              "--eval-episodes", str(config.eval_episodes), "--checkpoint-every", str(config.checkpoint_every_steps),
              "--goal-distance", str(config.goal_distance_m)]
     argv += ["--stop-on-success"] if config.stop_on_success else []
+    argv += ["--robot", config.robot] if not config.is_walker else []
     argv += ["--success-rule", config.success_rule] if config.success_rule != "eval" else []
     return argv + [x for r in config.randomize for x in ("--randomize", r)]
 

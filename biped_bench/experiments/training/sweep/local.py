@@ -117,7 +117,7 @@ TRAIN_OPTIONS: dict[str, tuple[str, Any]] = {
     "--eval-every": ("eval_every_steps", int), "--eval-every-episodes": ("eval_every_episodes", int),
     "--eval-episodes": ("eval_episodes", int), "--checkpoint-every": ("checkpoint_every_steps", int),
     "--goal-distance": ("goal_distance_m", float), "--stop-on-success": ("stop_on_success", "flag"),
-    "--success-rule": ("success_rule", str), "--randomize": ("randomize", list)}
+    "--success-rule": ("success_rule", str), "--randomize": ("randomize", list), "--robot": ("robot", str)}
 
 
 def train_options(train_args: Sequence[str]) -> dict[str, Any]:
