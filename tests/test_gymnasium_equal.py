@@ -80,3 +80,30 @@ def test_refuses_a_walker_setting_and_an_unknown_one() -> None:
         gym.make("BipedBench-Hopper-v0", backend="mujoco", goal_distance_m=5.0)
     with pytest.raises(ValueError, match="healthy_z_range must be two numbers"):
         gym.make("BipedBench-Hopper-v0", backend="mujoco", healthy_z_range=(2.0, 1.0))
+
+
+def test_gymnasium_engine_is_gymnasiums_env() -> None:
+    """--backend gymnasium (Gymnasium's own model and do_simulation under biped-bench's task) gives
+    what the MuJoCo copy gives, and refuses the walker and changed physics."""
+    a = gym.make("BipedBench-Hopper-v0", backend="gymnasium", reset_noise_scale=0.0)
+    b = gym.make("BipedBench-Hopper-v0", backend="mujoco", reset_noise_scale=0.0)
+    rng = np.random.default_rng(3)
+    a.reset(seed=0)
+    b.reset(seed=0)
+    worst, resets = 0.0, 0
+    for _ in range(300):
+        action = rng.uniform(-1, 1, 3).astype(np.float32)
+        oa, ra, ta, tra, _ = a.step(action)
+        ob, rb, tb, trb, _ = b.step(action)
+        worst = max(worst, float(np.max(np.abs(oa - ob))), abs(ra - rb))
+        assert (ta, tra) == (tb, trb)
+        if ta or tra:
+            a.reset()
+            b.reset()
+            resets += 1
+    assert resets > 5 and worst < TOL
+    assert a.unwrapped.backend.env.spec.id == "Hopper-v5"
+    with pytest.raises(ValueError, match="copies no Gymnasium env"):
+        gym.make("BipedBench-v0", backend="gymnasium")
+    with pytest.raises(ValueError, match="physics settings cannot change.*friction=0.5"):
+        gym.make("BipedBench-Hopper-v0", backend="gymnasium", physics={"friction": 0.5})

@@ -54,6 +54,9 @@ _BUILTIN: dict[str, tuple[str, str, str]] = {
     "mujoco": ("biped_bench.backends.mujoco_backend:MujocoBackend", "mujoco", "pip install mujoco"),
     "dart": ("biped_bench.backends.dart_backend:DartBackend", "dartpy", "pip install 'dartpy<7'"),
     "drake": ("biped_bench.backends.drake_backend:DrakeBackend", "drake", "pip install 'biped-bench[drake]' (drake 1.51.1, the last wheel for Python 3.11)"),
+    # Not a physics library of its own: Gymnasium's env (its MJCF in MuJoCo) for the robots that copy
+    # one (hopper, walker2d), the control that biped-bench's copies are measured against.
+    "gymnasium": ("biped_bench.backends.gymnasium_backend:GymnasiumBackend", "gymnasium", "pip install 'gymnasium[mujoco]'"),
 }
 # A name is typed on command lines and joined with "+" and "," into engine sets.
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
