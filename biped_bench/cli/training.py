@@ -319,6 +319,7 @@ def sweep_command(
     stop_on_success: bool = typer.Option(False, help="End each run once it walks, by --success-rule."),
     success_rule: str = typer.Option("eval", help="When a run walks: 'eval' (an evaluation's episodes all walk) or 'robust' (then also 9 of 10 fresh episodes in every training engine)."),
     randomize: list[str] = typer.Option([], "--randomize", metavar="NAME=LO:HI", help="Domain randomisation in every run (see 'biped-bench train --help')."),
+    robot: str = typer.Option("walker", metavar="NAME|FOLDER", help=ROBOT_HELP),
     tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", metavar="DIR", help="Log every run for TensorBoard into DIR/ENGINE-ALGO-PRESET-sSEED, one sub-folder per run, named as its run folder ('tensorboard --logdir DIR' compares them); resumed runs log on into theirs. Needs pip install 'biped-bench\\[tensorboard]'."),
 ) -> None:
     """``biped-bench sweep`` (its help: SWEEP_HELP): a thin parser of
@@ -332,7 +333,7 @@ def sweep_command(
                      workers=workers, executor=executor, address=address, retries=retries, overrides=tuple(set_),
                      eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                      stop_on_success=stop_on_success, success_rule=success_rule, randomize=tuple(randomize),
-                     tensorboard=tensorboard)
+                     tensorboard=tensorboard, robot=robot)  # a name; a folder as the user typed it
     try:  # every input is checked before anything is made or started
         grid = plan(spec)
     except SweepRefusedError as exc:

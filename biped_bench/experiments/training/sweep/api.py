@@ -121,6 +121,7 @@ class SweepSpec:
     success_rule: str = "eval"
     randomize: tuple[str, ...] = ()  # "NAME=LO:HI" (train --randomize)
     tensorboard: Path | None = None  # one TensorBoard sub-folder per run in it
+    robot: str = "walker"  # every run's robot (train --robot)
 
     def train_args(self) -> list[str]:
         """The further ``biped-bench train`` options of every new run."""
@@ -130,7 +131,8 @@ class SweepSpec:
         return ["--eval-every", str(self.eval_every), "--eval-episodes", str(self.eval_episodes),
                 "--checkpoint-every", str(self.checkpoint_every), *(["--stop-on-success"] if self.stop_on_success else []),
                 *(["--success-rule", self.success_rule] if self.success_rule != "eval" else []),
-                *[x for r in randomized for x in ("--randomize", r)]]
+                *[x for r in randomized for x in ("--randomize", r)],
+                *(["--robot", self.robot] if self.robot != "walker" else [])]
 
 
 @dataclass(frozen=True)
