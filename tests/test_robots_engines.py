@@ -48,14 +48,13 @@ def test_robots_folder_broken_exits_2_naming_file_and_field(tmp_path):
 
 def test_check_hopper_mujoco_matches_urdf_and_writes_the_robot(tmp_path):
     done = cli("check", "--robot", "hopper", "--backends", "mujoco", "--out", str(tmp_path / "c"), "--steps", "40")
-    assert done.returncode in (0, 1), done.stderr
+    assert done.returncode == 0, done.stderr
     with open(tmp_path / "c" / "model.csv") as f:
         rows = list(csv.DictReader(f))
     assert {r["robot"] for r in rows} == {"hopper"}
-    # Every loaded value as the URDF's but the pitch hinge's limits, which the MuJoCo backend (as of
-    # this test) reports as (0, 0) for an unlimited hinge rather than (-inf, inf).
+    # Every loaded value as the URDF's, the unlimited pitch hinge's (-inf, inf) included.
     bad = [(r["quantity"], r["item"]) for r in rows if r["ok"] != "1"]
-    assert set(bad) <= {("limits", "rooty")}, bad
+    assert not bad, bad
     dof = [r for r in rows if r["quantity"] == "n_dof"]
     assert dof and dof[0]["loaded"] == "6"
     shapes = [r for r in rows if r["quantity"] == "collision_shapes"]

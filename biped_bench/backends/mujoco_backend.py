@@ -193,7 +193,9 @@ class MujocoBackend(Backend):
             link_inertia_diag={m.body(i).name: _inertia_diag_in_body_frame(m, i)
                                for i in range(1, m.nbody)},
             link_com_m={m.body(i).name: tuple(float(v) for v in m.body_ipos[i]) for i in range(1, m.nbody)},
-            joint_limits={j: tuple(float(v) for v in m.joint(j).range) for j in self.spec.dof_joints},
+            # An unlimited joint (a planar robot's pitch) has range (0, 0) in MuJoCo: it is unlimited.
+            joint_limits={j: (tuple(float(v) for v in m.joint(j).range) if m.jnt_limited[m.joint(j).id]
+                              else (-float("inf"), float("inf"))) for j in self.spec.dof_joints},
             contact_geometry=geoms,
             notes=[f"contacts: MuJoCo soft contacts ({contacts})", *self._model_notes()])
 
