@@ -19,7 +19,7 @@ def video(
     backends: str = typer.Option("all", help="Engines to run each policy in (the columns), comma-separated, or 'all'."),
     seed: int = typer.Option(0, min=0, max=2**31 - 1, help="Reset seed of the first episode, 0 to 2**31-1; episode i uses seed + i, as 'biped-bench eval --seed' numbers them."),
     episodes: int = typer.Option(1, min=1, max=20, help="Episodes to film, one MP4 (and GIF) each."),
-    max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps (50 Hz) of each episode (default: all of it, up to 1600)."),
+    max_steps: Optional[int] = typer.Option(None, min=1, help="Film at most this many control steps of each episode (the walker's 50 Hz: default all of it, up to 1600; Hopper's and Walker2d's 125 Hz: up to 1000)."),
     gif: bool = typer.Option(True, "--gif/--no-gif", help="Also write an animated GIF (coarser: for a page or a README)."),
     gif_max_mb: float = typer.Option(5.0, min=0.1, help="Largest GIF (MB): fewer frames and smaller panels until it fits."),
     panel_width: int = typer.Option(360, min=160, max=1920, help="Width of one engine's panel in the MP4 (pixels; 16:9)."),
@@ -36,7 +36,9 @@ def video(
     marked in its panel and on the timeline, and events.csv lists them (step, time, distance,
     return). Frames come from biped-bench's own renderer, drawn from each engine's state: the
     same state gives the same pixels in every engine, so what differs is the physics.
-    MP4 (H.264, 50 frames/s, real time) through PyAV; the GIF at 12.5 frames/s.
+    MP4 (H.264, real time at the control rate: 50 frames/s for the walker, 125 for Hopper and
+    Walker2d) through PyAV; the GIF at 12.5 frames/s. Runs of another robot (train --robot) are
+    filmed the same way, without a goal; the runs of one film are all of one robot.
     """
     from biped_bench.experiments.publishing import video as vid
     from biped_bench.render.frame import View

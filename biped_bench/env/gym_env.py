@@ -343,15 +343,15 @@ class BipedBenchEnv(gym.Env):
             return None
         if self._trail is None:
             raise gym.error.ResetNeeded("call reset() before render()")
-        from biped_bench.render.frame import FrameText, View, WalkerDrawing, draw_frame
+        from biped_bench.render.frame import FrameText, View, draw_frame, drawing_for
 
         if self._drawing is None:
-            self._drawing = WalkerDrawing(self.spec_)
+            self._drawing = drawing_for(self.spec_)
         q, _, contacts = self.backend.read()
         width, height = self._render_size
-        text = FrameText(status=self._ended)
+        text, goal = FrameText(status=self._ended), getattr(self.task, "goal_distance_m", None)  # None: no goal
         return draw_frame(self._drawing, q, contacts, (len(self._trail) - 1) * self.dt, np.asarray(self._trail),
-                          step_s=self.dt, x_start_m=self.task.x_start, goal_distance_m=self.goal_distance_m,
+                          step_s=self.dt, x_start_m=self.task.x_start, goal_distance_m=goal,
                           view=View(width, height), text=text)
 
     # -- exact save and replay ---------------------------------------------------------

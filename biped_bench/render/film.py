@@ -1,11 +1,12 @@
 """Side-by-side films: one panel per engine, one row per policy, in step, events marked.
 
-A :class:`Track` is what one engine did in one episode (the generalised coordinates and foot
-contacts at every control step, from the reset). A :class:`Film` lays tracks out as a grid
+A :class:`Track` is what one engine did in one episode (the generalised coordinates and
+contacts at every control step, from the reset), of the walker or of any other planar robot
+(Hopper, Walker2d: :func:`biped_bench.render.frame.drawing_for`). A :class:`Film` lays tracks out as a grid
 (rows = policies, e.g. trained on each engine; columns = the engines they run in), draws
 every panel with the engine-free renderer (:func:`biped_bench.render.frame.draw_frame`), and
-marks, per row, the step at which the engines' waists first part by more than
-``part_threshold_m`` (5 cm) and each panel's fall. :func:`write_mp4` and :func:`write_gif`
+marks, per row, the step at which the engines' waists (another robot's root links) first part by
+more than ``part_threshold_m`` (5 cm) and each panel's fall. :func:`write_mp4` and :func:`write_gif`
 encode it: MP4 (H.264) through PyAV, which ships the FFmpeg libraries it needs, and an
 animated GIF through Pillow.
 """
@@ -21,9 +22,9 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from biped_bench.analysis.style import engine_color
-from biped_bench.model.spec import WalkerSpec
-from biped_bench.render.frame import (FELL, GOAL, TEXT, FrameText, View, WalkerDrawing, draw_image, end_badge,
-                                      font, hex_rgb, paste_line, paste_text)
+from biped_bench.model.spec import RobotSpec, WalkerSpec
+from biped_bench.render.frame import (FELL, GOAL, TEXT, FrameText, RobotDrawing, View, WalkerDrawing, draw_image,
+                                      drawing_for, end_badge, font, hex_rgb, paste_line, paste_text)
 
 PART_THRESHOLD_M = 0.05  # waists further apart than this: the engines have parted
 PART = FELL  # vermillion, as a fall: the parting mark
@@ -36,9 +37,9 @@ GAP = 6  # pixels between panels
 
 @dataclass
 class Track:
-    """One engine's episode: ``q`` (n + 1, 6) canonical coordinates and ``contacts`` (n + 1, 2)
-    at the reset and after every control step; ``end`` is "fell" or "goal" where the episode
-    ended so, "" where it ran into its time limit or was cut short."""
+    """One engine's episode: ``q`` (n + 1, spec.n_dof) canonical coordinates and ``contacts``
+    (n + 1, len(spec.contact_links)) at the reset and after every control step; ``end`` is "fell"
+    or "goal" where the episode ended so, "" where it ran into its time limit or was cut short."""
 
     label: str
     q: np.ndarray
@@ -49,12 +50,13 @@ class Track:
     def steps(self) -> int:
         return len(self.q) - 1
 
-    def waist(self, spec: WalkerSpec) -> np.ndarray:
-        """World (x, z) of the waist (m) at every step, (n + 1, 2)."""
-        return np.asarray(self.q, float)[:, :2] + np.asarray(spec.waist_origin_m)
+    def waist(self, spec: RobotSpec) -> np.ndarray:
+        """World (x, z) of the waist (m) at every step, (n + 1, 2); another robot's root link's,
+        whose frame is at the root sliders' values (its root frame starts at the world origin)."""
+        return np.asarray(self.q, float)[:, :2] + np.asarray(getattr(spec, "waist_origin_m", (0.0, 0.0)))
 
 
-def parting_step(tracks: Sequence[Track], spec: WalkerSpec, threshold_m: float = PART_THRESHOLD_M) -> int | None:
+def parting_step(tracks: Sequence[Track], spec: RobotSpec, threshold_m: float = PART_THRESHOLD_M) -> int | None:
     """The first step at which two tracks' waists are more than ``threshold_m`` apart (m, the
     distance in the x-z plane), a track that ended holding its last position; None if never
     (or fewer than two tracks)."""
@@ -85,13 +87,13 @@ class Film:
     """A synchronised grid of panels; ``frame(k)`` is the picture at control step ``k``."""
 
     rows: list[FilmRow]
-    spec: WalkerSpec
+    spec: RobotSpec
     step_s: float = 0.02
-    goal_distance_m: float = 10.0
+    goal_distance_m: float | None = 10.0  # None: no goal line (another robot's task has none)
     panel: View = View(360, 202)
     title: str = ""
     part_threshold_m: float = PART_THRESHOLD_M
-    _drawing: WalkerDrawing = field(init=False, repr=False)
+    _drawing: WalkerDrawing | RobotDrawing = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not self.rows or not all(r.tracks for r in self.rows):
@@ -101,7 +103,7 @@ class Film:
         self.title_h, self.row_h = max(self._px(30), self._fs(15) + 8), max(self._px(24), self._fs(13) + 8)
         # The timeline strip: the bar (14 px down), tick labels under it, the legend under those.
         self.timeline_h = max(14, self._px(14)) + self._px(9) + 2 * self._fs(10) + 10
-        self._drawing = WalkerDrawing(self.spec)
+        self._drawing = drawing_for(self.spec)
         # Per row, the step at which its engines part (None: never).
         self.parted = [parting_step(r.tracks, self.spec, self.part_threshold_m) for r in self.rows]
         self.steps = max(t.steps for r in self.rows for t in r.tracks)
@@ -172,12 +174,13 @@ class Film:
             for t in row.tracks:
                 if t.end:
                     xe = self._timeline_x(t.steps)
-                    color = FELL if t.end == "fell" else GOAL
+                    color = GOAL if t.end == "goal" else FELL
                     d.ellipse((xe - 5, y - 5, xe + 5, y + 5), fill=hex_rgb(engine_color(t.label)), outline=color, width=2)
             if parted is not None:
                 xp = self._timeline_x(parted)
                 d.polygon([(xp, y - 3), (xp - 5, y - 12), (xp + 5, y - 12)], fill=PART)
-        legend = (f"\u25b2 the engines part (waists > {self.part_threshold_m * 100:g} cm apart)     "
+        parts = "waists" if isinstance(self.spec, WalkerSpec) else f"{self.spec.root_link}s"
+        legend = (f"\u25b2 the engines part ({parts} > {self.part_threshold_m * 100:g} cm apart)     "
                   "\u25cf an episode ends (engine colour; red ring: a fall, green: the goal)")
         d.text((x0, self.size[1] - 3), legend, fill=MUTED, font=font(self._fs(10)), anchor="ld")
         return img
@@ -222,7 +225,7 @@ class Film:
             return self._last_panels[(i, j)]
         status = end_badge(track.end, track.steps * self.step_s) if last and track.end else ""
         text = FrameText(track.label, hex_rgb(engine_color(track.label)), status,
-                         FELL if track.end == "fell" else GOAL)
+                         GOAL if track.end == "goal" else FELL)
         panel = draw_image(self._drawing, track.q[s], track.contacts[s], s * self.step_s, trail[:s + 1],
                            step_s=self.step_s, x_start_m=float(trail[0][0]), goal_distance_m=self.goal_distance_m,
                            view=self.panel, text=text)
@@ -274,6 +277,16 @@ GIF_MAX_BYTES = 5_000_000  # a GIF to embed in a page or a README: a few MB at m
 # (every how many control steps a frame, panel width in pixels), coarser and coarser: the first
 # that fits GIF_MAX_BYTES is kept. At 50 Hz, every 4th step is 12.5 frames a second.
 GIF_TRIES = ((4, 320), (6, 320), (6, 256), (8, 256), (8, 200), (12, 200))
+GIF_TRIES_STEP_S = 0.02  # the control period GIF_TRIES count in (s): another robot's are scaled to its own
+
+
+def _gif_every(film: Film, every: int) -> int:
+    """Every how many of the film's steps a GIF frame: ``every`` for the walker (its GIFs as they
+    always were), for another robot as many steps as make the same frame time (Hopper's 8 ms steps:
+    every 10th for 4 of the walker's 20 ms ones)."""
+    if isinstance(film.spec, WalkerSpec):
+        return every
+    return max(1, int(round(every * GIF_TRIES_STEP_S / film.step_s)))
 
 
 def write_gif_within(film: Film, path: Path, max_bytes: int = GIF_MAX_BYTES) -> dict:
@@ -281,6 +294,7 @@ def write_gif_within(film: Film, path: Path, max_bytes: int = GIF_MAX_BYTES) -> 
     stays readable, unlike a shrunk frame), every few steps, coarser until it fits. Returns how
     it was made."""
     for every, width in GIF_TRIES:
+        every = _gif_every(film, every)
         width = min(width, film.panel.width)  # never larger than the film's own panels
         small = film.resized(View(width, int(round(width * 9 / 16))))
         steps = list(range(0, film.steps + 1, every))

@@ -9,6 +9,11 @@ make the transfer matrix as a film: rows = trained on, columns = evaluated on.
 
 Episode ``i`` is reset with seed ``seed + i``, as ``biped-bench eval --seed`` numbers its
 episodes, so a film shows the very episodes of an evaluation with the same seed.
+
+Runs of another robot (``"train": {"robot": "hopper"}``: Hopper, Walker2d) are filmed the same
+way, drawn as their collision shapes, at their own control rate (125 frames a second for
+Hopper's 8 ms steps), with no goal (their task has none: an episode ends by a fall, "unhealthy",
+or at the time limit). The runs of one film are all of one robot.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +29,10 @@ from biped_bench.experiments.result import Result, to_stderr
 from biped_bench.store.io import finish_out_dir, prepare_out_dir, write_csv
 from biped_bench.render.film import GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
 from biped_bench.render.frame import View
+
+if TYPE_CHECKING:
+    from biped_bench.model.spec import RobotSpec
+    from biped_bench.store.runs import TrainConfig
 
 EVENT_COLUMNS = ("seed", "row", "policy", "engine", "event", "step", "t_s", "distance_m", "return")
 MAX_ROWS = 6  # a taller grid is no longer watchable (and its GIF no longer small)
@@ -61,7 +70,9 @@ def record_episode(act: Callable[[np.ndarray], np.ndarray], engine: str, env_kwa
         (ep,) = run_episodes(act, env, 1, seed, max_steps=max_steps, on_state=keep)
     finally:
         env.close()
-    end = "fell" if ep.fell else "goal" if ep.reached_goal else ""
+    # Another robot has no goal: an episode that stays healthy to its time limit just ends there.
+    walker = env_kwargs.get("robot", "walker") == "walker"
+    end = "fell" if ep.fell else "goal" if ep.reached_goal and walker else ""
     return Recorded(Track(engine, np.array(qs), np.array(cs), end), ep.distance_m, ep.ret, ep.cut, ep.dt_s)
 
 
@@ -79,6 +90,10 @@ def _check(paths: list[Path], seed: int, episodes: int, max_steps: int | None) -
     configs = {r: runs.read_config(r) for r in run_paths}
     for r in run_paths:
         _require_finished(r)
+    robots = sorted({configs[r].robot for r in run_paths})
+    if len(robots) > 1:
+        raise ValueError(f"the runs are of {len(robots)} robots ({', '.join(robots)}): a film shows one robot; "
+                         "film each robot's runs apart")
     if max_steps is not None and max_steps < 1:
         raise ValueError(f"max_steps must be at least 1, got {max_steps}")
     if not (0 <= seed and seed + episodes - 1 <= MAX_SEED):
@@ -116,11 +131,21 @@ class _Shoot:
     done: int = 0  # episodes recorded so far, of all films
 
 
+def _spec_and_goal(config: "TrainConfig") -> "tuple[RobotSpec, float | None]":
+    """The robot's spec to draw a run of ``config`` with (a TrainConfig) and its goal distance
+    (m; None for another robot than the walker, whose task has no goal)."""
+    if config.is_walker:
+        from biped_bench.model.spec import load_spec
+
+        return load_spec(), config.goal_distance_m
+    from biped_bench.model.robots import load_robot
+
+    return load_robot(config.robot).spec, None
+
+
 def _film_episode(shoot: _Shoot, ep_seed: int, files: list[Path], events: list[dict]) -> dict:
     """One episode of every run in every engine, filmed: MP4 (and GIF) written and added to
     ``files``, its events added to ``events``; returns the film's manifest entry."""
-    from biped_bench.model.spec import load_spec
-
     total = len(shoot.run_paths) * len(shoot.backends)
     rows, totals = [], {}
     for i, r in enumerate(shoot.run_paths):
@@ -132,9 +157,11 @@ def _film_episode(shoot: _Shoot, ep_seed: int, files: list[Path], events: list[d
             shoot.done += 1
             shoot.report("simulate", shoot.done, total * shoot.episodes)  # of all the films
         rows.append(FilmRow(f"{r.name}  (trained in {shoot.configs[r].backend})", tracks))
-    film = Film(rows, load_spec(), step_s=rec.step_s, goal_distance_m=shoot.configs[shoot.run_paths[0]].goal_distance_m,
-                panel=shoot.panel, title=f"biped-bench video: same policy, same start (seed {ep_seed}), every engine")
+    spec, goal = _spec_and_goal(shoot.configs[shoot.run_paths[0]])
+    film = Film(rows, spec, step_s=rec.step_s, goal_distance_m=goal, panel=shoot.panel,
+                title=f"biped-bench video: same policy, same start (seed {ep_seed}), every engine")
     mp4 = shoot.out / f"video-seed{ep_seed}.mp4"
+    # At the control rate: real time (the walker's 50 Hz, Hopper's 125 Hz).
     n = write_mp4(film.frames(), mp4, fps=1 / film.step_s, on_frame=lambda k: shoot.report("film", k, film.n_frames))
     info = {"seed": ep_seed, "mp4": mp4.name, "frames": n, "size": list(film.size)}
     files.append(mp4)
