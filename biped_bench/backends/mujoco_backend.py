@@ -348,7 +348,11 @@ def _add_contact_sensors(mj: mujoco.MjSpec, spec: RobotSpec) -> None:
     """One contact sensor per contact link against the floor: its one geom's (the walker's
     feet), or its body's, which counts the contacts of all its geoms."""
     for link in spec.contact_links:
-        geoms = [g.name for g in mj.geoms if g.parent.name == link]
+        mine = [g for g in mj.geoms if g.parent.name == link]
+        for k, geom in enumerate(mine):
+            if not geom.name:  # a URDF <collision> without a name: a sensor needs one
+                geom.name = f"{link}_collision_{k}"
+        geoms = [g.name for g in mine]
         if not geoms:
             raise ValueError(f"mujoco: contact link {link!r} has no collision geometry")
         if len(geoms) == 1:
