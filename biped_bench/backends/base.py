@@ -299,6 +299,9 @@ class Backend(ABC):
     # with, or None for every option. An engine without it refuses a contact_timeconst_s.
     contact_timeconst: ClassVar[bool] = False
     contact_timeconst_solvers: ClassVar[tuple[str | None, ...] | None] = None
+    # An engine that runs a model as someone else ships it (Gymnasium's own env) and so has no
+    # physics setting to change.
+    fixed_physics: ClassVar[bool] = False
 
     def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
         check_solver(type(self), physics.solver)  # before the engine builds anything
@@ -309,6 +312,8 @@ class Backend(ABC):
     def has_setting(cls, name: str, solver: str | None = None) -> bool:
         """Whether this engine has physics setting ``name`` with solver option ``solver`` (None:
         its default); every setting but those of :data:`PARTIAL_SETTINGS` it always has."""
+        if cls.fixed_physics:
+            return False
         if name not in PARTIAL_SETTINGS:
             return True
         return cls.contact_timeconst and (cls.contact_timeconst_solvers is None

@@ -31,6 +31,7 @@ class GymnasiumBackend(Backend):
     name = "gymnasium"
     SOLVERS = {"rk4": "Gymnasium's XML's integrator (the only option)"}
     DEFAULT_SOLVER = "rk4"
+    fixed_physics = True  # Gymnasium's XML's physics: no setting of PhysicsConfig changes it
 
     def __init__(self, spec: RobotSpec, physics: PhysicsConfig) -> None:
         super().__init__(spec, physics)
