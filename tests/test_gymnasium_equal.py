@@ -107,3 +107,12 @@ def test_gymnasium_engine_is_gymnasiums_env() -> None:
         gym.make("BipedBench-v0", backend="gymnasium")
     with pytest.raises(ValueError, match="physics settings cannot change.*friction=0.5"):
         gym.make("BipedBench-Hopper-v0", backend="gymnasium", physics={"friction": 0.5})
+
+
+def test_the_committed_urdfs_are_what_gymnasiums_xml_makes() -> None:
+    """hopper.urdf and walker2d.urdf are generated from the installed Gymnasium's XML, not edited."""
+    from biped_bench.model import gymnasium_urdf
+
+    for name in gymnasium_urdf.ROBOTS:
+        committed = (gymnasium_urdf.HERE / name / f"{name}.urdf").read_text()
+        assert committed == gymnasium_urdf.make_urdf(name), f"{name}.urdf is stale: python -m biped_bench.model.gymnasium_urdf"
