@@ -18,12 +18,11 @@ Quirks handled:
 
 from __future__ import annotations
 
-from typing import Any
-
 import mujoco
 import numpy as np
 
 from biped_bench.backends.base import Backend, LoadedModel, PhysicsConfig, PhysicsDivergedError
+from biped_bench.backends.mujoco_backend import MujocoBackend
 from biped_bench.model.spec import RobotSpec
 
 
@@ -79,25 +78,12 @@ class GymnasiumBackend(Backend):
         contacts = np.array([1.0 if geoms & touching else 0.0 for geoms in self._link_geoms])
         return d.qpos[self._qadr], d.qvel[self._vadr], contacts
 
-    def snapshot(self) -> Any:
-        state = np.empty(mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION))
-        mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
-        return state
-
-    def restore(self, snapshot: Any) -> None:
-        mujoco.mj_setState(self.model, self.data, snapshot, mujoco.mjtState.mjSTATE_INTEGRATION)
-        mujoco.mj_forward(self.model, self.data)
-
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        self.set_state(q, np.zeros(self.spec.n_dof))
-        full = np.zeros((self.model.nv, self.model.nv))
-        mujoco.mj_fullM(self.model, full, self.data.qM) if hasattr(self.data, "qM") else \
-            mujoco.mj_fullM(self.model, self.data, full)
-        return full[np.ix_(self._vadr, self._vadr)]
-
-    def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        self.set_state(q, qd)
-        return self.data.qfrc_bias[self._vadr].copy()
+    # The state, the mass matrix and the bias forces are read as the MuJoCo backend reads them
+    # (the same attribute names: model, data, _vadr).
+    snapshot = MujocoBackend.snapshot
+    restore = MujocoBackend.restore
+    mass_matrix = MujocoBackend.mass_matrix
+    bias_forces = MujocoBackend.bias_forces
 
     def raw_loop(self):
         env, gear, n = self.env, self._gear, self._frame_skip
