@@ -153,12 +153,16 @@ def speed(
     backends: str = typer.Option("all", help="Engines, comma-separated, or 'all'."),
     steps: int = typer.Option(500, min=10, help="Control steps per timing round."),
     rounds: int = typer.Option(21, min=1, help="Alternating env/raw rounds; overhead = median ratio."),
-    dt: str = typer.Option("0.001", help="Physics steps (s) to measure, comma-separated, e.g. 0.001,0.002."),
+    dt: Optional[str] = typer.Option(None, help="Physics steps (s) to measure, comma-separated, e.g. 0.001,0.002. "
+                                                "Default 0.001 for the walker, the robot's own (2 ms) for another, "
+                                                "whose control period is kept."),
     train_steps: int = typer.Option(500, min=0, help="Steps of a short DDPG training per engine (0: skip)."),
     preset: str = typer.Option("paper", help="Preset whose network and batch the training uses."),
     runs: list[Path] = typer.Option([], "--run", help="Finished runs to take training speed from instead (repeatable)."),
     out: Path = typer.Option(default_out("speed"), help="Folder for speed.csv and speed.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished speed result in --out."),
+    robot: str = typer.Option("walker", help="The robot: walker, hopper, walker2d, a plugin's, or a folder with a robot.toml "
+                                             "(its own physics; speed.csv gains a robot column)."),
 ) -> None:
     """Steps per second of each engine's raw loop, of the env, and of training, on one core.
 
@@ -172,7 +176,8 @@ def speed(
     engines = engine_list(backends)
     with spinner() as say:
         try:
-            result = sp.run(engines, out, steps, rounds, dt, train_steps, preset, runs, overwrite, command_line(), say)
+            result = sp.run(engines, out, steps, rounds, dt, train_steps, preset, runs, overwrite, command_line(), say,
+                            robot=robot)
         except InputError as exc:
             fail(str(exc))
     console.print(sp.table(result))
@@ -195,6 +200,10 @@ def accuracy(
     out: Path = typer.Option(default_out("accuracy"), help="Folder for accuracy.csv, the figures and accuracy.md."),
     overwrite: bool = typer.Option(False, help="Replace a finished accuracy result in --out."),
     progress_bar: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    robot: str = typer.Option("walker", help="The robot: walker, hopper, walker2d, a plugin's, or a folder with a robot.toml. "
+                                             "Another than the walker runs the contact-free tests only (motion, speed; "
+                                             "default dt 0.0005,0.001,0.002,0.004, each dividing its control step); "
+                                             "the skipped ones are listed with the reason."),
 ) -> None:
     """Which engine to believe, and at what cost: each engine, time step and solver option against
     analytic answers and a converged reference, with the control rate held at 50 Hz.
@@ -219,10 +228,15 @@ def accuracy(
         progress.update(task, description=what, completed=done, total=total)
 
     try:
-        result = acc.run(engines, out, dt, solvers, quick, speed_steps, speed_rounds, overwrite, command_line(), update)
+        result = acc.run(engines, out, dt, solvers, quick, speed_steps, speed_rounds, overwrite, command_line(), update,
+                         robot=robot)
     except InputError as exc:
         fail(str(exc))
     finally:
         progress.stop()
     console.print(acc.table(result))
+    for test, why in result.summary.get("skipped", {}).items():
+        err.print(f"skipped {test}: {why}")
+    for note in result.summary.get("notes", []):
+        err.print(f"note: {note}")
     console.print(f"wrote {', '.join(str(f) for f in result.files)}")

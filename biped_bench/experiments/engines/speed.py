@@ -9,6 +9,14 @@ shared and noisy (the same loop varies by 15 % from one second to the next), so 
 rounds alternate between the two loops (in alternating order), each timed in CPU time, and
 the overhead is the median over rounds of the ratio of the two times; the steps per second
 are each loop's best round. The ratio is what to read.
+
+Another robot (``robot="hopper"``, ``--robot walker2d``, a folder): the same measurement on
+``gym.make("BipedBench-v0", robot=...)`` with the robot's own physics
+(``PhysicsConfig.from_dict(robot.physics_for(engine))``: Hopper and Walker2d step 2 ms, 4 substeps,
+125 Hz control) and its time limit; the episodes replay seeded uniform random actions (the
+walker's open-loop gait is the walker's), and the raw loop is given the torques the env applies
+(gear times action). A ``--dt`` keeps the robot's control period (the substeps change); speed.csv
+gains a ``robot`` column (the walker's keeps its layout).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from rich.table import Table
 from biped_bench.backends.base import PhysicsConfig
 from biped_bench.experiments.result import InputError, Result, prepare
 from biped_bench.experiments.engines.torques import open_loop_torques
+from biped_bench.model.robots import Robot, RobotError, load_robot
 from biped_bench.process import placement
 
 # Training's physics step (PhysicsConfig's default, 1 ms): a finished run's training speed is
@@ -35,6 +44,7 @@ from biped_bench.process import placement
 TRAINED_DT_S = PhysicsConfig().dt_s
 SPEED_COLUMNS = ("engine", "dt_s", "raw_steps_per_s", "env_steps_per_s", "env_overhead_pct",
                  "train_steps_per_s", "n_steps", "rounds")
+ROBOT_SPEED_COLUMNS = ("robot", *SPEED_COLUMNS)
 
 
 def pin_to_one_core() -> int | None:
@@ -89,18 +99,45 @@ def _record_episodes(env: gym.Env, gait: np.ndarray, seed: int) -> tuple[np.ndar
     return actions, resets
 
 
-def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float = 0.001,
-                       seed: int = 0) -> SpeedResult:
-    """Control steps per second of the env and of the raw engine loop, same episodes."""
-    physics = PhysicsConfig.for_control_rate(50.0, dt_s)
-    env = gym.make("BipedBench-v0", backend=engine, physics=physics)
-    # Each episode replays the gait-like torques from their start (about 1 s before a fall),
-    # a mix of stepping, contacts and resets like early training.
-    gait = open_loop_torques(n_steps, seed).astype(np.float32)
+def robot_physics(robot: Robot, engine: str, dt_s: float | None = None) -> PhysicsConfig:
+    """The robot's physics in ``engine``; with ``dt_s`` (s) that physics step at the robot's own
+    control period (ValueError if ``dt_s`` does not divide it)."""
+    physics = PhysicsConfig.from_dict(robot.physics_for(engine))
+    if dt_s is None or dt_s == physics.dt_s:
+        return physics
+    n = physics.control_dt_s / dt_s
+    if abs(n - round(n)) > 1e-9 or round(n) < 1:
+        raise ValueError(f"{robot.name}'s control step of {physics.control_dt_s} s is {n:g} physics steps of "
+                         f"{dt_s} s: it must be a whole number")
+    return PhysicsConfig.from_dict(robot.physics_for(engine, {"dt_s": dt_s, "substeps": int(round(n))}))
+
+
+def _episode_env(engine: str, dt_s: float | None, robot: Robot | None, n_steps: int,
+                 seed: int) -> tuple[gym.Env, np.ndarray, Callable[[np.ndarray], np.ndarray]]:
+    """(the env, the actions its episodes start from, action -> the raw loop's torques (N m)).
+    The walker: its open-loop gait at a 50 Hz control rate, the action passed as it is (as before);
+    another robot: seeded uniform random actions, gear times action."""
+    if robot is None or robot.is_walker:
+        env = gym.make("BipedBench-v0", backend=engine, physics=PhysicsConfig.for_control_rate(50.0, dt_s))
+        # Each episode replays the gait-like torques from their start (about 1 s before a fall),
+        # a mix of stepping, contacts and resets like early training.
+        return env, open_loop_torques(n_steps, seed).astype(np.float32), lambda a: a.astype(np.float64)
+    env = gym.make("BipedBench-v0", backend=engine, robot=robot, physics=robot_physics(robot, engine, dt_s),
+                   max_episode_steps=robot.max_episode_steps)
+    actions = np.random.default_rng(seed).uniform(-1.0, 1.0, (n_steps, env.action_space.shape[0]))
+    gear = np.asarray(env.unwrapped.task.torques([1.0] * env.action_space.shape[0]), np.float64)
+    return env, actions.astype(np.float32), lambda a: a.astype(np.float64) * gear
+
+
+def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float | None = 0.001,
+                       seed: int = 0, robot: Robot | None = None) -> SpeedResult:
+    """Control steps per second of the env and of the raw engine loop, same episodes; ``robot``
+    (None: the walker) at its own physics, ``dt_s`` (None: the robot's) over it."""
+    env, gait, to_torque = _episode_env(engine, dt_s, robot, n_steps, seed)
     backend = env.unwrapped.backend
 
     actions, resets = _record_episodes(env, gait, seed)
-    actions64 = actions.astype(np.float64)
+    actions64 = to_torque(actions)
     raw_step = backend.raw_loop()
 
     def run_env() -> float:
@@ -133,19 +170,23 @@ def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: 
             raw_times.append(run_raw())
     env.close()
     ratio = float(np.median(np.array(env_times) / np.array(raw_times)))
-    return SpeedResult(engine, dt_s, n_steps / min(raw_times), n_steps / min(env_times), n_steps,
-                       rounds, ratio)
+    return SpeedResult(engine, env.unwrapped.physics.dt_s, n_steps / min(raw_times), n_steps / min(env_times),
+                       n_steps, rounds, ratio)
 
 
 def measure_training(engine: str, n_steps: int = 1000, algo: str = "ddpg", preset: str = "paper",
-                     warmup_steps: int = 300, seed: int = 0, overrides: dict | None = None) -> float:
+                     warmup_steps: int = 300, seed: int = 0, overrides: dict | None = None,
+                     robot: Robot | None = None) -> float:
     """Training steps per second (env steps with one gradient step each) with a preset's
     network and batch (``overrides`` applied), after ``warmup_steps`` of learning (so every
-    timed step trains)."""
+    timed step trains); ``robot`` (None: the walker) with its own physics and task."""
     from biped_bench import agents
 
     config = agents.resolve(algo, preset, overrides or {})
-    env = gym.make("BipedBench-v0", backend=engine, reward=config.get("reward", "original"))
+    if robot is None or robot.is_walker:
+        env = gym.make("BipedBench-v0", backend=engine, reward=config.get("reward", "original"))
+    else:  # the walker's reward options are the walker's: the robot's task has its own
+        env = gym.make("BipedBench-v0", backend=engine, robot=robot, max_episode_steps=robot.max_episode_steps)
     rate, _ = timed_training(env, algo, preset, overrides, n_steps, warmup_steps, seed)
     env.close()
     return rate
@@ -236,52 +277,71 @@ def run_rates(runs: list[Path]) -> dict[str, list[float]]:
     return rates
 
 
-def measure_row(engine: str, dt_s: float, first_dt: bool, steps: int, rounds: int, train_steps: int,
-                preset: str, rates: dict[str, list[float]], say: Callable[[str], None]) -> dict:
-    """One speed.csv row: the env against the raw loop at ``dt_s``; training speed from finished
-    runs (at 1 ms only, the step they trained at), else from a short training (at the first dt)."""
-    say(f"{engine}, dt {dt_s} s: env vs raw loop")
+def measure_row(engine: str, dt_s: float | None, first_dt: bool, steps: int, rounds: int, train_steps: int,
+                preset: str, rates: dict[str, list[float]], say: Callable[[str], None],
+                robot: Robot | None = None) -> dict:
+    """One speed.csv row: the env against the raw loop at ``dt_s`` (None: the robot's own); training
+    speed from finished runs (at 1 ms only, the step they trained at), else from a short training
+    (at the first dt). ``robot`` (None: the walker) adds a ``robot`` column."""
+    name = "" if robot is None or robot.is_walker else f"{robot.name}, "
+    say(f"{name}{engine}, dt {dt_s if dt_s is not None else 'default'} s: env vs raw loop")
     try:
-        row = measure_env_vs_raw(engine, steps, rounds, dt_s).as_row()
-    except ValueError as exc:  # a dt the env refuses (outside PhysicsConfig's range)
-        raise InputError(str(exc)) from exc
+        row = measure_env_vs_raw(engine, steps, rounds, dt_s, robot=robot).as_row()
+    except ValueError as exc:  # a dt the env refuses (outside PhysicsConfig's range), physics gymnasium refuses
+        raise InputError(f"{name}{engine}: {exc}") from exc
     if engine in rates:
-        row["train_steps_per_s"] = float(np.mean(rates[engine])) if dt_s == TRAINED_DT_S else ""
+        row["train_steps_per_s"] = float(np.mean(rates[engine])) if row["dt_s"] == TRAINED_DT_S else ""
     elif train_steps and first_dt:
-        say(f"{engine}: {train_steps} steps of DDPG training")
-        row["train_steps_per_s"] = measure_training(engine, train_steps, preset=preset)
-    return row
+        say(f"{name}{engine}: {train_steps} steps of DDPG training")
+        row["train_steps_per_s"] = measure_training(engine, train_steps, preset=preset, robot=robot)
+    return row if not name else {"robot": robot.name, **row}
 
 
-def run(engines: list[str], out: Path, steps: int = 500, rounds: int = 21, dt: str = "0.001",
+def _inputs(dt: str | None, runs: list[Path], robot: "str | Robot") -> tuple[list, dict, Robot]:
+    """(the dts, the finished runs' rates, the robot), :class:`InputError` for a bad one. ``dt``
+    None: 1 ms for the walker, the robot's own step for another."""
+    try:
+        the_robot = load_robot(robot)
+        dts = parse_dts(dt) if dt is not None else ([0.001] if the_robot.is_walker else [None])
+        rates = run_rates(list(runs))
+    except (RobotError, ValueError) as exc:
+        raise InputError(str(exc)) from exc
+    return dts, rates, the_robot
+
+
+def run(engines: list[str], out: Path, steps: int = 500, rounds: int = 21, dt: str | None = "0.001",
         train_steps: int = 500, preset: str = "paper", runs: list[Path] = (), overwrite: bool = False,
-        command: str = "biped-bench speed", progress: Callable[[str], None] = lambda what: None) -> Result:
+        command: str = "biped-bench speed", progress: Callable[[str], None] = lambda what: None,
+        robot: "str | Robot" = "walker") -> Result:
     """``biped-bench speed`` in ``out``: speed.csv and speed.png, then the manifest, measured pinned
-    to one core. ``dt`` (comma-separated seconds), ``runs`` and ``out`` are checked first
-    (:class:`InputError`); so is each dt as its measurement starts (the env refuses it).
+    to one core. ``dt`` (comma-separated seconds; None: 1 ms for the walker, the robot's own step
+    for another), ``robot``, ``runs`` and ``out`` are checked first (:class:`InputError`); so is
+    each dt as its measurement starts (the env refuses it).
 
-    Result: rows are speed.csv's; summary has ``cpu_core`` (None where it could not be pinned).
+    Result: rows are speed.csv's; summary has ``cpu_core`` (None where it could not be pinned) and
+    ``robot`` (its name).
     """
     from biped_bench.store.io import finish_out_dir, write_csv
 
-    try:
-        dts = parse_dts(dt)
-        rates = run_rates(list(runs))
-    except ValueError as exc:
-        raise InputError(str(exc)) from exc
+    dts, rates, the_robot = _inputs(dt, list(runs), robot)
     prepare(out, overwrite)
+    other = None if the_robot.is_walker else the_robot
     # One core for the measuring, given back after: a bench or a notebook that calls this is not left pinned.
     with placement.one_cpu() as core:
-        rows = [measure_row(engine, dt_s, dt_s == dts[0], steps, rounds, train_steps, preset, rates, progress)
+        rows = [measure_row(engine, dt_s, dt_s == dts[0], steps, rounds, train_steps, preset, rates, progress, other)
                 for engine in engines for dt_s in dts]
-    files = [write_csv(out / "speed.csv", rows, SPEED_COLUMNS), plot_speed(rows, out / "speed.png")]
-    finish_out_dir(out, command, files, {"cpu_core": core})
-    return Result(rows, files, {"cpu_core": core})
+    columns = SPEED_COLUMNS if other is None else ROBOT_SPEED_COLUMNS
+    files = [write_csv(out / "speed.csv", rows, columns), plot_speed(rows, out / "speed.png")]
+    extra = {"cpu_core": core} if other is None else {"cpu_core": core, "robot": the_robot.record()}
+    finish_out_dir(out, command, files, extra)
+    return Result(rows, files, {"cpu_core": core, "robot": the_robot.name})
 
 
 def table(result: Result) -> Table:
     """Control steps per second per engine and dt: raw loop, env, the env's overhead, training."""
-    table = Table(title=f"Control steps per second on one core (core {result.summary['cpu_core']})")
+    robot = result.summary.get("robot", "walker")
+    table = Table(title=f"Control steps per second on one core (core {result.summary['cpu_core']})"
+                        + (f", {robot}" if robot != "walker" else ""))
     for col in ("engine", "dt (ms)", "raw loop", "env", "env overhead", "training"):
         table.add_column(col, justify="right")
     for r in result.rows:

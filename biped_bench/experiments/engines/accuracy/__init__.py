@@ -60,8 +60,9 @@ each of the engine's solver options (``PhysicsConfig.solver``, ``Backend.SOLVERS
 
 Its parts: :mod:`.grid` (settings, dt and solver options, the shared rollout), :mod:`.variants`
 (the walker variants, kinematics), :mod:`.reference` (DOP853), :mod:`.measures` (the seven
-tests), :mod:`.speed`, :mod:`.figures`, :mod:`.markdown` and :mod:`.experiment` (the grid, and
-``run`` for ``biped-bench accuracy``). Their names are all here too: ``accuracy.measure_slide``.
+tests), :mod:`.speed`, :mod:`.figures`, :mod:`.markdown`, :mod:`.experiment` (the grid, and
+``run`` for ``biped-bench accuracy``) and :mod:`.robots` (``--robot``: another robot's
+contact-free tests, motion and speed, and why the others are skipped). Their names are all here too: ``accuracy.measure_slide``.
 """
 
 from __future__ import annotations

@@ -21,7 +21,9 @@ from biped_bench.experiments.engines.accuracy.measures import (EnergyMeter, meas
 from biped_bench.experiments.engines.accuracy.reference import limit_margin, motion_torques, reference_motion
 from biped_bench.experiments.engines.accuracy.speed import measure_speed
 from biped_bench.experiments.engines.accuracy.variants import Variants
+from biped_bench.experiments.engines.accuracy.robots import ROBOT_DTS, ROBOT_QUICK_DTS
 from biped_bench.experiments.result import InputError, Result, prepare
+from biped_bench.model.robots import Robot, RobotError, load_robot
 
 Progress = Callable[[str, int, int], None]  # (what, settings done, settings in all)
 
@@ -92,21 +94,28 @@ def run_accuracy(engines: Sequence[str], dts: Sequence[float], solvers: dict[str
 
 def run(engines: list[str], out: Path, dt: str | None = None, solvers: str = "all", quick: bool = False,
         speed_steps: int | None = None, speed_rounds: int | None = None, overwrite: bool = False,
-        command: str = "biped-bench accuracy", progress: Progress | None = None) -> Result:
+        command: str = "biped-bench accuracy", progress: Progress | None = None,
+        robot: "str | Robot" = "walker") -> Result:
     """``biped-bench accuracy`` in ``out``: accuracy.csv, the four figures, accuracy.md, the manifest.
 
     ``dt`` (comma-separated seconds; default FULL_DTS, QUICK_DTS with ``quick``), ``solvers`` and
     ``out`` are checked first (:class:`InputError`). The speed rounds run pinned to one core.
-    Result: rows are accuracy.csv's; summary has ``cpu_core``, ``dt_s`` and ``reference``.
+    Result: rows are accuracy.csv's; summary has ``cpu_core``, ``dt_s`` and ``reference``. ``robot``
+    other than the walker: its contact-free tests only (:mod:`.robots`), summary ``skipped`` too.
     """
     from biped_bench.process import placement
     from biped_bench.store.io import atomic_write_text, finish_out_dir, write_csv
 
     try:
-        dts = parse_dts(dt) if dt is not None else list(QUICK_DTS if quick else FULL_DTS)
+        the_robot = load_robot(robot)
+        default = (QUICK_DTS if quick else FULL_DTS) if the_robot.is_walker else (ROBOT_QUICK_DTS if quick else ROBOT_DTS)
+        dts = parse_dts(dt) if dt is not None else list(default)
         grid = solver_grid(engines, solvers)
-    except ValueError as exc:
+    except (RobotError, ValueError) as exc:
         raise InputError(str(exc)) from exc
+    if not the_robot.is_walker:
+        return _run_robot(the_robot, engines, out, dts, grid, quick, speed_steps, speed_rounds, overwrite, command,
+                          progress)
     prepare(out, overwrite)
     steps, rounds = speed_steps or (50 if quick else 100), speed_rounds or (2 if quick else 5)
     with placement.one_cpu() as core:  # the speed rounds on one core, given back after
@@ -118,6 +127,33 @@ def run(engines: list[str], out: Path, dt: str | None = None, solvers: str = "al
     finish_out_dir(out, command, files, {"cpu_core": core, "backends": engines, "dt_s": dts, "solvers": grid,
                                          "speed_steps": steps, "speed_rounds": rounds, **reference})
     return Result(rows, files, {"cpu_core": core, "dt_s": dts, "reference": reference})
+
+
+def _run_robot(robot: Robot, engines: list[str], out: Path, dts: list[float], grid: dict[str, list[str]],
+               quick: bool, speed_steps: int | None, speed_rounds: int | None, overwrite: bool, command: str,
+               progress: Progress | None) -> Result:
+    """:func:`run` for another robot: accuracy.csv (with a ``robot`` column), tradeoff.png and
+    accuracy.md of its contact-free tests; the skipped tests and why in the summary and the manifest."""
+    from biped_bench.experiments.engines.accuracy.robots import robot_markdown, run_robot_accuracy
+    from biped_bench.process import placement
+    from biped_bench.store.io import atomic_write_text, finish_out_dir, write_csv
+
+    try:  # a dt must divide the robot's control step
+        for d in dts:
+            substeps_for(d, PhysicsConfig.from_dict(robot.physics_for("mujoco")).control_dt_s)
+    except ValueError as exc:
+        raise InputError(f"{robot.name}: {exc}") from exc
+    prepare(out, overwrite)
+    steps, rounds = speed_steps or (50 if quick else 100), speed_rounds or (2 if quick else 5)
+    with placement.one_cpu() as core:
+        rows, summary = run_robot_accuracy(robot, engines, dts, grid, steps, rounds, progress)
+    files = [write_csv(out / "accuracy.csv", rows, ("robot", *ACCURACY_COLUMNS)),
+             plot_tradeoff(rows, out / "tradeoff.png"),
+             atomic_write_text(out / "accuracy.md", robot_markdown(robot, rows, summary, command))]
+    finish_out_dir(out, command, files, {"cpu_core": core, "robot": robot.record(), "backends": engines, "dt_s": dts,
+                                         "solvers": grid, "speed_steps": steps, "speed_rounds": rounds, **summary})
+    return Result(rows, files, {"cpu_core": core, "dt_s": dts, "reference": summary, "robot": robot.name,
+                                "skipped": summary["skipped"], "notes": summary["notes"]})
 
 
 def table(result: Result) -> Table:
