@@ -1,9 +1,11 @@
 """What every engine backend provides, and the physics settings they all share.
 
-A backend is the dm_control-style "Physics" of biped-bench: it builds the walker from a
-:class:`~biped_bench.model.spec.WalkerSpec`, sets and reads the state in the canonical
-generalised coordinates ``q = (slide_x, slide_z, hipR, hipL, kneeR, kneeL)``, applies
-the four leg torques and advances one control step. Observation, reward and termination
+A backend is the dm_control-style "Physics" of biped-bench: it builds a robot from a
+:class:`~biped_bench.model.spec.RobotSpec` (the walker's: a WalkerSpec), sets and reads the
+state in the robot's canonical generalised coordinates ``spec.dof_joints`` (the walker's
+``q = (slide_x, slide_z, hipR, hipL, kneeR, kneeL)``), applies one torque per
+``spec.actuated_joints``, reports the ground contact of each ``spec.contact_links`` and
+advances one control step. Observation, reward and termination
 live above it, in the task (:mod:`biped_bench.env.task`), and never in a backend.
 """
 
@@ -20,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from biped_bench.model.spec import WalkerSpec
+from biped_bench.model.spec import RobotSpec
 from biped_bench.values import is_number
 
 
@@ -208,13 +210,13 @@ class PhysicsConfig:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def link_mass_scales(self, spec: "WalkerSpec") -> dict[str, float]:
+    def link_mass_scales(self, spec: "RobotSpec") -> dict[str, float]:
         """Each moving link's mass and inertia factor: mass_scale times its body part's scale."""
         part = {link: getattr(self, f"{group}_mass_scale") for group, links in spec.link_groups().items()
                 for link in links}
         return {link: self.mass_scale * part.get(link, 1.0) for link in spec.moving_links}
 
-    def robot_mass_kg(self, spec: "WalkerSpec") -> float:
+    def robot_mass_kg(self, spec: "RobotSpec") -> float:
         """The robot's mass (kg) as the engines load it: the URDF's, boom excluded, scaled."""
         scale = self.link_mass_scales(spec)
         return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.root_link)))
@@ -303,7 +305,7 @@ class Backend(ABC):
     # physics setting to change.
     fixed_physics: ClassVar[bool] = False
 
-    def __init__(self, spec: WalkerSpec, physics: PhysicsConfig) -> None:
+    def __init__(self, spec: RobotSpec, physics: PhysicsConfig) -> None:
         check_solver(type(self), physics.solver)  # before the engine builds anything
         self.spec = spec
         self.physics = physics
@@ -330,11 +332,11 @@ class Backend(ABC):
 
     @abstractmethod
     def step(self, torque_nm: "np.ndarray | tuple[float, ...]") -> None:
-        """Apply the four leg torques (N m; hipR, hipL, kneeR, kneeL) for one control step."""
+        """Apply one torque (N m) per ``spec.actuated_joints`` (the walker's hipR, hipL, kneeR, kneeL) for one control step."""
 
     @abstractmethod
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return ``(q, qd, contacts)``: 6 positions, 6 velocities, 2 foot contacts (R, L; 0/1).
+        """Return ``(q, qd, contacts)``: ``spec.n_dof`` positions and velocities, one 0/1 ground contact per ``spec.contact_links`` (the walker's: 6, 6 and its feet R, L).
 
         The arrays are fresh copies: the caller may keep them.
         """
@@ -349,16 +351,16 @@ class Backend(ABC):
 
     @abstractmethod
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Joint-space mass matrix (6 x 6) at ``q``. Changes the state."""
+        """Joint-space mass matrix (n_dof x n_dof, rotor inertia included where the engine has it) at ``q``. Changes the state."""
 
     @abstractmethod
     def bias_forces(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Gravity plus Coriolis/centrifugal generalised forces (6) at ``(q, qd)``. Changes the state."""
+        """Gravity plus Coriolis/centrifugal generalised forces (n_dof) at ``(q, qd)``. Changes the state."""
 
     @abstractmethod
     def raw_loop(self) -> Callable[[np.ndarray], None]:
         """For benchmarks: one control step written straight against the engine's API (set 4
-        torques, run the substeps, read 6 positions, 6 velocities, 2 foot contacts), with no
+        torques, run the substeps, read the positions, velocities and contacts), with no
         abstraction in between: the floor that the env's cost is measured against."""
 
     @abstractmethod

@@ -94,15 +94,6 @@ GROUND_NAME = "ground"
 GROUND_THICKNESS_M = 1.0
 
 
-def _robot_mass_kg(physics: PhysicsConfig, spec: RobotSpec) -> float:
-    """The robot's mass as loaded (kg, scaled): PhysicsConfig.robot_mass_kg for the walker; for
-    another robot the root link's subtree (PhysicsConfig's asks for the walker's waist_link)."""
-    if isinstance(spec, WalkerSpec):
-        return physics.robot_mass_kg(spec)
-    scale = physics.link_mass_scales(spec)
-    return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.root_link)))
-
-
 class DrakeBackend(Backend):
     name = "drake"
 
@@ -204,7 +195,7 @@ class DrakeBackend(Backend):
         if tc is None:  # Drake's own contact: friction only
             stiffness = hunt_crossley = relaxation = None
         else:
-            m = _robot_mass_kg(physics, spec)
+            m = physics.robot_mass_kg(spec)
             stiffness = 2.0 * m / tc ** 2  # two in series: m / tc^2
             hunt_crossley = None  # SAP ignores it, and only SAP takes contact_timeconst_s
             relaxation = tc  # summed over the pair: tau_d = 2 tc = (2 m / tc) / k

@@ -44,15 +44,6 @@ from biped_bench.model.spec import RobotSpec
 _SOLVER_ITERATIONS: dict[str, int] = {"iterations-50": 50, "iterations-10": 10, "iterations-200": 200}
 
 
-def _robot_mass_kg(spec: RobotSpec, physics: PhysicsConfig) -> float:
-    """The robot's mass as loaded (kg): PhysicsConfig.robot_mass_kg for the walker; the root
-    link's subtree, scaled, for a robot without the walker's ``waist_link``."""
-    if hasattr(spec, "waist_link"):
-        return physics.robot_mass_kg(spec)
-    scale = physics.link_mass_scales(spec)
-    return float(sum(spec.links[name].mass_kg * scale.get(name, 1.0) for name in spec.subtree(spec.root_link)))
-
-
 class PybulletBackend(Backend):
     name = "pybullet"
     SOLVERS = {
@@ -135,7 +126,7 @@ class PybulletBackend(Backend):
         if timeconst is not None:
             # A spring and damper per kilogram of robot equal to MuJoCo's solref (timeconst,
             # dampratio 1): k / m = 1 / tc^2, b / m = 2 / tc (Bullet's contacts are rigid otherwise).
-            m = _robot_mass_kg(spec, physics)
+            m = physics.robot_mass_kg(spec)
             for name in spec.colliding_links:
                 pb.changeDynamics(robot, self._link_index[name], contactStiffness=m / timeconst ** 2,
                                   contactDamping=2.0 * m / timeconst, physicsClientId=cid)
