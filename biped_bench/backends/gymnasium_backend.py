@@ -56,6 +56,9 @@ class GymnasiumBackend(Backend):
         self._link_geoms = [{g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name == link}
                             for link in spec.contact_links]
         self._frame_skip = self.env.frame_skip
+        self._link_of_geom = np.full(m.ngeom, -1)  # geom -> index of its contact link, or -1
+        for k, geoms in enumerate(self._link_geoms):
+            self._link_of_geom[list(geoms)] = k
 
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
         qpos, qvel = self.env.init_qpos.copy(), self.env.init_qvel.copy()
@@ -64,18 +67,17 @@ class GymnasiumBackend(Backend):
 
     def step(self, torque_nm: np.ndarray | tuple[float, ...]) -> None:
         self.env.do_simulation(np.asarray(torque_nm, float) / self._gear, self._frame_skip)
-        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
+        if not np.isfinite(self.data.qpos.sum() + self.data.qvel.sum()):
             raise PhysicsDivergedError("gymnasium: non-finite state")
 
     def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = self.data
-        touching = set()
-        for c in d.contact[:d.ncon]:
-            if c.geom1 == self._floor:
-                touching.add(c.geom2)
-            elif c.geom2 == self._floor:
-                touching.add(c.geom1)
-        contacts = np.array([1.0 if geoms & touching else 0.0 for geoms in self._link_geoms])
+        contacts = np.zeros(len(self._link_geoms))
+        if d.ncon:  # the links whose geoms touch the floor, from MuJoCo's contact list (no Python loop)
+            pair = d.contact.geom[:d.ncon]
+            other = np.where(pair[:, 0] == self._floor, pair[:, 1], np.where(pair[:, 1] == self._floor, pair[:, 0], -1))
+            links = self._link_of_geom[other[other >= 0]]
+            contacts[links[links >= 0]] = 1.0
         return d.qpos[self._qadr], d.qvel[self._vadr], contacts
 
     # The state, the mass matrix and the bias forces are read as the MuJoCo backend reads them

@@ -72,6 +72,8 @@ class LocomotionTask(Task):
         self.observation_names = tuple(positions[skip:] + velocities)
         self.noised_observations = len(self.observation_names)
         self._skip = skip
+        self._z0 = float(self.init_q[1])
+        self._contact_keys = tuple(f"contact_{link}" for link in spec.contact_links)
         self.dt = 0.008  # the control period (s): the env sets it from its physics settings
         self.x = self.z = self.x_start = 0.0
 
@@ -107,20 +109,24 @@ class LocomotionTask(Task):
         qd = np.zeros(n) + rng.uniform(low=-s, high=s, size=n)
         return q, qd
 
-    def _observation(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        return np.concatenate((q[self._skip:], np.clip(qd, -VELOCITY_CLIP, VELOCITY_CLIP)))
+    def _observation(self, ql: list[float], vl: list[float]) -> np.ndarray:
+        """Gymnasium's observation (positions, then velocities clipped to +-10) as a fresh float64
+        array, built from plain floats: on the hot path that is several times cheaper than
+        numpy's concatenate and clip on arrays this small, and gives the same values."""
+        c = VELOCITY_CLIP
+        return np.array(ql[self._skip:] + [-c if v < -c else c if v > c else v for v in vl])
 
-    def is_healthy(self, q: np.ndarray, qd: np.ndarray) -> bool:
-        """Gymnasium's ``is_healthy``: z and pitch in their ranges, and the rest of the state in
-        ``healthy_state_range`` where the robot has one."""
-        z, angle = q[1], q[2]
+    def is_healthy(self, q: "np.ndarray | list[float]", qd: "np.ndarray | list[float]") -> bool:
+        """Gymnasium's ``is_healthy``: z and pitch in their open ranges, and the rest of the state
+        in ``healthy_state_range`` where the robot has one."""
+        ql = q.tolist() if isinstance(q, np.ndarray) else q
+        vl = qd.tolist() if isinstance(qd, np.ndarray) else qd
         lo_z, hi_z = self.healthy_z_range
         lo_a, hi_a = self.healthy_angle_range
-        healthy = lo_z < z < hi_z and lo_a < angle < hi_a
+        healthy = lo_z < ql[1] < hi_z and lo_a < ql[2] < hi_a
         if healthy and self.healthy_state_range is not None:
             lo, hi = self.healthy_state_range
-            state = np.concatenate((q[2:], qd))
-            healthy = bool(np.all(np.logical_and(lo < state, state < hi)))
+            healthy = all(lo < v < hi for v in ql[2:]) and all(lo < v < hi for v in vl)
         return bool(healthy)
 
     def begin(self, q: np.ndarray, qd: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
@@ -128,32 +134,34 @@ class LocomotionTask(Task):
         self.x_start = self.x
         info = {"x_position": self.x, "z_distance_from_origin": self.z - self.init_q[1],
                 "distance_m": 0.0, **self._contact_info(contacts)}
-        return self._observation(q, qd), info
+        return self._observation(q.tolist(), qd.tolist()), info
 
     def _contact_info(self, contacts: np.ndarray) -> dict[str, bool]:
-        return {f"contact_{link}": bool(c > 0) for link, c in zip(self.spec.contact_links, contacts.tolist())}
+        return dict(zip(self._contact_keys, (c > 0 for c in contacts.tolist())))
 
     def torques(self, action: list[float]) -> tuple[float, ...]:
         return tuple(g * a for g, a in zip(self.gear, action))
 
     def after_step(self, q: np.ndarray, qd: np.ndarray, contacts: np.ndarray, action: list[float]
                    ) -> tuple[np.ndarray, float, str, dict[str, Any]]:
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
-            raise PhysicsDivergedError(f"non-finite state after a step (q={q.tolist()}, qd={qd.tolist()})")
-        x = float(q[0])
+        # The hot path: plain Python floats are several times cheaper than small numpy operations.
+        ql, vl = q.tolist(), qd.tolist()
+        if not math.isfinite(sum(ql) + sum(vl)):  # NaN or inf anywhere in the state
+            raise PhysicsDivergedError(f"non-finite state after a step (q={ql}, qd={vl})")
+        x = ql[0]
         x_velocity = (x - self.x) / self.dt
-        self.x, self.z = x, float(q[1])
-        healthy = self.is_healthy(q, qd)
+        self.x, self.z = x, ql[1]
+        healthy = self.is_healthy(ql, vl)
         forward = self.forward_reward_weight * x_velocity
         survive = healthy * self.healthy_reward
-        ctrl = self.ctrl_cost_weight * float(np.sum(np.square(action)))
+        ctrl = self.ctrl_cost_weight * sum(a * a for a in action)
         reward = (forward + survive) - ctrl  # Gymnasium's order of the sums
         end = "unhealthy" if (not healthy and self.terminate_when_unhealthy) else ""
-        info = {"x_position": x, "z_distance_from_origin": self.z - self.init_q[1], "x_velocity": x_velocity,
+        info = {"x_position": x, "z_distance_from_origin": self.z - self._z0, "x_velocity": x_velocity,
                 "distance_m": x - self.x_start, "healthy": healthy, "fell": bool(end),
-                "reward_forward": forward,
-                "reward_ctrl": -ctrl, "reward_survive": survive, **self._contact_info(contacts)}
-        return self._observation(q, qd), float(reward), end, info
+                "reward_forward": forward, "reward_ctrl": -ctrl, "reward_survive": survive,
+                **self._contact_info(contacts)}
+        return self._observation(ql, vl), reward, end, info
 
     def get_state(self) -> dict[str, Any]:
         return {"x": self.x, "z": self.z, "x_start": self.x_start}
