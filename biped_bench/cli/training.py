@@ -189,6 +189,7 @@ def bench(
     steps: Optional[int] = typer.Option(None, min=1, help="Training steps per run (default: the plan's)."),
     preset: Optional[str] = typer.Option(None, help="The algorithm's preset (default: the plan's), e.g. --full --preset paper: the paper's DDPG on SB3 (torch)."),
     set_: list[str] = typer.Option([], "--set", help="Override a preset field in every run, as in 'biped-bench train'. " + BOUNDS_HELP),
+    robot: str = typer.Option("walker", metavar="NAME|FOLDER", help=ROBOT_HELP + " Another robot's bench trains TD3 with rl-zoo3's hyperparameters (--quick: td3/zoo-sprint, 2 seeds x 30,000 steps; --full: td3/zoo, 5 seeds x 1e6 steps), transfers to drake and gymnasium too where installed, and skips the walker's gait step."),
 ) -> None:
     """The whole pipeline in one command: train every engine x seed, then curves, speed,
     transfer, gait and the report.
@@ -205,7 +206,7 @@ def bench(
         engine_list(backends)
     try:
         check_out_dir(out)
-        plan = bn.plan_of(quick, backends, seeds, steps, preset, set_)
+        plan = bn.plan_of(quick, backends, seeds, steps, preset, set_, robot)
     except ValueError as exc:
         fail(str(exc))
     try:

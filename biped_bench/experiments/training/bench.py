@@ -5,6 +5,14 @@ and report into one results folder, each through its experiment's Python API in 
 (no CLI in a subprocess). Each step stands for a ``biped-bench`` command of its own, which its
 sub-folder's manifest records as the command that reproduces it, and a bench that was interrupted picks up where it stopped
 (the sweep resumes unfinished runs; finished steps are kept and skipped).
+
+Another robot (``--robot hopper``, ``walker2d``, a folder): its plans train TD3 with rl-baselines3-zoo's
+hyperparameters (td3/zoo; --quick: td3/zoo-sprint, the same updates done 8 at a time) without
+stopping on success (for such a robot success is staying healthy to the time limit, which a
+policy that only stands reaches: a run trains its whole budget, as rl-zoo3's do); speed measures
+the robot's env; transfer evaluates on drake and gymnasium (Gymnasium's own env, for a robot with
+a reference_env) too, where installed; the gait step, the walker's analysis, is skipped, as
+bench.json records.
 """
 
 from __future__ import annotations
@@ -43,6 +51,13 @@ class BenchPlan:
     speed_args: tuple[str, ...] = ("--steps", "300", "--rounds", "11", "--train-steps", "0")
     backends: str = "all"
     extra: dict = field(default_factory=dict)
+    robot: str = "walker"  # the robot's name or folder (train --robot)
+    # Engines transfer evaluates on besides ``backends``, where installed and able to run the robot.
+    transfer_extra: tuple[str, ...] = ()
+
+    @property
+    def is_walker(self) -> bool:
+        return self.robot == "walker"
 
 
 PLANS = {
@@ -59,12 +74,51 @@ PLANS = {
 }
 
 
+# Another robot's plans (Hopper, Walker2d: Gymnasium's v5 tasks at 125 Hz control): rl-zoo3's TD3.
+ROBOT_PLANS = {
+    # Two seeds per engine, 30,000 steps each (10,000 of them random, as td3/zoo starts): a first
+    # look at the learning, in about the walker's quick bench's time.
+    "quick": BenchPlan("quick", algo="td3", preset="zoo-sprint", seeds="0-1", steps=30_000, eval_every=2500,
+                       eval_episodes=5, stop_on_success=False, transfer_extra=("drake", "gymnasium")),
+    # rl-zoo3's budget (1e6 steps; its benchmark: Hopper 3,606, Walker2d 4,718) over 5 seeds,
+    # evaluated every 10,000 steps on 10 episodes as rl-zoo3 evaluates.
+    "full": BenchPlan("full", algo="td3", preset="zoo", seeds="0-4", steps=1_000_000, eval_every=10_000,
+                      eval_episodes=10, transfer_episodes=10, stop_on_success=False,
+                      speed_args=("--steps", "500", "--rounds", "31", "--train-steps", "0"),
+                      transfer_extra=("drake", "gymnasium")),
+}
+# Steps a robot's bench leaves out, and why (bench.json records them).
+ROBOT_SKIPS = {"gait": "the gait analysis is the walker's (hip phase, knee-to-hip ratio, strides of its two feet)"}
+
+
+def skipped_steps(plan: BenchPlan) -> dict[str, str]:
+    """The steps ``plan`` leaves out -> why (none for the walker)."""
+    if plan.is_walker:
+        return {}
+    import inspect
+
+    from biped_bench.experiments.engines import speed
+
+    # A speed without robot= measures the walker only: no number of this robot's to show.
+    lacking = {} if "robot" in inspect.signature(speed.run).parameters else {
+        "speed": "this biped-bench's speed measures the walker only"}
+    return {**lacking, **ROBOT_SKIPS}
+
+
 def plan_of(quick: bool = True, backends: str | None = None, seeds: str | None = None, steps: int | None = None,
-            preset: str | None = None, overrides: Sequence[str] = ()) -> BenchPlan:
-    """The quick (or full) plan with the given fields changed (None: the plan's own), checked:
-    ValueError for an unknown preset, a bad or out-of-bounds ``--set`` value or bad seeds,
-    before bench.json or any run is written."""
-    plan = PLANS["quick" if quick else "full"]
+            preset: str | None = None, overrides: Sequence[str] = (), robot: str = "walker") -> BenchPlan:
+    """The quick (or full) plan of ``robot`` (the walker's, or :data:`ROBOT_PLANS` for another)
+    with the given fields changed (None: the plan's own), checked: ValueError for an unknown
+    robot or preset, a bad or out-of-bounds ``--set`` value or bad seeds, before bench.json or
+    any run is written."""
+    if robot == "walker":
+        plan = PLANS["quick" if quick else "full"]
+    else:
+        from biped_bench.model.robots import load_robot
+
+        # A name as the user typed it (a folder too: the sweep's runs record it so); RobotError is a ValueError.
+        plan = dataclasses.replace(ROBOT_PLANS["quick" if quick else "full"],
+                                   robot="walker" if load_robot(robot).is_walker else robot)
     changes: dict = {k: v for k, v in (("backends", backends), ("seeds", seeds), ("steps", steps), ("preset", preset))
                      if v is not None}
     if overrides:
@@ -97,19 +151,39 @@ def steps_of(plan: BenchPlan, out: Path, workers: int | None) -> list[tuple[str,
     from biped_bench.experiments.training.sweep import sweep_args
 
     runs_dir = out / "runs"
+    robot = [] if plan.is_walker else ["--robot", plan.robot]
     sweep = sweep_args(plan.backends, plan.algo, plan.preset, plan.seeds, plan.steps, runs_dir,
                        eval_every=plan.eval_every, eval_episodes=plan.eval_episodes, workers=workers,
-                       stop_on_success=plan.stop_on_success, overrides=plan.overrides)
-    return [
+                       stop_on_success=plan.stop_on_success, overrides=plan.overrides) + robot
+    steps = [
         ("sweep", sweep),
         ("curves", ["curves", str(runs_dir), "--out", str(out / "curves")]),
-        ("speed", ["speed", "--backends", plan.backends, "--run", str(runs_dir), *plan.speed_args,
+        ("speed", ["speed", "--backends", plan.backends, *robot, "--run", str(runs_dir), *plan.speed_args,
                    "--out", str(out / "speed")]),
-        ("transfer", ["transfer", str(runs_dir), "--backends", plan.backends, "--episodes",
+        ("transfer", ["transfer", str(runs_dir), "--backends", ",".join(transfer_engines(plan)), "--episodes",
                       str(plan.transfer_episodes), "--out", str(out / "transfer")]),
         ("gait", ["gait", *[str(p) for p in sorted(runs_dir.glob("*-s0")) or [runs_dir]], "--out", str(out / "gait")]),
         ("report", ["report", str(out), "--out", str(out)]),
     ]
+    return [(name, args) for name, args in steps if name not in skipped_steps(plan)]
+
+
+def transfer_engines(plan: BenchPlan) -> list[str]:
+    """The engines transfer evaluates on: the plan's, then each of ``plan.transfer_extra`` that is
+    installed and can run the robot (gymnasium: only a robot with a reference_env)."""
+    from biped_bench.backends import engine_version, parse_backends, registry
+
+    engines = parse_backends(plan.backends)
+    for name in plan.transfer_extra:
+        if name in engines or name not in registry() or engine_version(name) is None:
+            continue
+        if name == "gymnasium":
+            from biped_bench.model.robots import load_robot
+
+            if load_robot(plan.robot).reference_env is None:
+                continue
+        engines.append(name)
+    return engines
 
 
 BENCH_JSON = "bench.json"
@@ -182,7 +256,7 @@ def _sweep_step(plan: BenchPlan, out: Path, workers: int | None, heartbeat: Call
     spec = sw.SweepSpec(out=Path(out) / "runs", backends=plan.backends, algos=plan.algo, presets=plan.preset,
                         seeds=plan.seeds, steps=plan.steps, workers=workers, overrides=tuple(plan.overrides),
                         eval_every=plan.eval_every, eval_episodes=plan.eval_episodes,
-                        stop_on_success=plan.stop_on_success)
+                        stop_on_success=plan.stop_on_success, robot=plan.robot)
     err.print(f"sweep: {plan.steps:,} steps per run into {spec.out} "
               f"({'local, ' + str(workers) + ' workers' if workers else 'local'})", highlight=False)
     try:
@@ -215,10 +289,13 @@ def _step_call(name: str, plan: BenchPlan, out: Path, command: str) -> Callable[
         from biped_bench.experiments.engines import speed
 
         opts = dict(zip(plan.speed_args[::2], plan.speed_args[1::2]))
+        # Another robot at its own physics step (dt None), the walker at 1 ms as it trained.
+        robot = {} if plan.is_walker else {"robot": plan.robot, "dt": None}
         return lambda: speed.run(engines, out / "speed", int(opts["--steps"]), int(opts["--rounds"]),
-                                 train_steps=int(opts["--train-steps"]), runs=[runs_dir], command=command).files
+                                 train_steps=int(opts["--train-steps"]), runs=[runs_dir], command=command,
+                                 **robot).files
     if name in ("transfer", "gait"):
-        return _comparison_call(name, plan, out, engines, command)
+        return _comparison_call(name, plan, out, transfer_engines(plan), command)
     from biped_bench.experiments.publishing import report
 
     return lambda: report.run(out, out).files
@@ -288,12 +365,15 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
         def record(ended: str) -> float:
             session.update(wall_s=time.perf_counter() - t_start, ended=ended)
             total = total_s([*earlier, session])
-            write_json(out / BENCH_JSON, {"plan": plan.name, "algo": plan.algo, "preset": plan.preset,
+            robot = {} if plan.is_walker else {"robot": plan.robot, "skipped": skipped_steps(plan)}
+            write_json(out / BENCH_JSON, {"plan": plan.name, **robot, "algo": plan.algo, "preset": plan.preset,
                                           "seeds": plan.seeds, "steps": plan.steps, "total_s": total,
                                           "sessions": [*earlier, session]})
             return total
 
         record("running")
+        for name, why in skipped_steps(plan).items():
+            echo(f"[{name}] skipped for {plan.robot}: {why}")
         try:
             for name, args in steps_of(plan, out, workers):
                 if name == "gait":  # the runs exist only now
