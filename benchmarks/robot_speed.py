@@ -33,7 +33,7 @@ import numpy as np
 
 import biped_bench  # noqa: F401  (registers the envs)
 from biped_bench import ROBOT_ENV_IDS
-from biped_bench.experiments.engines.speed import _record_episodes
+from biped_bench.experiments.engines.speed import _record_episodes, env_timer
 from biped_bench.model.robots import load_robot
 from biped_bench.process import placement
 
@@ -44,18 +44,6 @@ COLUMNS = ("robot", "engine", "env_steps_per_s", "raw_steps_per_s", "env_overhea
 Timer = Callable[[], float]
 
 
-def env_timer(env: gym.Env, actions: np.ndarray, seed: int) -> Timer:
-    """A function that runs ``actions`` through ``env`` (reset on end) and returns its CPU time (s)."""
-    def run() -> float:
-        t0 = time.process_time()
-        env.reset(seed=seed)
-        step, reset = env.step, env.reset
-        for a in actions:
-            _, _, term, trunc, _ = step(a)
-            if term or trunc:
-                reset()
-        return time.process_time() - t0
-    return run
 
 
 def raw_timer(backend, torques: np.ndarray, resets: dict[int, tuple]) -> Timer:

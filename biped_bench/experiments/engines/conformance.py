@@ -99,13 +99,19 @@ def free_motion(backend: Backend, steps: int = 50, seed: int = 1) -> np.ndarray:
     """Positions (steps, 6) of the lifted walker under small seeded torques (+-2 mN m) from a
     bent pose, one row per control step; raises if a foot touches anything."""
     torques = noise_torques(steps, seed, 0.002)
-    backend.set_state(np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7]), np.zeros(6))
+    return _in_the_air(backend, np.array([0.0, 0.0, 0.2, -0.2, 0.6, 0.7]), torques, "a foot")
+
+
+def _in_the_air(backend: Backend, q0: np.ndarray, torques: "list | np.ndarray", what: str) -> np.ndarray:
+    """Positions, one row per control step, from ``q0`` at rest under ``torques``; raises if
+    ``what`` (the contact links) touches anything."""
+    backend.set_state(q0, np.zeros(len(q0)))
     out = []
     for tau in torques:
         backend.step(tau)
         q, _, contacts = backend.read()
         if contacts.sum():
-            raise AssertionError("a foot reports a contact 10 m above the ground")
+            raise AssertionError(f"{what} reports a contact 10 m above the ground")
         out.append(q)
     return np.array(out)
 
@@ -496,15 +502,7 @@ def robot_free_motion_of(b: Bench, backend: Backend, steps: int = 125, seed: int
     from biped_bench.experiments.engines.check import robot_torques
 
     torques = robot_torques(b.spec, steps, seed, b.physics.control_dt_s, fraction=0.01)
-    backend.set_state(_air_start(b), np.zeros(b.spec.n_dof))
-    out = []
-    for tau in torques:
-        backend.step(tau)
-        q, _, contacts = backend.read()
-        if contacts.sum():
-            raise AssertionError("a contact link reports a contact 10 m above the ground")
-        out.append(q)
-    return np.array(out)
+    return _in_the_air(backend, _air_start(b), torques, "a contact link")
 
 
 def robot_free_motion(b: Bench) -> CheckResult:

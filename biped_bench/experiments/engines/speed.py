@@ -129,6 +129,21 @@ def _episode_env(engine: str, dt_s: float | None, robot: Robot | None, n_steps: 
     return env, actions.astype(np.float32), lambda a: a.astype(np.float64) * gear
 
 
+def env_timer(env: gym.Env, actions: np.ndarray, seed: int) -> Callable[[], float]:
+    """A function that runs ``actions`` through ``env`` from a reset with ``seed`` (resetting
+    where an episode ends) and returns the CPU time it took (s)."""
+    def run() -> float:
+        t0 = time.process_time()
+        env.reset(seed=seed)
+        step, reset = env.step, env.reset
+        for a in actions:
+            _, _, term, trunc, _ = step(a)
+            if term or trunc:
+                reset()
+        return time.process_time() - t0
+    return run
+
+
 def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: float | None = 0.001,
                        seed: int = 0, robot: Robot | None = None) -> SpeedResult:
     """Control steps per second of the env and of the raw engine loop, same episodes; ``robot``
@@ -140,15 +155,7 @@ def measure_env_vs_raw(engine: str, n_steps: int = 500, rounds: int = 31, dt_s: 
     actions64 = to_torque(actions)
     raw_step = backend.raw_loop()
 
-    def run_env() -> float:
-        t0 = time.process_time()
-        env.reset(seed=seed)
-        step, reset = env.step, env.reset
-        for a in actions:
-            _, _, term, trunc, _ = step(a)
-            if term or trunc:
-                reset()
-        return time.process_time() - t0
+    run_env = env_timer(env, actions, seed)
 
     def run_raw() -> float:
         t0 = time.process_time()
