@@ -17,7 +17,7 @@ import pytest
 from tests.committed import committed
 from tests.conftest import run_cli
 
-RUN = committed("transfer/sprint4/runs", "dart-td3-sprint-small-s0")
+RUN = committed("transfer/sprint4", "runs", "dart-td3-sprint-small-s0")
 TRANSFER = committed("transfer/four-engines") / "transfer.csv"
 
 
