@@ -11,6 +11,11 @@ Reads run folders made by ``biped-bench train`` and, for every group of runs wit
   never walked counting as the slowest: empty when half or more never walked);
 - ``final_seeds.csv``: the same numbers per seed, to check the summary by hand.
 
+Runs of another robot (``train --robot hopper``) are read alike: the default metric, the return,
+is the one rl-zoo3 and Gymnasium report for Hopper and Walker2d (success there is only staying
+healthy to the time limit, which a policy that stands reaches); the axes name the robot's own
+control rate and success, and ``distance_m`` is its root's forward travel.
+
 Runs of different tasks (a different ``config["env"]``: reward, goal distance, physics...) or
 settings (``--set`` overrides) are refused unless ``allow_mixed``, which makes each setting a
 group of its own, labelled by what differs. Step budgets may differ (a run
@@ -77,6 +82,7 @@ class RunCurves:
     # The first robust walk (9 of 10 fresh episodes in every training engine): steps, seconds.
     robust_walk: tuple[float, float] | None = None
     robust_tested: bool = False  # runs made before the robust test have no robust rows
+    robot: str = "walker"  # the run's robot (train --robot)
 
     @property
     def label(self) -> str:
@@ -120,8 +126,42 @@ def load_runs(runs: Sequence[Path]) -> list[RunCurves]:
             values={"return": cols["return"], "distance_m": cols["distance_m"],
                     "success_rate": cols["success_rate"]}, randomize=list(config.randomize),
             robust_walk=(float(robust["timesteps"]), float(robust["wall_s"])) if robust else None,
-            robust_tested=any(r["kind"] == "robust" for r in progress) or "success_rule" in raw.get("train", {})))
+            robust_tested=any(r["kind"] == "robust" for r in progress) or "success_rule" in raw.get("train", {}),
+            robot=config.robot))
     return out
+
+
+@dataclass(frozen=True)
+class Wording:
+    """What the figures call the runs' robot, steps and success (the walker's words by default)."""
+
+    robot: str = "walker"
+    steps: str = "environment steps (50 Hz control steps)"
+    metrics: dict[str, str] = field(default_factory=lambda: dict(METRICS))
+    succeeded: str = "walked"  # "fraction of seeds that had ...": the y axis of the profiles' right panel
+    success_title: str = "Seeds that had walked the goal distance, by steps"
+    title: str = ""  # put before each figure's title
+
+
+def wording(groups: dict[str, list[RunCurves]]) -> Wording:
+    """The walker's words, or another robot's: its name, its control rate (Hz, from its physics
+    in the first run's engine), success as staying healthy to its time limit."""
+    robots = sorted({r.robot for rs in groups.values() for r in rs})
+    if robots == ["walker"]:
+        return Wording()
+    from biped_bench.backends.base import PhysicsConfig
+    from biped_bench.model.robots import load_robot
+
+    first = next(iter(groups.values()))[0]
+    robot = load_robot(first.robot)
+    physics = first.env.get("physics") if isinstance(first.env.get("physics"), dict) else None
+    hz = 1.0 / PhysicsConfig.from_dict(robot.physics_for(first.backend.split("+")[0], physics)).control_dt_s
+    healthy = f"healthy to the {robot.max_episode_steps:,}-step time limit"
+    return Wording(robot=", ".join(robots), steps=f"environment steps ({hz:g} Hz control steps)",
+                   metrics={**METRICS, "distance_m": "distance travelled (m, the root's forward x)",
+                            "success_rate": f"success rate (fraction of evaluation episodes {healthy})"},
+                   succeeded="succeeded", success_title="Seeds whose evaluation stayed healthy to the limit, by steps",
+                   title=f"{', '.join(robots)}: ")
 
 
 def _engine_key(name: str) -> tuple[int, str]:
@@ -347,6 +387,7 @@ def plot_profiles(groups: dict[str, list[RunCurves]], seeds: dict[str, list[dict
     from biped_bench.store.io import save_figure
 
     apply_style()
+    words = wording(groups)
     fig = matplotlib.figure.Figure(figsize=(12.5, 4.8))
     ax_final, ax_walk = fig.subplots(1, 2)
     finals = np.concatenate([_scores(rows, "final", metric) for rows in seeds.values()])
@@ -367,14 +408,15 @@ def plot_profiles(groups: dict[str, list[RunCurves]], seeds: dict[str, list[dict
             # fractions of seeds change in steps: drawn as steps, not slopes between grid points
             ax.plot(x, prof["fraction"], color=color, ls=ls, lw=lw, drawstyle="steps-post", label=f"{label} (n={len(rs)})")
             ax.fill_between(x, prof["low"], prof["high"], color=color, alpha=0.15, lw=0, step="post")
-    ax_final.set(xlabel=f"final {METRICS[metric]}", ylabel="fraction of seeds at or above", ylim=(-0.03, 1.03),
+    ax_final.set(xlabel=f"final {words.metrics[metric]}", ylabel="fraction of seeds at or above", ylim=(-0.03, 1.03),
                  title="Performance profile of the final evaluation")
-    ax_walk.set(xlabel="environment steps", ylabel="fraction of seeds that had walked", ylim=(-0.03, 1.03),
-                title="Seeds that had walked the goal distance, by steps")
+    ax_walk.set(xlabel="environment steps" if not words.title else words.steps,
+                ylabel=f"fraction of seeds that had {words.succeeded}", ylim=(-0.03, 1.03), title=words.success_title)
     if budget >= 10_000:
         ax_walk.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
     ax_walk.legend(loc="best")
-    fig.suptitle(f"{_seeds_text(groups)} per group; bands: {CONFIDENCE:.0%} bootstrap over seeds", fontsize=13)
+    fig.suptitle(f"{words.title}{_seeds_text(groups)} per group; bands: {CONFIDENCE:.0%} bootstrap over seeds",
+                 fontsize=13)
     fig.tight_layout()
     return save_figure(fig, out_png)
 
@@ -396,6 +438,7 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
     import matplotlib.figure
     from matplotlib.ticker import FuncFormatter
 
+    words = wording(groups)
     fig = matplotlib.figure.Figure(figsize=(12.5, 5.0))
     ax_steps, ax_wall = fig.subplots(1, 2, sharey=True)
     styles = _line_styles(groups)
@@ -428,8 +471,7 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
     longest_steps = max(float(aggregated[label]["steps"]["x"][-1]) for label in groups)
     if longest_steps >= 10_000:
         ax_steps.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
-    ax_steps.set(xlabel="environment steps (50 Hz control steps)", ylabel=METRICS[metric],
-                 title="Against environment steps")
+    ax_steps.set(xlabel=words.steps, ylabel=words.metrics[metric], title="Against environment steps")
     ax_wall.set(xlabel=f"wall-clock training time ({wall_unit})", title="Against wall-clock time")
     ax_wall.yaxis.set_tick_params(labelleft=True)
     ax_steps.legend(loc="best")
@@ -437,6 +479,8 @@ def plot_curves(groups: dict[str, list[RunCurves]], aggregated: dict[str, dict[s
         ax_wall.legend(loc="best")
     what = {"return": "Deterministic evaluation return", "distance_m": "Distance walked in deterministic evaluations",
             "success_rate": "Success rate of deterministic evaluations"}[metric]
+    if words.title:  # another robot: it travels, and its success is staying healthy
+        what = words.title + what.replace("Distance walked", "Distance travelled")
     if all(len(rs) == 1 for rs in groups.values()):
         band = "one seed per group, so no band"
     else:

@@ -591,14 +591,22 @@ def plot_gait(
 
 
 def runs_of(paths: Sequence[Path]) -> dict[Path, Any]:
-    """The run folders under ``paths`` and their configs; InputError naming a bad one."""
+    """The run folders under ``paths`` and their configs; InputError naming a bad one, and for a
+    run of a robot other than the walker (the gait analysis is the walker's)."""
     from biped_bench.experiments.comparison.common import InputError
     from biped_bench.store.runs import find_runs, read_config
 
     try:
-        return {run: read_config(run) for run in find_runs(list(paths))}
+        configs = {run: read_config(run) for run in find_runs(list(paths))}
     except ValueError as exc:
         raise InputError(str(exc)) from exc
+    others = [f"{run} ({c.robot})" for run, c in configs.items() if not c.is_walker]
+    if others:  # the analysis reads the walker's hips, knees and two feet, against the paper's gait
+        raise InputError(f"gait is the walker's analysis (left/right hip phase, knee-to-hip frequency ratio, "
+                         f"strides of its two feet, against the paper's gait); these runs are of another robot: "
+                         f"{', '.join(others)}. Compare other robots with 'biped-bench curves', 'transfer' "
+                         "or 'robustness'")
+    return configs
 
 
 def parse_changes(physics: Sequence[str] = (), perturb: Sequence[str] = ()) -> dict[str, Any]:

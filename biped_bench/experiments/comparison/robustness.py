@@ -5,7 +5,14 @@ Every policy is evaluated in every engine over a grid of each setting (the other
 seeded episodes (point ``j`` of a grid starts at reset seed ``seed + 1000 * (j + 1)``), the same
 episodes in every engine and for every policy, so engines and policies are compared on common
 starts. An engine that lacks a setting (DART: ``contact_timeconst_s``) is left out of that
-setting's panel, not approximated.
+setting's panel, not approximated; so is gymnasium (Gymnasium's own env, fixed physics) from every
+physics setting's.
+
+Runs of another robot (``train --robot hopper``) take every setting that changes something there
+(friction, mass_scale, contact_timeconst_s, gravity_mps2 and the disturbances); the walker's
+body-part scales (waist_, thigh_, shank_mass_scale) are refused for them, since such a robot has
+no body parts to scale (``RobotSpec.link_groups()`` is empty). Success is then the robot's own:
+staying healthy to its time limit (Gymnasium's v5 task), and distance its root's forward travel.
 
 Outputs: ``robustness.csv`` (one ``seed`` row per policy, engine, setting and value; one
 ``point`` row per training group, engine, setting and value with the success rate and distance
@@ -25,12 +32,62 @@ from rich.table import Table
 from biped_bench.analysis.stats import hierarchical_bootstrap_ci
 from biped_bench.experiments.comparison.common import InputError, Result, prepare
 from biped_bench.store.paths import command_line, default_out
-from biped_bench.env.randomize import NOMINAL, SETTINGS, UNITS, Range, engine_has
+from biped_bench.env.randomize import NOMINAL, SETTINGS, UNITS, Range
+from biped_bench.env.randomize import engine_has as _setting_in_engine
 
 ROBUSTNESS_COLUMNS = ("kind", "train_backend", "eval_backend", "param", "value", "seed", "run", "n_seeds", "episodes",
                       "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high",
                       "fell")
 POINT_SEED_STRIDE = 1000
+
+
+def engine_has(engine: str, name: str, solver: str | None = None) -> bool:
+    """Whether ``engine`` has setting ``name`` (:func:`biped_bench.env.randomize.engine_has`), and
+    no physics setting in an engine of fixed physics (gymnasium: it refuses every change)."""
+    if not _setting_in_engine(engine, name, solver):
+        return False
+    if SETTINGS.get(name) == "physics":
+        from biped_bench.backends import backend_class
+
+        try:
+            return not backend_class(engine).fixed_physics
+        except ImportError:  # not installed: evaluating there says so, with the install command
+            return True
+    return True
+
+
+def check_robots(paths: Sequence[Path], params: Sequence[Range]) -> dict[Path, Any]:
+    """The runs under ``paths`` and their configs; InputError for a setting that changes nothing
+    for a run's robot: the body-part mass scales (the walker's waist, thighs and shanks) on a
+    run of another robot, whose spec has no body parts (``link_groups()`` is empty)."""
+    from biped_bench.model.robots import load_robot
+    from biped_bench.store.runs import find_runs, read_config
+
+    try:
+        configs = {r: read_config(r) for r in find_runs(paths)}
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    parts = [p.name for p in params if p.name.endswith("_mass_scale")]
+    for robot in sorted({c.robot for c in configs.values()} if parts else ()):
+        groups = load_robot(robot).spec.link_groups()
+        missing = [n for n in parts if n.removesuffix("_mass_scale") not in groups]
+        if missing:
+            runs = [r.name for r, c in configs.items() if c.robot == robot]
+            raise InputError(f"{', '.join(missing)}: the walker's body-part mass scale(s) change nothing for "
+                             f"{robot} (it has no body parts to scale; runs {', '.join(runs[:3])}"
+                             f"{' ...' if len(runs) > 3 else ''}): use mass_scale (every link's mass) instead")
+    return configs
+
+
+def success_text(configs: dict[Path, Any]) -> str:
+    """What success is for the runs' robots, for the figure's title."""
+    robots = sorted({c.robot for c in configs.values()})
+    if robots in ([], ["walker"]):
+        return "10 m without a fall"
+    from biped_bench.model.robots import load_robot
+
+    limits = sorted({load_robot(r).max_episode_steps for r in robots})
+    return (f"{', '.join(robots)}: healthy to the {'/'.join(f'{n:,}' for n in limits)}-step time limit")
 
 
 def point_seed(seed: int, index: int) -> int:
@@ -122,10 +179,10 @@ def robustness(paths: Sequence[Path], params: Sequence[Range], backends: Sequenc
                seed: int = 0, workers: int = 1, n_boot: int = 2000, trust: bool = False,
                progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
     """The seed rows and point rows of ``robustness.csv`` (see the module's docstring)."""
-    from biped_bench.store.runs import find_runs, read_config, run_state
+    from biped_bench.store.runs import run_state
 
-    found = find_runs(paths)
-    configs = {r: read_config(r) for r in found}  # every config checked before any evaluation
+    configs = check_robots(paths, params)  # every config checked before any evaluation
+    found = list(configs)
     unfinished = [f"{r} ({run_state(r)})" for r in found if run_state(r) != "finished"]
     if unfinished:
         raise ValueError(f"runs not finished (resume them first): {', '.join(unfinished)}")
@@ -180,9 +237,10 @@ def _evaluate_all(jobs: Sequence[tuple], episodes: int, seed: int, workers: int,
 
 
 def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], backends: Sequence[str],
-                    out_png: Path, episodes: int) -> Path:
-    """A panel per setting (columns) and training group (rows): success rate against the
-    setting's value, a line and 95 % band per engine evaluated on, the nominal value dashed."""
+                    out_png: Path, episodes: int, success: str = "10 m without a fall") -> Path:
+    """A panel per setting (columns) and training group (rows): success rate (``success``: what
+    it is, in the title) against the setting's value, a line and 95 % band per engine evaluated
+    on, the nominal value dashed."""
     import matplotlib.figure
 
     from biped_bench.analysis.style import apply_style, engine_color
@@ -227,7 +285,7 @@ def plot_robustness(rows: Sequence[dict[str, Any]], params: Sequence[Range], bac
     fig.legend(handles, [f"evaluated on {lab}" for lab in labels], loc="outside lower center", ncol=len(labels),
                fontsize=9, frameon=False)
     soft = any(p.name == "contact_timeconst_s" for p in params)
-    fig.suptitle("Robustness: success rate (10 m without a fall), one setting changed at a time\n"
+    fig.suptitle(f"Robustness: success rate ({success}), one setting changed at a time\n"
                  f"{int(n_seeds)} seed(s) x {episodes} fresh episodes per point; band: 95 % bootstrap interval\n"
                  "dashed: nominal" + (" (contact_timeconst_s: MuJoCo's default; PyBullet and DART are rigid unless set)"
                                       if soft else " (the runs as trained)"),
@@ -262,11 +320,12 @@ def run(paths: Sequence[Path], params: Sequence[Range] | Sequence[str], backends
 
     engines = list(backends)
     grids = parse_params(params, engines) if params and isinstance(params[0], str) else list(params)
+    configs = check_robots(paths, grids)  # before the folder is touched
     prepare(out, overwrite)
     rows = robustness(paths, grids, engines, episodes, seed, workers or default_workers(), trust=trust,
                       progress=progress)
     files = [write_csv(out / "robustness.csv", rows, ROBUSTNESS_COLUMNS),
-             plot_robustness(rows, grids, engines, out / "robustness.png", episodes)]
+             plot_robustness(rows, grids, engines, out / "robustness.png", episodes, success_text(configs))]
     finish_out_dir(out, command or command_line(), files, {"params": [p.as_text() for p in grids],
                                                            "backends": engines, "episodes": episodes, "seed": seed})
     return Result(rows, files, {"engines": engines, "episodes": episodes})

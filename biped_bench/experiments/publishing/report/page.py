@@ -13,7 +13,8 @@ from biped_bench.experiments.publishing.report.folder import (SECTIONS, Folder, 
 from biped_bench.experiments.publishing.report.html import render_html
 from biped_bench.experiments.publishing.report.markdown import render_markdown
 from biped_bench.experiments.publishing.report.sections import (RUN_COLUMNS, VERSION_KEYS, bench_section,
-                                                                result_section, run_rows)
+                                                                bench_skips, read_bench, result_section, robots_of,
+                                                                run_rows)
 from biped_bench.experiments.result import Result
 from biped_bench.store.paths import portable_arg, relative_to
 
@@ -40,6 +41,11 @@ def _head(doc: Doc, folder: Path, out: Path, by_kind: dict[str, list[SubResult]]
     doc.h(1, title)
     doc.p(f"Generated {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())} from "
           f"{relative_to(folder, out) if out != folder else 'this folder'}.")
+    robots = robots_of(runs)
+    if robots and robots != ["walker"]:  # the walker's reports stay as they were
+        doc.p(f"Robot{'s' if len(robots) > 1 else ''}: {', '.join(robots)}. For a robot other than the walker "
+              "(Gymnasium's v5 task) success is staying healthy to the time limit and distance is the root's "
+              "forward travel: the return is the score to read; 'walked' counts the evaluations that succeeded.")
     contents = []
     for kind, (name, _) in SECTIONS.items():
         n = len(by_kind[kind])
@@ -49,11 +55,14 @@ def _head(doc: Doc, folder: Path, out: Path, by_kind: dict[str, list[SubResult]]
     return title
 
 
-def _results(doc: Doc, folder: Path, by_kind: dict[str, list[SubResult]]) -> None:
-    """A section per kind of result, in page order, and a table of the other results."""
+def _results(doc: Doc, folder: Path, by_kind: dict[str, list[SubResult]], skipped: dict[str, str]) -> None:
+    """A section per kind of result, in page order (a step the bench ``skipped`` said so), and a
+    table of the other results."""
     for kind, (name, _) in SECTIONS.items():
         doc.h(2, f"{name} ({kind})")
-        if not by_kind[kind]:
+        if not by_kind[kind] and kind in skipped:
+            doc.p(f"_skipped by the bench: {skipped[kind]}_")
+        elif not by_kind[kind]:
             doc.p(f"_not in this folder: no finished {kind} result (biped-bench {kind})_")
         for res in by_kind[kind]:
             result_section(doc, res, folder, many=len(by_kind[kind]) > 1)
@@ -141,7 +150,7 @@ def run(folder: Path, out: Path | None = None, embed: bool = False) -> Result:
     if unfinished:
         doc.p("Unfinished results (no manifest.json), not shown: " + ", ".join(show(p, folder) for p in unfinished))
     bench_section(doc, reader)
-    _results(doc, folder, by_kind)
+    _results(doc, folder, by_kind, bench_skips(read_bench(reader)))
     _runs(doc, folder, runs, reader)
     if embed:
         _embed(doc, folder, reader)

@@ -269,10 +269,13 @@ def bench_section(doc: Doc, reader: Folder) -> None:
         return
     doc.h(2, "Wall-clock (bench)")
     unfinished = "" if sessions and sessions[-1].get("ended") == "finished" else ", up to this report"
+    robot = f"{bench['robot']}, " if isinstance(bench.get("robot"), str) else ""  # another robot's bench
     doc.p(f"{total / 3600:.2f} h of wall-clock in all{unfinished}, over {len(sessions)} session"
           f"{'s' if len(sessions) != 1 else ''} of `biped-bench bench` on this folder "
-          f"({bench.get('plan', '?')} plan, {bench.get('algo', '?')}/{bench.get('preset', '?')}, seeds "
+          f"({bench.get('plan', '?')} plan, {robot}{bench.get('algo', '?')}/{bench.get('preset', '?')}, seeds "
           f"{bench.get('seeds', '?')}, {bench.get('steps', '?')} steps per run).")
+    for name, why in bench_skips(bench).items():
+        doc.p(f"Step {name} skipped for {robot.rstrip(', ') or 'this robot'}: {why}.")
     rows = []
     for k, sess in enumerate(sessions, 1):
         timings = sess.get("timings_s") if isinstance(sess.get("timings_s"), dict) else {}
@@ -281,6 +284,41 @@ def bench_section(doc: Doc, reader: Folder) -> None:
                      steps or "-", sess.get("ended", "?")])
     doc.table(["session", "started (UTC)", "wall-clock (min)", "steps (min)", "ended"], rows,
               "from bench.json; a session that stopped part-way counts for the time it ran")
+
+
+def bench_skips(bench: Any) -> dict[str, str]:
+    """The steps a bench.json's contents say were skipped -> why (another robot's bench: gait)."""
+    skipped = bench.get("skipped") if isinstance(bench, dict) else None
+    return {str(k): str(v) for k, v in skipped.items()} if isinstance(skipped, dict) else {}
+
+
+def read_bench(reader: Folder) -> dict[str, Any]:
+    """The folder's bench.json's contents ({} where there is none or it cannot be read)."""
+    from biped_bench.experiments.training.bench import BENCH_JSON
+
+    path = reader.file(reader.path / BENCH_JSON)
+    try:
+        got = json.loads(reader.read_bytes(path)) if path is not None else {}
+    except (OSError, ValueError, TypeError):
+        return {}
+    return got if isinstance(got, dict) else {}
+
+
+def robots_of(runs: Sequence[Path]) -> list[str]:
+    """The robots the runs were trained on (config.json's ``train.robot``; the walker where it
+    names none, as every run made before other robots), in order, each once."""
+    from biped_bench.store import runs as runs_mod
+
+    names: list[str] = []
+    for run in runs:
+        try:
+            train = runs_mod.read_config_json(run).get("train", {})
+            robot = train.get("robot", "walker") if isinstance(train, dict) else "walker"
+        except (OSError, ValueError, AttributeError):
+            continue  # an unreadable run is in the runs table as such
+        if str(robot) not in names:
+            names.append(str(robot))
+    return names
 
 
 def run_rows(runs: Sequence[Path], folder: Path, reader: "Folder | None" = None) -> list[list[Any]]:
