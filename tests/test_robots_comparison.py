@@ -96,6 +96,7 @@ def test_bench_of_hopper_writes_every_step_but_gait(hopper_bench):
     assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in matrix)
     report = (hopper_bench / "report.md").read_text()
     assert "Robot: hopper" in report and "skipped by the bench" in report and "hopper, td3/zoo-sprint" in report
+    assert "seeds that succeeded (hopper: an evaluation that stayed healthy" in report
 
 
 def test_curves_of_hopper_runs_a_line_per_engine(hopper_bench, tmp_path):

@@ -142,7 +142,7 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
                   csv_cell(r["median_first_walk_steps"]) or "-", csv_cell(r["median_first_walk_wall_s"]) or "-"]
                  for r in rows]
         doc.p(f"Final evaluation per group: {metric} as the interquartile mean over seeds with a "
-              f"{conf:.0%} bootstrap interval; seeds that walked the goal distance, and the median steps "
+              f"{conf:.0%} bootstrap interval; seeds that {_succeeded(res)}, and the median steps "
               "and seconds to the first evaluation that did:")
         doc.table(["group", "seeds", f"final {metric} IQM [{conf:.0%} CI]", "mean final distance (m)",
                    "mean final success rate", "walked", "median steps to walk", "median time to walk (s)"],
@@ -159,6 +159,23 @@ def _curves_section(doc: Doc, res: SubResult, folder: Path) -> None:
         doc.p("Per seed:")
         _csv_table(doc, seeds, folder, ["group", "seed", "final_return", "final_distance_m", "final_success_rate",
                                         "first_walk_steps", "first_walk_wall_s", "final_steps", "run_state"])
+
+
+def _succeeded(res: SubResult) -> str:
+    """What a seed that 'walked' did, for the runs a curves result lists: the walker walked the
+    goal distance; another robot's evaluation stayed healthy to its time limit."""
+    import os
+
+    listed = res.manifest.get("runs") if isinstance(res.manifest.get("runs"), list) else []
+    root = Path(os.path.normpath(res.folder.path if res.folder is not None else res.path))
+    # Curves lists its runs from its own folder ("../runs/X"): resolved lexically, and read only
+    # where inside the report's folder and a regular file there (the page's runs table warns of the others).
+    runs = [Path(os.path.normpath(res.path / r)) for r in listed if isinstance(r, str) and r and not os.path.isabs(r)]
+    inside = [r for r in runs if r.is_relative_to(root) and (res.folder is None or res.folder.file(r / "config.json"))]
+    robots = robots_of(inside)
+    if not robots or robots == ["walker"]:
+        return "walked the goal distance"
+    return f"succeeded ({', '.join(robots)}: an evaluation that stayed healthy to the time limit; 'walked' below)"
 
 
 def _improvement_table(doc: Doc, res: SubResult, folder: Path, keys: tuple[str, ...], intro: str) -> None:
