@@ -207,14 +207,19 @@ def engine_version(name: str) -> str | None:
 
 def engine_has(name: str, setting: str, solver: str | None = None) -> bool:
     """Whether engine ``name`` has physics setting ``setting`` with solver option ``solver``
-    (None: its default), as its backend class declares (:meth:`Backend.has_setting`). A setting
-    every engine has is answered without importing the engine; the others import it (ImportError
-    with the install command if it is not installed)."""
+    (None: its default), as its backend class declares (:meth:`Backend.has_setting`: a setting of
+    PARTIAL_SETTINGS, or none at all for an engine of fixed physics, Gymnasium's own env). This
+    imports the engine: one that is not installed has every setting but those (ImportError with
+    the install command for those)."""
     from biped_bench.backends.base import PARTIAL_SETTINGS
 
-    if setting not in PARTIAL_SETTINGS:
-        return True
-    return backend_class(name).has_setting(setting, solver)
+    try:
+        cls = backend_class(name)
+    except ImportError:
+        if setting in PARTIAL_SETTINGS:
+            raise
+        return True  # evaluating there says it is not installed, with the install command
+    return cls.has_setting(setting, solver)
 
 
 def engines_with(setting: str) -> dict[str, tuple[str | None, ...] | None]:

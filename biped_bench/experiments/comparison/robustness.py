@@ -33,27 +33,12 @@ from biped_bench.analysis.stats import hierarchical_bootstrap_ci
 from biped_bench.experiments.comparison.common import InputError, Result, prepare
 from biped_bench.store.paths import command_line, default_out
 from biped_bench.env.randomize import NOMINAL, SETTINGS, UNITS, Range
-from biped_bench.env.randomize import engine_has as _setting_in_engine
+from biped_bench.env.randomize import engine_has
 
 ROBUSTNESS_COLUMNS = ("kind", "train_backend", "eval_backend", "param", "value", "seed", "run", "n_seeds", "episodes",
                       "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high",
                       "fell")
 POINT_SEED_STRIDE = 1000
-
-
-def engine_has(engine: str, name: str, solver: str | None = None) -> bool:
-    """Whether ``engine`` has setting ``name`` (:func:`biped_bench.env.randomize.engine_has`), and
-    no physics setting in an engine of fixed physics (gymnasium: it refuses every change)."""
-    if not _setting_in_engine(engine, name, solver):
-        return False
-    if SETTINGS.get(name) == "physics":
-        from biped_bench.backends import backend_class
-
-        try:
-            return not backend_class(engine).fixed_physics
-        except ImportError:  # not installed: evaluating there says so, with the install command
-            return True
-    return True
 
 
 def check_robots(paths: Sequence[Path], params: Sequence[Range]) -> dict[Path, Any]:
