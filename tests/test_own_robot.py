@@ -101,12 +101,12 @@ def test_check_conformance_and_train_run_on_a_robot_of_ones_own(tmp_path: Path) 
     with open(tmp_path / "cf" / "conformance.csv") as f:
         checks = {r["check"]: r for r in csv.DictReader(f)}
     for name in ("loaded masses, inertias, COMs", "degrees of freedom and joint limits", "mass matrix",
-                 "bias forces (gravity, Coriolis)", "foot contact sensors", "determinism and state replay", "gymnasium and SB3 env checkers", "bad inputs"):
+                 "bias forces (gravity, Coriolis)", "contact-free motion, 1 s", "foot contact sensors",
+                 "determinism and state replay", "gymnasium and SB3 env checkers", "bad inputs"):
         assert checks[name]["passed"] == "1", checks[name]
-    # Contact-free motion of a body that pitches freely parts by about 3e-3 rad in 1 s between two
-    # first-order integrators at a 2 ms step (the walker's translating waist stays within 1e-6):
-    # reported as measured, against a tolerance made for the walker (issue 27's note).
-    assert float(checks["contact-free motion, 1 s"]["measured"]) < 0.02
+    # A freely pitching body parts between any two engines' first-order integrators at a 2 ms step:
+    # the tolerance is twice the reference engines' own spread, which is far above 1e-6 here.
+    assert 1e-5 < float(checks["contact-free motion, 1 s"]["tolerance"]) < 0.05
     assert float(checks["joint limits under full torque"]["measured"]) < 0.2  # rad past a limit, reported
     assert done.returncode in (0, 1), done.stderr
     done = run_cli("train", "--robot", str(robot), "--backend", "mujoco", "--algo", "td3", "--preset", "fast",

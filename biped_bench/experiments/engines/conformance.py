@@ -522,11 +522,30 @@ def robot_free_motion(b: Bench) -> CheckResult:
             worst, where = bare_worst, bare_where + " (no armature in either)"
     t = steps * b.physics.control_dt_s
     fell, g = _air_start(b)[1] - mine[-1, 1], b.physics.gravity_mps2
-    ok = worst <= 1e-6 and abs(fell - 0.5 * g * t * t) < 0.05 and bool(b.refs)
+    # The reference engines' own spread: a freely pitching body parts by 1e-4 to 1e-3 rad in 1 s
+    # between any two of them at a 2 ms step (their first-order integrators differ), where the
+    # walker's translating waist stays within 1e-6. An engine conforms when it is no farther from
+    # the references than they are from each other (twice their spread), and never needs 1e-6 less.
+    spread = _reference_spread(b, replace(b.spec, armature={}), physics, steps)
+    tol = max(1e-6, 2.0 * spread)
+    ok = worst <= tol and abs(fell - 0.5 * g * t * t) < 0.05 and bool(b.refs)
     note = (f"; against {', '.join(bare)} with the armature left out of both (one of the two cannot "
             "express it)") if bare else ""
-    return CheckResult(ok, worst, 1e-6, "rad or m (max)", "+".join(b.refs),
-                       f"worst against {where or '-'}; fell {fell:.4f} m in {t:g} s (g t^2/2 = {0.5 * g * t * t:.4f}){note}")
+    return CheckResult(ok, worst, tol, "rad or m (max)", "+".join(b.refs),
+                       f"worst against {where or '-'}; the references part by {spread:.2g} among themselves "
+                       f"(tolerance twice that, at least 1e-6); fell {fell:.4f} m in {t:g} s "
+                       f"(g t^2/2 = {0.5 * g * t * t:.4f}){note}")
+
+
+def _reference_spread(b: Bench, spec: RobotSpec, physics: PhysicsConfig, steps: int) -> float:
+    """The largest difference (rad or m) between any two reference engines' motion in the air."""
+    refs = [r for r in b.refs if r != b.engine]
+    if len(refs) < 2:
+        return 0.0
+    with _engines(refs, spec, physics) as made:
+        bench = Bench(refs[0], refs, spec, physics, made, made, b.robot)
+        motion = {r: robot_free_motion_of(bench, made[r], steps) for r in refs}
+    return max(float(np.abs(motion[x] - motion[y]).max()) for i, x in enumerate(refs) for y in refs[i + 1:])
 
 
 def _free_motion_against(b: Bench, spec: RobotSpec, refs: list[str], physics: PhysicsConfig,
