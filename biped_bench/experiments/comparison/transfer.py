@@ -3,7 +3,8 @@
 The matrix has one row per engine trained on (or set of engines, ``pybullet+mujoco``, for runs
 trained in several: the other column is then the engine never seen) and one column per engine
 evaluated on. Each
-cell is the success rate (goal distance without a fall), mean distance and mean return over
+cell is the success rate (the walker's: its goal distance without a fall; another robot's: healthy
+to its time limit), mean distance and mean return over
 every run (seed) trained on the row's engine, each evaluated for N seeded episodes on the
 column's engine, with a 95 % confidence interval from a two-level bootstrap (seeds, then
 episodes). The transfer gap of a cell is the cell minus its row's diagonal, paired by seed.
@@ -142,9 +143,11 @@ def transfer(paths: list[Path], backends: list[str], episodes: int = 10, seed: i
 IMPROVEMENT_COLUMNS = ("comparison", "x", "y", "tasks", "n_x", "n_y", "probability", "low", "high", "confidence", "n_boot")
 
 
-def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0) -> list[dict]:
-    """Probabilities of improvement (rliable's, on seed success rates, ties half; 95 %
-    stratified-bootstrap intervals, each cell's seeds resampled on their own):
+def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0, score: str = "success_rate") -> list[dict]:
+    """Probabilities of improvement (rliable's, on each seed's ``score``: its success rate for the
+    walker, its mean return for another robot, whose success (healthy to the time limit) early
+    policies seldom reach; ties half; 95 % stratified-bootstrap intervals, each cell's seeds
+    resampled on their own):
 
     - ``home vs away``, per training row: that a seed evaluated at home (an engine it trained
       in) beats a seed of the same row in an engine it never saw, averaged over those engines:
@@ -157,7 +160,7 @@ def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0) ->
 
     scores: dict[tuple[str, str], list[float]] = defaultdict(list)
     for r in per_seed:
-        scores[(r["train_backend"], r["eval_backend"])].append(float(r["success_rate"]))
+        scores[(r["train_backend"], r["eval_backend"])].append(float(r[score]))
     engines = list(dict.fromkeys(r["eval_backend"] for r in per_seed))  # the order asked for
     rows_of = set(r["train_backend"] for r in per_seed)
     trained = [e for e in engines if e in rows_of] + sorted(rows_of - set(engines))  # as the matrix
@@ -186,7 +189,7 @@ def improvement_rows(per_seed: list[dict], n_boot: int = 2000, seed: int = 0) ->
 
 
 def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episodes: int,
-                  physics: dict | None = None) -> Path:
+                  physics: dict | None = None, robot: str = "walker") -> Path:
     import matplotlib.figure
 
     from biped_bench.analysis.style import apply_style, engine_color
@@ -196,10 +199,15 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
     rows = list(dict.fromkeys(m["train_backend"] for m in matrix))  # engines, then engine sets ("a+b")
     cols = [b for b in backends if any(m["eval_backend"] == b for m in matrix)]
     cell = {(m["train_backend"], m["eval_backend"]): m for m in matrix}
-    fig = matplotlib.figure.Figure(figsize=(12, 2.4 + 0.8 * max(len(rows), 3)))
-    axes = fig.subplots(1, 2)
-    panels = [("success_rate", "success", "Success rate (10 m without a fall)", 0.0, 1.0, "{:.0%}"),
-              ("distance_m", "distance", "Mean distance walked (m)", None, None, "{:.1f}")]
+    if robot == "walker":
+        panels = [("success_rate", "success", "Success rate (10 m without a fall)", 0.0, 1.0, "{:.0%}"),
+                  ("distance_m", "distance", "Mean distance walked (m)", None, None, "{:.1f}")]
+    else:  # another robot: its return first, then the share healthy to the time limit, the distance
+        panels = [("return", "return", f"{robot}: mean return", None, None, "{:.0f}"),
+                  ("success_rate", "success", "Healthy to the time limit", 0.0, 1.0, "{:.0%}"),
+                  ("distance_m", "distance", "Mean distance (m)", None, None, "{:.2f}")]
+    fig = matplotlib.figure.Figure(figsize=(6 * len(panels), 2.4 + 0.8 * max(len(rows), 3)))
+    axes = fig.subplots(1, len(panels))
     n_seeds = max((m["n_seeds"] for m in matrix), default=0)
     for ax, (key, ci, title, vmin, vmax, fmt) in zip(axes, panels):
         data = np.full((len(rows), len(cols)), np.nan)
@@ -270,20 +278,35 @@ def run(paths: Sequence[Path], backends: Sequence[str], episodes: int = 10, seed
     engines = list(backends)
     per_seed, matrix = transfer(list(paths), engines, episodes, seed, physics=changes, trust=trust, progress=progress,
                                 workers=workers or os.cpu_count() or 1, note=note)
-    improvement = improvement_rows(per_seed)
+    robot = robot_of(paths)
+    improvement = improvement_rows(per_seed, score="success_rate" if robot == "walker" else "return")
     files = [write_csv(out / "transfer.csv", per_seed + matrix, TRANSFER_COLUMNS),
              write_csv(out / "transfer_matrix.csv", matrix, MATRIX_COLUMNS),
              write_csv(out / "improvement.csv", improvement, IMPROVEMENT_COLUMNS),
-             plot_transfer(matrix, engines, out / "transfer.png", episodes, changes)]
+             plot_transfer(matrix, engines, out / "transfer.png", episodes, changes, robot)]
     finish_out_dir(out, command or command_line(), files, {"physics": changes} if changes else None)
     return Result(per_seed + matrix, files, {"matrix": matrix, "improvement": improvement, "engines": engines,
-                                             "episodes": episodes, "changes": changes})
+                                             "episodes": episodes, "changes": changes, "robot": robot})
+
+
+def robot_of(paths: Sequence[Path]) -> str:
+    """The robot of the runs under ``paths`` ("walker" where none says otherwise); ValueError for
+    runs of several robots, which one matrix cannot compare."""
+    robots = {read_config(run).robot for run in find_runs(list(paths))}
+    if len(robots) > 1:
+        raise ValueError(f"the runs are of several robots ({', '.join(sorted(robots))}): a transfer matrix "
+                         "compares policies of one; give each robot's runs a transfer of their own")
+    return robots.pop() if robots else "walker"
 
 
 def table(result: Result) -> Table:
-    """The matrix as the command prints it: success rate [95 % CI] and mean distance per cell."""
+    """The matrix as the command prints it: success rate [95 % CI] and mean distance per cell (for
+    another robot than the walker: mean return [95 % CI], share healthy to the time limit, distance)."""
     engines, matrix = result.summary["engines"], result.summary["matrix"]
-    out = Table(title=f"Transfer: success rate [95 % CI], mean distance; {result.summary['episodes']} episodes "
+    walker = result.summary.get("robot", "walker") == "walker"
+    what = "success rate [95 % CI], mean distance" if walker else \
+        f"{result.summary['robot']}: mean return [95 % CI], healthy to the time limit, mean distance"
+    out = Table(title=f"Transfer: {what}; {result.summary['episodes']} episodes "
                       f"per policy and engine{physics_tag(result.summary['changes'])}")
     out.add_column("trained on \\ evaluated on")
     for e in engines:
@@ -291,9 +314,14 @@ def table(result: Result) -> Table:
     for trained in dict.fromkeys(m["train_backend"] for m in matrix):
         cells = {m["eval_backend"]: m for m in matrix if m["train_backend"] == trained}
         out.add_row(f"{trained} (n={cells[next(iter(cells))]['n_seeds']})", *[
-            (f"{c['success_rate']:.0%} [{c['success_low']:.0%}, {c['success_high']:.0%}]  {c['distance_m']:.2f} m"
-             if (c := cells.get(e)) else "") for e in engines])
+            (_cell_text(c, walker) if (c := cells.get(e)) else "") for e in engines])
     return out
+
+
+def _cell_text(c: dict, walker: bool) -> str:
+    if walker:
+        return f"{c['success_rate']:.0%} [{c['success_low']:.0%}, {c['success_high']:.0%}]  {c['distance_m']:.2f} m"
+    return f"{c['return']:.0f} [{c['return_low']:.0f}, {c['return_high']:.0f}]  {c['success_rate']:.0%}  {c['distance_m']:.2f} m"
 
 
 def improvement_lines(improvement: Sequence[dict]) -> list[str]:
