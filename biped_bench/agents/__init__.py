@@ -472,8 +472,13 @@ def _check_env(value: Any) -> str | None:
 
     if not isinstance(value, dict):
         return "a JSON object of env keyword arguments"
+    from biped_bench.env.task import WalkerTask
+
     known = [n for n, p in inspect.signature(BipedBenchEnv.__init__).parameters.items()
              if n not in ("self", "backend") and p.kind is not p.VAR_KEYWORD]
+    # The walker's task settings (the env passes them on to WalkerTask) and reward weights.
+    known += [n for n, p in inspect.signature(WalkerTask.__init__).parameters.items()
+              if n not in ("self", "urdf_path") and p.kind is p.KEYWORD_ONLY]
     known += [f.name for f in dataclasses.fields(RewardConfig)]
     bad = [k for k in value if k not in known]
     if bad:
