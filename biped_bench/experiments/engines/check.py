@@ -170,7 +170,10 @@ def _shape_row(engine: str, link: str, shapes, geometry: dict[str, str]) -> Mode
     """Each engine lists its shapes as "<kind> size=... pos=... on <link>" (in its own words for
     the kind): the link must have as many as the URDF, each with its radius."""
     found = [d for d in geometry.values() if d.endswith(f"on {link}") or f"on {link}," in d]
-    ok = len(found) == len(shapes) and all(any(f"{sh.radius_m:g}" in d for d in found) for sh in shapes)
+    # DART has no capsule (its URDF parser and FCL lack one): a capsule is a cylinder "(of a
+    # capsule)" and its two end spheres, three entries for one URDF shape.
+    capsules = sum("(of a capsule)" in d for d in found)
+    ok = len(found) - 2 * capsules == len(shapes) and all(any(f"{sh.radius_m:g}" in d for d in found) for sh in shapes)
     want = "; ".join(f"{sh.kind} r={sh.radius_m:g}" + (f" l={sh.length_m:g}" if sh.kind == "capsule" else "")
                      + f" at {list(sh.origin_m)}" for sh in shapes)
     return ModelRow(engine, "collision_shapes", link, want, "; ".join(found) if found else "missing",
