@@ -19,7 +19,7 @@ RESULTS = ROOT / "results"
 COMMITTED: dict[str, Path] = {name: RESULTS / name for name in (
     # one folder per question
     "engines-agree", "accuracy", "speed", "learners", "reference", "statistics", "time-to-walk",
-    "transfer", "gap-anatomy", "recipes", "leg-spheres", "video",
+    "transfer", "gap-anatomy", "recipes", "leg-spheres", "video", "robots",
     # do the engines agree on the model
     "engines-agree/check",
     # how accurate is each engine, and at which step size
@@ -45,6 +45,10 @@ COMMITTED: dict[str, Path] = {name: RESULTS / name for name in (
     "recipes/compared", "recipes/cost", "recipes/ddpg-all3", "recipes/ddpg-compared",
     # the walker with hip and knee spheres (v2) against feet only (v1)
     "leg-spheres/link-collisions", "leg-spheres/link-collisions-dart", "leg-spheres/same-learning",
+    # Gymnasium's Hopper and Walker2d in every engine
+    "robots", "robots/gymnasium-equality", "robots/check", "robots/conformance", "robots/speed",
+    "robots/hopper/runs", "robots/hopper/transfer", "robots/hopper/curves", "robots/hopper/armature",
+    "robots/hopper/video",
 )}
 
 
