@@ -44,7 +44,9 @@ def hopper_bench(tmp_path_factory) -> Path:
     saved = os.environ.get("BIPED_BENCH_OUT")
     os.environ["BIPED_BENCH_OUT"] = str(root / "out")  # the evaluation cache too
     try:
-        result = bn.bench(plan, root / "bench", workers=2, echo=lambda text: None)
+        # One worker: no process pool forked from this pytest process, which holds JAX's threads (a fork
+        # with live threads can deadlock the child: it hung one CI run here).
+        result = bn.bench(plan, root / "bench", workers=1, echo=lambda text: None)
     finally:
         if saved is None:
             os.environ.pop("BIPED_BENCH_OUT")
