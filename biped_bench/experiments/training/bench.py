@@ -272,7 +272,8 @@ def _sweep_step(plan: BenchPlan, out: Path, workers: int | None, heartbeat: Call
     return 1 if result.failed else 0
 
 
-def _step_call(name: str, plan: BenchPlan, out: Path, command: str) -> Callable[[], list[Path]]:
+def _step_call(name: str, plan: BenchPlan, out: Path, command: str,
+               workers: int | None = None) -> Callable[[], list[Path]]:
     """Step ``name`` of the bench (not its training) as its experiment's Python API, its manifest
     recording ``command`` (the biped-bench command that remakes it); the call returns the files
     it wrote."""
@@ -295,13 +296,14 @@ def _step_call(name: str, plan: BenchPlan, out: Path, command: str) -> Callable[
                                  train_steps=int(opts["--train-steps"]), runs=[runs_dir], command=command,
                                  **robot).files
     if name in ("transfer", "gait"):
-        return _comparison_call(name, plan, out, transfer_engines(plan), command)
+        return _comparison_call(name, plan, out, transfer_engines(plan), command, workers)
     from biped_bench.experiments.publishing import report
 
     return lambda: report.run(out, out).files
 
 
-def _comparison_call(name: str, plan: BenchPlan, out: Path, engines: list[str], command: str) -> Callable[[], list[Path]]:
+def _comparison_call(name: str, plan: BenchPlan, out: Path, engines: list[str], command: str,
+                     workers: int | None = None) -> Callable[[], list[Path]]:
     """The transfer or gait step: its folder prepared as the command prepares it, then the run."""
     from biped_bench.experiments.comparison import gait, transfer
     from biped_bench.experiments.comparison.common import prepare
@@ -310,8 +312,9 @@ def _comparison_call(name: str, plan: BenchPlan, out: Path, engines: list[str], 
 
     def transfer_step() -> list[Path]:
         prepare(target, False)
+        # The bench's workers (one: evaluations in this process, no pool forked from it).
         return transfer.run([runs_dir], engines, plan.transfer_episodes, 0, out=target, changes={},
-                            command=command).files
+                            command=command, workers=workers).files
 
     def gait_step() -> list[Path]:
         configs = gait.runs_of(sorted(runs_dir.glob("*-s0")) or [runs_dir])
@@ -322,7 +325,7 @@ def _comparison_call(name: str, plan: BenchPlan, out: Path, engines: list[str], 
 
 
 def _call_step(name: str, plan: BenchPlan, out: Path, command: str, heartbeat: Callable[[], None] = lambda: None,
-               every_s: float = HEARTBEAT_S) -> int:
+               every_s: float = HEARTBEAT_S, workers: int | None = None) -> int:
     """Run step ``name`` in this process (:func:`_step_call`), ``heartbeat`` every ``every_s``
     seconds meanwhile; returns the exit status its command would give: 0, 2 (bad input, said
     as ``error: ...``) or 1 (it failed)."""
@@ -333,7 +336,7 @@ def _call_step(name: str, plan: BenchPlan, out: Path, command: str, heartbeat: C
     err = make_console(stderr=True)
     try:
         with beating(heartbeat, every_s):
-            files = _step_call(name, plan, out, command)()
+            files = _step_call(name, plan, out, command, workers)()
     except ValueError as exc:  # InputError, a folder or runs it cannot take
         err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
         return 2
@@ -387,7 +390,7 @@ def bench(plan: BenchPlan, out: Path, workers: int | None = None, echo=print) ->
                 t0 = time.perf_counter()
                 try:
                     rc = (_sweep_step(plan, out, workers, lambda: record("running")) if name == "sweep" else
-                          _call_step(name, plan, out, command_line(args), lambda: record("running")))
+                          _call_step(name, plan, out, command_line(args), lambda: record("running"), workers=workers))
                 finally:  # an interrupted step counts for the time it ran
                     session["timings_s"][name] = time.perf_counter() - t0
                 if rc != 0:
