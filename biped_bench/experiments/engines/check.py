@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from rich.table import Table
 
-from biped_bench.backends import make_backend
+from biped_bench.backends import LoadedModel, make_backend
 from biped_bench.env.gym_env import LEG_LABELS
 from biped_bench.experiments.result import Result, prepare
 from biped_bench.experiments.engines.torques import open_loop_torques
@@ -74,11 +74,7 @@ def compare_model(engine: str, spec: RobotSpec | None = None, physics=None) -> l
     spec = spec or load_spec()
     if not isinstance(spec, WalkerSpec):
         return _compare_robot_model(engine, spec, physics)
-    backend = make_backend(engine, spec) if physics is None else make_backend(engine, spec, physics)
-    try:
-        loaded = backend.loaded_model()
-    finally:
-        backend.close()
+    loaded = _loaded(engine, spec, physics)
     rows: list[ModelRow] = []
 
     def add(quantity: str, item: str, want, got) -> None:
@@ -126,14 +122,19 @@ def _limit_diff(want: tuple[float, float], got) -> float:
     return _rel(w[finite], g[finite]) if finite.any() else 0.0
 
 
+def _loaded(engine: str, spec: RobotSpec, physics) -> LoadedModel:
+    """What ``engine`` loaded of ``spec`` (with ``physics``, or its defaults), the engine closed after."""
+    backend = make_backend(engine, spec) if physics is None else make_backend(engine, spec, physics)
+    try:
+        return backend.loaded_model()
+    finally:
+        backend.close()
+
+
 def _compare_robot_model(engine: str, spec: RobotSpec, physics) -> list[ModelRow]:
     """compare_model for a robot other than the walker: its DOF, its limits (infinite ones too)
     and its collision shapes, spheres and capsules, each found with its radius."""
-    backend = make_backend(engine, spec) if physics is None else make_backend(engine, spec, physics)
-    try:
-        loaded = backend.loaded_model()
-    finally:
-        backend.close()
+    loaded = _loaded(engine, spec, physics)
     rows: list[ModelRow] = []
 
     def add(quantity: str, item: str, want, got, diff: float | None = None) -> None:
