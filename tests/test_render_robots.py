@@ -144,6 +144,7 @@ def test_video_films_a_hopper_run_in_two_engines_through_the_cli(hopper_run, tmp
                            "mujoco,pybullet", "--max-steps", "60", "--panel-width", "320", "--out", str(out),
                            "--no-progress"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
+    assert "Events (torsos more than 5 cm apart" in " ".join(done.stdout.split())  # the hopper's root, not waists
     manifest = json.loads((out / "manifest.json").read_text())
     (film,) = manifest["films"]
     events = [e for e in (out / "events.csv").read_text().splitlines()[1:] if ",mujoco," in e or ",pybullet," in e]

@@ -56,6 +56,12 @@ class Track:
         return np.asarray(self.q, float)[:, :2] + np.asarray(getattr(spec, "waist_origin_m", (0.0, 0.0)))
 
 
+def parted_links(spec: RobotSpec) -> str:
+    """What the film compares between engines, in the plural: the walker's waists, another
+    robot's root links (e.g. "torsos")."""
+    return "waists" if isinstance(spec, WalkerSpec) else f"{spec.root_link}s"
+
+
 def parting_step(tracks: Sequence[Track], spec: RobotSpec, threshold_m: float = PART_THRESHOLD_M) -> int | None:
     """The first step at which two tracks' waists are more than ``threshold_m`` apart (m, the
     distance in the x-z plane), a track that ended holding its last position; None if never
@@ -179,7 +185,7 @@ class Film:
             if parted is not None:
                 xp = self._timeline_x(parted)
                 d.polygon([(xp, y - 3), (xp - 5, y - 12), (xp + 5, y - 12)], fill=PART)
-        parts = "waists" if isinstance(self.spec, WalkerSpec) else f"{self.spec.root_link}s"
+        parts = parted_links(self.spec)
         legend = (f"\u25b2 the engines part ({parts} > {self.part_threshold_m * 100:g} cm apart)     "
                   "\u25cf an episode ends (engine colour; red ring: a fall, green: the goal)")
         d.text((x0, self.size[1] - 3), legend, fill=MUTED, font=font(self._fs(10)), anchor="ld")

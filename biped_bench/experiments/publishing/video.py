@@ -27,7 +27,8 @@ import numpy as np
 
 from biped_bench.experiments.result import Result, to_stderr
 from biped_bench.store.io import finish_out_dir, prepare_out_dir, write_csv
-from biped_bench.render.film import GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, write_gif_within, write_mp4
+from biped_bench.render.film import (GIF_MAX_BYTES, PART_THRESHOLD_M, Film, FilmRow, Track, parted_links, write_gif_within,
+                                     write_mp4)
 from biped_bench.render.frame import View
 
 if TYPE_CHECKING:
@@ -209,7 +210,8 @@ def run(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1
         "backends": backends, "seed": seed, "episodes": episodes, "max_steps": max_steps,
         "part_threshold_m": PART_THRESHOLD_M,
         "films": films})
-    return Result(rows=events, files=files, summary={"out": out, "films": films})
+    spec, _ = _spec_and_goal(configs[run_paths[0]])
+    return Result(rows=events, files=files, summary={"out": out, "films": films, "parts": parted_links(spec)})
 
 
 def make_video(paths: list[Path], backends: list[str], seed: int = 0, episodes: int = 1,
@@ -227,7 +229,8 @@ def events_table(result: Result):
     """The events of a :func:`run` as a rich table: seed, policy, engine, event, time, distance."""
     from rich.table import Table
 
-    table = Table(title=f"Events (waists more than {PART_THRESHOLD_M * 100:g} cm apart: the engines part)")
+    parts = result.summary.get("parts", "waists")
+    table = Table(title=f"Events ({parts} more than {PART_THRESHOLD_M * 100:g} cm apart: the engines part)")
     for col in ("seed", "policy", "engine", "event", "t (s)", "distance (m)"):
         table.add_column(col, justify="left" if col in ("policy", "engine", "event") else "right")
     for ev in result.rows:
