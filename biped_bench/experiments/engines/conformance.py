@@ -361,15 +361,19 @@ def _snapshot_replay(backend: Backend, q0: np.ndarray, torques: np.ndarray) -> f
 
 def check_determinism(b: Bench) -> CheckResult:
     """A fresh engine repeats 100 steps bit for bit, and snapshot/restore replays 50."""
-    torques = open_loop_torques(100, seed=3)
-    q0 = bent_start(b.spec)
+    return _determinism(b, bent_start(b.spec), open_loop_torques(100, seed=3))
+
+
+def _determinism(b: Bench, q0: np.ndarray, torques: np.ndarray) -> CheckResult:
+    """The determinism check from ``q0`` under ``torques``: a fresh engine repeats the rollout
+    bit for bit, and snapshot/restore replays its last 50 steps."""
     first = _rollout(b.test, q0, torques)
     with _engines([b.engine], b.spec, b.physics) as fresh:
         second = _rollout(fresh[b.engine], q0, torques)
     a = float(np.abs(first - second).max())
     c = _snapshot_replay(b.test, q0, torques)
     return CheckResult(a == 0.0 and c == 0.0, max(a, c), 0.0, "max difference", "itself",
-                       f"a fresh engine repeats 100 steps: {a:.3g}; snapshot/restore replays 50: {c:.3g}")
+                       f"a fresh engine repeats {len(torques)} steps: {a:.3g}; snapshot/restore replays 50: {c:.3g}")
 
 
 def check_env_checkers(b: Bench) -> CheckResult:
@@ -625,15 +629,7 @@ def robot_determinism(b: Bench) -> CheckResult:
     """A fresh engine repeats 100 steps bit for bit, and snapshot/restore replays 50."""
     from biped_bench.experiments.engines.check import robot_start, robot_torques
 
-    torques = robot_torques(b.spec, 100, 3, b.physics.control_dt_s)
-    q0 = robot_start(b.robot)
-    first = _rollout(b.test, q0, torques)
-    with _engines([b.engine], b.spec, b.physics) as fresh:
-        second = _rollout(fresh[b.engine], q0, torques)
-    a = float(np.abs(first - second).max())
-    c = _snapshot_replay(b.test, q0, torques)
-    return CheckResult(a == 0.0 and c == 0.0, max(a, c), 0.0, "max difference", "itself",
-                       f"a fresh engine repeats 100 steps: {a:.3g}; snapshot/restore replays 50: {c:.3g}")
+    return _determinism(b, robot_start(b.robot), robot_torques(b.spec, 100, 3, b.physics.control_dt_s))
 
 
 def _skipped(reason: str) -> Callable[[Bench], CheckResult]:

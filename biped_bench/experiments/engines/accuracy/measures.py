@@ -24,6 +24,13 @@ def measure_motion(engine: str, solver: str, dt_s: float, variants: Variants, re
         q, _, diverged = rollout(backend, MOTION_Q0, np.zeros(6), torques)
     finally:
         backend.close()
+    return motion_row(q, ref_q, diverged)
+
+
+def motion_row(q: np.ndarray, ref_q: np.ndarray, diverged: bool) -> dict:
+    """The motion test's row from a rollout's coordinates ``q`` (slides x, z first, then the
+    angles) against the reference's: RMS and max angle error (rad), the z slide's max error (m);
+    only ``diverged`` for a rollout that blew up or ended early."""
     row: dict = {"test": "motion", "diverged": diverged}
     if diverged or len(q) < len(ref_q):
         return row

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from biped_bench.backends.base import Backend, PhysicsConfig, PhysicsDivergedError
+from biped_bench.experiments.engines.accuracy.measures import motion_row
 from biped_bench.model.robots import Robot
 
 ROBOT_DTS = (0.0005, 0.001, 0.002, 0.004)  # each divides Hopper's and Walker2d's 8 ms control step
@@ -173,13 +174,7 @@ def measure_motion(robot: Robot, engine: str, solver: str, dt_s: float, ref_q: n
         q, diverged = rollout(backend, air_start(robot), motion_torques(robot, physics.control_dt_s))
     finally:
         backend.close()
-    row: dict = {"test": "motion", "diverged": diverged}
-    if diverged or len(q) < len(ref_q):
-        return row
-    err = q[:, 2:] - ref_q[:, 2:]
-    row.update(rms_error_rad=float(np.sqrt(np.mean(err ** 2))), max_error_rad=float(np.abs(err).max()),
-               max_slide_z_error_m=float(np.abs(q[:, 1] - ref_q[:, 1]).max()))
-    return row
+    return motion_row(q, ref_q, diverged)
 
 
 def measure_speed(robot: Robot, settings: Sequence[tuple[str, str, float]], n_steps: int = 100,
