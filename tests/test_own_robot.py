@@ -121,6 +121,28 @@ def test_check_conformance_and_train_run_on_a_robot_of_ones_own(tmp_path: Path) 
     with open(run / "progress.csv") as f:
         progress = list(csv.DictReader(f))
     assert int(progress[-1]["timesteps"]) >= 300
+    # The run carries its robot, byte for byte: shared, it replays with the original folder gone.
+    for name in ("robot.toml", "pogo.urdf"):
+        assert (run / "robot" / name).read_bytes() == (robot / name).read_bytes()
+    robot.rename(tmp_path / "pogo-moved")
+    shared = tmp_path / "shared" / run.name
+    shared.parent.mkdir()
+    run.rename(shared)
+    done = run_cli("eval", str(shared), "--backend", "pybullet", "--episodes", "2", "--out", str(tmp_path / "ev"),
+                   cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    with open(tmp_path / "ev" / "eval.csv") as f:
+        assert len(list(csv.DictReader(f))) == 2
+    manifest = json.loads((tmp_path / "ev" / "manifest.json").read_text())
+    assert manifest["env"]["robot"] == "pogo" and manifest["robot"] == config["robot"]  # the files' hashes
+    # A run whose robot is neither installed nor carried, or carried as a link, is refused by name.
+    (shared / "robot").rename(tmp_path / "robot-away")
+    done = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "ev2"), cwd=tmp_path)
+    assert done.returncode == 2 and "holds no copy of it" in " ".join(done.stderr.split()), done.stderr
+    (shared / "robot").symlink_to(tmp_path / "robot-away", target_is_directory=True)
+    done = run_cli("eval", str(shared), "--episodes", "1", "--out", str(tmp_path / "ev3"), cwd=tmp_path)
+    assert done.returncode == 2 and "not a link" in done.stderr, done.stderr
+    assert not (tmp_path / "ev2").exists() and not (tmp_path / "ev3").exists()
 
 
 def test_a_package_registers_a_robot_by_entry_point(tmp_path: Path) -> None:

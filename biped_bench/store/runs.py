@@ -36,7 +36,7 @@ import shutil
 import socket
 import stat
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -54,6 +54,9 @@ MODEL = "model.zip"
 POLICY_JSON = "policy.json"
 POLICY_NPZ = "policy.npz"
 CHECKPOINTS = "checkpoints"
+# A folder robot's robot.toml and URDF, copied into its run when the run is made: a shared run
+# carries its robot, and replaying it reads nothing outside the run folder.
+ROBOT_DIR = "robot"
 LOCK = ".lock"
 PROGRESS_COLUMNS = ("kind", "timesteps", "episode", "wall_s", "return", "length", "distance_m",
                     "speed_mps", "fell", "success_rate", "eval_episodes", "backend")
@@ -143,6 +146,22 @@ class TrainConfig:
     @property
     def is_walker(self) -> bool:
         return self.robot == "walker"
+
+    def robot_record(self) -> dict[str, Any] | None:
+        """The robot's name, provider and file hashes (None for the walker, whose URDF hash
+        ``walker_sha256`` records): what tells two runs' robots apart, wherever their files lie."""
+        if self.is_walker:
+            return None
+        from biped_bench.model.robots import load_robot
+
+        return load_robot(self.robot).record()
+
+    def task_env(self) -> dict[str, Any]:
+        """:meth:`env_kwargs` with another robot named by its name rather than where its files
+        lie (a folder robot's run loads the copy in its own folder): equal for runs of one task."""
+        env = self.env_kwargs()
+        record = self.robot_record()
+        return env if record is None else {**env, "robot": record["name"]}
 
     @property
     def impl(self) -> str:
@@ -377,12 +396,63 @@ def read_config(run: Path) -> TrainConfig:
     data = read_config_json(run)
     try:
         config = TrainConfig(**data["train"])
+        config.robot = run_robot(run, config.robot)
         config.validate(full=False)
     except (KeyError, TypeError) as exc:
         raise RunError(f"{run / CONFIG}: not a biped-bench run configuration ({type(exc).__name__}: {exc})") from exc
     except ValueError as exc:
         raise RunError(f"{run / CONFIG}: {exc}") from exc
     return config
+
+
+def run_robot(run: Path, robot: Any) -> Any:
+    """The robot a run trains and replays on: the copy in its ``robot/`` folder where it has one
+    (a folder robot's run), else the robot as recorded (a registered name). RunError for a
+    name that is neither, or a copy that is a link or lies outside the run."""
+    from biped_bench.model.robots import registry
+
+    copy = Path(run) / ROBOT_DIR
+    if copy.is_symlink() or (copy / "robot.toml").is_symlink():
+        raise RunError(f"{copy}: a run's robot folder is its own files, not a link")
+    if (copy / "robot.toml").is_file():
+        if Path(run).resolve() not in copy.resolve().parents:
+            raise RunError(f"{copy}: outside the run folder")
+        return str(copy)
+    if not isinstance(robot, str) or robot in registry():
+        return robot  # a registered name; TrainConfig.validate names a bad value
+    raise RunError(f"{Path(run) / CONFIG}: robot {robot!r} is not a robot installed here ({', '.join(registry())}) "
+                   f"and the run holds no copy of it in {copy}: a run of a robot folder carries the folder's "
+                   "robot.toml and URDF there (runs made before biped-bench copied them do not: copy the folder "
+                   "there), a plugin's robot needs its package installed")
+
+
+def robots_of(configs: Iterable[TrainConfig]) -> dict[str, str]:
+    """The distinct robots of ``configs``: what loads each (a registered name, or a run's copy of
+    a folder robot) -> its name. Runs whose copies hold the same files share one robot."""
+    seen: dict[str, tuple[str, str]] = {}
+    for c in configs:
+        record = c.robot_record()
+        key = "walker" if record is None else json.dumps(record, sort_keys=True)
+        seen.setdefault(key, (c.robot, "walker" if record is None else record["name"]))
+    return dict(seen.values())
+
+
+def copy_robot(config: TrainConfig, run: Path) -> str:
+    """Copy a folder robot's robot.toml and URDF into ``run``/robot (byte for byte: the same
+    hashes) and return what config.json records as ``train.robot``: the robot's name for a
+    folder robot, the name as given for a registered one (the walker, Hopper, a plugin's)."""
+    from biped_bench.model.robots import load_robot
+
+    robot = load_robot(config.robot)
+    if robot.provider != "folder" or robot.toml_path is None:
+        return config.robot
+    folder = robot.toml_path.parent
+    copy = Path(run) / ROBOT_DIR
+    for src, rel in ((robot.toml_path, Path("robot.toml")), (robot.urdf_path, robot.urdf_path.relative_to(folder))):
+        target = copy / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(read_regular_file(src))
+    return robot.name
 
 
 def read_versions(run: Path) -> dict[str, Any]:
@@ -507,11 +577,11 @@ def create_run(config: TrainConfig, out: Path, name: str | None = None, command:
 
     # "walker": the walker trained on (URDF hash, version number), what replays compare with theirs.
     extra: dict[str, Any] = {}
+    train = asdict(config)
     if not config.is_walker:  # another robot: its name, provider and file hashes
-        from biped_bench.model.robots import load_robot
-
-        extra["robot"] = load_robot(config.robot).record()
-    write_json(run / CONFIG, {"train": asdict(config), "preset": resolved, "env": config.env_kwargs(),
+        extra["robot"] = config.robot_record()
+        train["robot"] = copy_robot(config, run)
+    write_json(run / CONFIG, {"train": train, "preset": resolved, "env": config.task_env(),
                               "versions": versions(), "walker": current_record(), **extra, "command": command,
                               "created_utc": _utc(now)})
     set_status(run, "created", timesteps=0)

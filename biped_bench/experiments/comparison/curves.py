@@ -146,11 +146,12 @@ class Wording:
 def wording(groups: dict[str, list[RunCurves]]) -> Wording:
     """The walker's words, or another robot's: its name, its control rate (Hz, from its physics
     in the first run's engine), success as staying healthy to its time limit."""
-    robots = sorted({r.robot for rs in groups.values() for r in rs})
-    if robots == ["walker"]:
-        return Wording()
     from biped_bench.backends.base import PhysicsConfig
     from biped_bench.model.robots import load_robot
+
+    robots = sorted({load_robot(r.robot).name for rs in groups.values() for r in rs})
+    if robots == ["walker"]:
+        return Wording()
 
     first = next(iter(groups.values()))[0]
     robot = load_robot(first.robot)

@@ -31,7 +31,7 @@ from biped_bench.analysis.stats import bootstrap_ci, hierarchical_bootstrap_ci
 from biped_bench.experiments.training.evaluate import check_counts, evaluation, physics_tag
 from biped_bench.experiments.comparison.common import InputError, Note, Result, prepare, replay_notes, to_stderr
 from biped_bench.store.paths import command_line, default_out
-from biped_bench.store.runs import find_runs, read_config, run_state
+from biped_bench.store.runs import find_runs, read_config, robots_of, run_state
 
 TRANSFER_COLUMNS = (
     "kind", "train_backend", "eval_backend", "seed", "run", "n_seeds", "episodes",
@@ -48,7 +48,8 @@ def _task(run: Path) -> tuple[str, str, str]:
     """(algorithm, preset, env settings and randomisation as sorted JSON): runs of one task share
     it. JSON, since env settings may nest (physics={...})."""
     c = read_config(run)
-    return (c.algo, c.preset, json.dumps({**c.env_kwargs(), "randomize": sorted(c.randomize)}, sort_keys=True))
+    return (c.algo, c.preset, json.dumps({**c.task_env(), "randomize": sorted(c.randomize),
+                                          **({"robot_files": r} if (r := c.robot_record()) else {})}, sort_keys=True))
 
 
 def _evaluations(jobs: list[tuple[Path, str]], episodes: int, seed: int, physics: dict | None, trust: bool,
@@ -292,11 +293,11 @@ def run(paths: Sequence[Path], backends: Sequence[str], episodes: int = 10, seed
 def robot_of(paths: Sequence[Path]) -> str:
     """The robot of the runs under ``paths`` ("walker" where none says otherwise); ValueError for
     runs of several robots, which one matrix cannot compare."""
-    robots = {read_config(run).robot for run in find_runs(list(paths))}
+    robots = robots_of(read_config(run) for run in find_runs(list(paths)))
     if len(robots) > 1:
-        raise ValueError(f"the runs are of several robots ({', '.join(sorted(robots))}): a transfer matrix "
+        raise ValueError(f"the runs are of several robots ({', '.join(sorted(robots.values()))}): a transfer matrix "
                          "compares policies of one; give each robot's runs a transfer of their own")
-    return robots.pop() if robots else "walker"
+    return next(iter(robots)) if robots else "walker"
 
 
 def table(result: Result) -> Table:

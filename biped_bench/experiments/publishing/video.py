@@ -91,7 +91,7 @@ def _check(paths: list[Path], seed: int, episodes: int, max_steps: int | None) -
     configs = {r: runs.read_config(r) for r in run_paths}
     for r in run_paths:
         _require_finished(r)
-    robots = sorted({configs[r].robot for r in run_paths})
+    robots = sorted(runs.robots_of(configs.values()).values())
     if len(robots) > 1:
         raise ValueError(f"the runs are of {len(robots)} robots ({', '.join(robots)}): a film shows one robot; "
                          "film each robot's runs apart")

@@ -5,8 +5,8 @@ Used by training (the periodic evaluations of the learning curve) and by
 and transfer analyses).
 
 An evaluation's manifest records everything that defines its numbers (:func:`evaluation_key`:
-the policy's hash, the walker's, the env settings with their physics and perturbations, the
-engine, the episodes and the seed); a cached evaluation answers only for that same key
+the policy's hash, the walker's (another robot's name and file hashes), the env settings with
+their physics and perturbations, the engine, the episodes and the seed); a cached evaluation answers only for that same key
 (:func:`evaluation_dir`).
 """
 
@@ -349,17 +349,21 @@ def _canonical(value: Any) -> str:
 def evaluation_key(run: Path, backend: str, episodes: int, seed: int, physics: dict[str, Any] | None = None,
                    config=None) -> dict[str, Any]:
     """Everything that defines the numbers of an evaluation of ``run``: its policy's sha256
-    (None for a run whose policy was left out), the walker's URDF hash, the env settings it
+    (None for a run whose policy was left out), the walker's URDF hash (and another robot's
+    record: name, provider, file hashes), the env settings it
     runs with (the run's task with ``physics`` changes and perturbations, the solver for
     ``backend``), the engine, the number of episodes and the first episode's seed."""
     from biped_bench.store import runs
 
     run = Path(run)
     config = config or runs.read_config(run)
-    env_kwargs, _ = solver_for_engine(with_physics(config.env_kwargs(), physics), backend, split_changes(physics)[0])
+    env_kwargs, _ = solver_for_engine(with_physics(config.task_env(), physics), backend, split_changes(physics)[0])
     has_policy = runs.has_policy(run) or (run / runs.MODEL).is_file()
     key = {"policy_sha256": policy_sha256(run) if has_policy else None, "walker_sha256": walker_sha256(),
            "env": env_kwargs, "backend": backend, "episodes": int(episodes), "seed": int(seed)}
+    robot = config.robot_record()
+    if robot is not None:  # another robot's files (the walker's hash is walker_sha256)
+        key["robot"] = robot
     return json.loads(_canonical(key))  # as a manifest holds it (lists, not tuples)
 
 
@@ -371,7 +375,9 @@ def task_id(run: Path, config=None) -> str:
     from biped_bench.store import runs
 
     config = config or runs.read_config(run)
-    text = _canonical({"env": config.env_kwargs(), "walker_sha256": walker_sha256()})
+    robot = config.robot_record()
+    text = _canonical({"env": config.task_env(), "walker_sha256": walker_sha256(),
+                       **({"robot": robot} if robot is not None else {})})
     return hashlib.sha256(text.encode()).hexdigest()[:8]
 
 
