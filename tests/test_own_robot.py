@@ -125,9 +125,10 @@ def test_check_conformance_and_train_run_on_a_robot_of_ones_own(tmp_path: Path) 
     for name in ("robot.toml", "pogo.urdf"):
         assert (run / "robot" / name).read_bytes() == (robot / name).read_bytes()
     robot.rename(tmp_path / "pogo-moved")
-    shared = tmp_path / "shared" / run.name
-    shared.parent.mkdir()
-    run.rename(shared)
+    done = run_cli("pack", str(tmp_path / "runs"), "--out", str(tmp_path / "shared"), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    shared = tmp_path / "shared" / run.name  # packed: what a user downloads
+    assert (shared / "robot" / "pogo.urdf").is_file() and not (shared / "model.zip").exists()
     done = run_cli("eval", str(shared), "--backend", "pybullet", "--episodes", "2", "--out", str(tmp_path / "ev"),
                    cwd=tmp_path)
     assert done.returncode == 0, done.stderr

@@ -30,6 +30,8 @@ from tests.conftest import run_cli
     ("policy.json", "file", True, False, "policies (--policies)"),
     ("trajectory.csv", "file", False, True, "trajectories (--trajectories)"),
     ("trajectory.csv", "file", True, True, None),
+    ("robot.toml", "file", False, True, None),  # a folder robot that its run carries
+    ("pogo.urdf", "file", False, True, None),
     ("model.zip", "file", True, True, ".zip files (not data)"),
     ("Makefile", "file", True, True, "Makefile files (not data)"),
     (".lock", "file", True, True, "hidden files (locks)"),

@@ -42,7 +42,8 @@ from biped_bench.store.io import MANIFEST, ResultExistsError, parse_json, write_
 from biped_bench.store.io import utc_timestamp
 from biped_bench.experiments.result import Result
 
-DATA_SUFFIXES = (".csv", ".json", ".png", ".md", ".html", ".npz", ".mp4", ".gif")
+# (.toml and .urdf: a folder robot that its run carries, in robot/: TOML and XML, read as data.)
+DATA_SUFFIXES = (".csv", ".json", ".png", ".md", ".html", ".npz", ".mp4", ".gif", ".toml", ".urdf")
 # Folders that are never data: resumable state, caches, TensorBoard's binary event logs.
 SKIP_DIRS = ("checkpoints", "__pycache__", "tensorboard")
 PACK_JSON = "pack.json"
