@@ -1,4 +1,4 @@
-"""What Hopper's engine gap is made of: the rotor inertia (armature) that PyBullet and DART lack.
+"""What Hopper's (or Walker2d's) engine gap is made of: the rotor inertia (armature) that PyBullet and DART lack.
 
 Gymnasium's hopper.xml gives each hinge an armature of 1 kg m^2, most of the foot hinge's
 inertia; PyBullet and DART have no such parameter and leave it out. Every policy of a Hopper
@@ -34,10 +34,11 @@ VARIANTS = ("mujoco", "mujoco-no-armature", "pybullet")
 COLUMNS = ("run", "trained_on", "seed", "variant", "episodes", "return", "length", "healthy_to_limit")
 
 
-def no_armature_robot(folder: Path) -> Path:
-    """A copy of the hopper's folder whose robot.toml has an empty [armature] table."""
-    copy = folder / "hopper-no-armature"
-    shutil.copytree(MODEL_DIR / "hopper", copy)
+def no_armature_robot(folder: Path, robot: str = "hopper") -> Path:
+    """A copy of ``robot``'s folder (biped-bench's Hopper or Walker2d) whose robot.toml has an
+    empty [armature] table."""
+    copy = folder / f"{robot}-no-armature"
+    shutil.copytree(MODEL_DIR / robot, copy)
     toml = (copy / "robot.toml").read_text()
     start = toml.index("[armature]")
     end = toml.index("\n[", start + 1)
@@ -57,20 +58,23 @@ def evaluate(run: Path, variant: str, robot: str, episodes: int) -> dict[str, fl
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("sweep", type=Path, help="a folder of Hopper runs")
+    parser.add_argument("sweep", type=Path, help="a folder of Hopper (or Walker2d) runs")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, default=Path("out/hopper-armature"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
+    found = find_runs([args.sweep])
+    robots = sorted({read_config(run).robot for run in found})
+    if len(robots) != 1 or robots[0] not in ("hopper", "walker2d"):
+        parser.error(f"{args.sweep}: want the runs of one of hopper, walker2d; found {', '.join(robots) or 'none'}")
+    name = robots[0]
     with tempfile.TemporaryDirectory() as tmp:
-        bare = str(no_armature_robot(Path(tmp)))
-        for run in find_runs([args.sweep]):
+        bare = str(no_armature_robot(Path(tmp), name))
+        for run in found:
             config = read_config(run)
-            if config.robot != "hopper":
-                continue
             for variant in VARIANTS:
-                robot = bare if variant == "mujoco-no-armature" else "hopper"
+                robot = bare if variant == "mujoco-no-armature" else name
                 rows.append({"run": run.name, "trained_on": config.backend, "seed": config.seed, "variant": variant,
                              "episodes": args.episodes, **evaluate(run, variant, robot, args.episodes)})
                 print(rows[-1], flush=True)
@@ -78,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         writer = csv.DictWriter(f, COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
-    lines = ["# Hopper: the armature that PyBullet and DART lack", "",
+    lines = [f"# {name.capitalize()}: the armature that PyBullet and DART lack", "",
              f"`.venv/bin/python benchmarks/hopper_armature.py {args.sweep} --episodes {args.episodes}`: each policy's mean "
              "return over seeded episodes; mean over seeds [95 % bootstrap interval].", "",
              "| trained on | seeds | " + " | ".join(VARIANTS) + " |", "|---|---|" + "---|" * len(VARIANTS)]
