@@ -78,8 +78,9 @@ def plot(rows: list[dict], names: tuple[str, str], out_png: Path, robot: str) ->
 
     apply_style()
     cells = [r for r in rows if r["scope"] == "cell"]
-    trained = list(dict.fromkeys(r["train_backend"] for r in cells))
     evaluated = list(dict.fromkeys(r["eval_backend"] for r in cells))
+    trained = sorted(dict.fromkeys(r["train_backend"] for r in cells),  # in the columns' order
+                     key=lambda t: evaluated.index(t) if t in evaluated else len(evaluated))
     data = np.full((len(trained), len(evaluated)), np.nan)
     at = {(r["train_backend"], r["eval_backend"]): r for r in cells}
     for i, t in enumerate(trained):
