@@ -207,7 +207,8 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
         panels = [("return", "return", f"{robot}: mean return", None, None, "{:.0f}"),
                   ("success_rate", "success", "Healthy to the time limit", 0.0, 1.0, "{:.0%}"),
                   ("distance_m", "distance", "Mean distance (m)", None, None, "{:.2f}")]
-    fig = matplotlib.figure.Figure(figsize=(6 * len(panels), 2.4 + 0.8 * max(len(rows), 3)))
+    # Wide enough for "[1,234, 5,678]" in each of up to six columns.
+    fig = matplotlib.figure.Figure(figsize=(max(6.0, 1.45 * len(cols)) * len(panels), 2.4 + 0.8 * max(len(rows), 3)))
     axes = fig.subplots(1, len(panels))
     n_seeds = max((m["n_seeds"] for m in matrix), default=0)
     for ax, (key, ci, title, vmin, vmax, fmt) in zip(axes, panels):
@@ -225,7 +226,7 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                     continue
                 frac = (data[i, j] - im.norm.vmin) / max(im.norm.vmax - im.norm.vmin, 1e-12)
                 text = f"{fmt.format(m[key])}\n[{fmt.format(m[ci + '_low'])}, {fmt.format(m[ci + '_high'])}]"
-                ax.text(j, i, text, ha="center", va="center", fontsize=10,
+                ax.text(j, i, text, ha="center", va="center", fontsize=10 if len(cols) <= 4 else 9,
                         color="black" if frac > 0.6 else "white", fontweight="bold" if c in r.split("+") else "normal")
         ax.set_xticks(range(len(cols)), cols)
         ax.set_yticks(range(len(rows)), rows)
