@@ -50,7 +50,7 @@ COMMITTED: dict[str, Path] = {name: RESULTS / name for name in (
     "robots/hopper/runs", "robots/hopper/transfer", "robots/hopper/curves", "robots/hopper/armature",
     "robots/hopper/video",
     "robots/walker2d/runs", "robots/walker2d/transfer", "robots/walker2d/curves", "robots/walker2d/armature",
-    "robots/walker2d/video",
+    "robots/walker2d/video", "robots/walker2d/stiff-contact",
 )}
 
 
