@@ -260,7 +260,7 @@ def curves_command(
     if unfinished := cv.unfinished_runs(result.summary["seeds"]):
         err.print(f"[yellow]note:[/] {len(unfinished)} run(s) not finished; their last evaluation "
                   f"counts as final: {', '.join(unfinished)}")
-    console.print(cv.final_table(result.rows, metric))
+    console.print(cv.final_table(result.rows, metric, cv.wording(result.summary["groups"]).robot))
     for line in cv.improvement_lines(result.summary["improvement"]):
         console.print(line, highlight=False)
     _wrote(result)

@@ -568,24 +568,32 @@ def _fmt(v: Any, spec: str) -> str:
     return "-" if v == "" or v is None else format(v, spec)
 
 
-def final_table(final: list[dict], metric: str) -> Table:
-    """The per-group final-performance table printed by the command (fits 80 columns)."""
+def final_table(final: list[dict], metric: str, robot: str = "walker") -> Table:
+    """The per-group final-performance table printed by the command (fits 80 columns). For
+    another robot than the walker, success is an evaluation whose episodes all stay healthy to
+    the time limit, and the walker's robust-walk columns are left out."""
     from rich import box
 
-    table = Table(title=f"Final evaluation: {metric}, IQM over seeds [{CONFIDENCE:.0%} bootstrap CI]",
+    walker = robot == "walker"
+    table = Table(title=f"Final evaluation: {metric}, IQM over seeds [{CONFIDENCE:.0%} bootstrap CI]"
+                        + ("" if walker else f"; {robot}: success = all episodes healthy to the time limit"),
                   box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
-    for col in ("group", "n", f"final {metric}\nIQM [CI]", "final\ndist. (m)", "walked",
-                "median\nsteps to\nwalk", "median\nmin to\nwalk", "robust\nwalk", "median\nmin to\nrobust"):
+    success = ("walked", "median\nsteps to\nwalk", "median\nmin to\nwalk") if walker else \
+        ("healthy", "median\nsteps to\nhealthy", "median\nmin to\nhealthy")
+    robust_cols = ("robust\nwalk", "median\nmin to\nrobust") if walker else ()
+    for col in ("group", "n", f"final {metric}\nIQM [CI]", "final\ndist. (m)", *success, *robust_cols):
         # Cells stay on one line; headers are pre-wrapped.
         table.add_column(col, justify="left" if col == "group" else "right", no_wrap=True)
     for f in final:
         wall, robust = f["median_first_walk_wall_s"], f["median_robust_walk_wall_s"]
-        table.add_row(f["group"], str(f["n_seeds"]),
-                      f"{f['final_iqm']:.3g} [{f['final_iqm_low']:.3g}, {f['final_iqm_high']:.3g}]"
-                      if f["n_seeds"] > 1 else f"{f['final_iqm']:.3g}",
-                      f"{f['final_distance_m_mean']:.2f}", f["walked"],
-                      _fmt(f["median_first_walk_steps"], ",.0f"), _fmt(wall / 60 if wall != "" else "", ".1f"),
-                      f["robust"], _fmt(robust / 60 if robust != "" else "", ".1f"))
+        cells = [f["group"], str(f["n_seeds"]),
+                 f"{f['final_iqm']:.3g} [{f['final_iqm_low']:.3g}, {f['final_iqm_high']:.3g}]"
+                 if f["n_seeds"] > 1 else f"{f['final_iqm']:.3g}",
+                 f"{f['final_distance_m_mean']:.2f}", f["walked"],
+                 _fmt(f["median_first_walk_steps"], ",.0f"), _fmt(wall / 60 if wall != "" else "", ".1f")]
+        if walker:
+            cells += [f["robust"], _fmt(robust / 60 if robust != "" else "", ".1f")]
+        table.add_row(*cells)
     return table
 
 
