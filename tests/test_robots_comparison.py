@@ -104,6 +104,8 @@ def test_bench_of_hopper_writes_every_step_but_gait(hopper_bench):
 def test_curves_of_hopper_runs_a_line_per_engine(hopper_bench, tmp_path):
     done = cli("curves", str(hopper_bench / "runs"), "--out", str(tmp_path / "curves"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
+    printed = " ".join(done.stdout.split())
+    assert "hopper: success = all episodes healthy to the time limit" in printed and "robust" not in printed
     assert (tmp_path / "curves" / "curves.png").stat().st_size > 10_000
     curves = rows_of(tmp_path / "curves" / "curves.csv")
     assert {r["backend"] for r in curves} == {"mujoco", "pybullet"} and {r["metric"] for r in curves} == {"return"}
