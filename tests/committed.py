@@ -48,7 +48,8 @@ COMMITTED: dict[str, Path] = {name: RESULTS / name for name in (
     # Gymnasium's Hopper and Walker2d in every engine
     "robots", "robots/gymnasium-equality", "robots/check", "robots/conformance", "robots/speed",
     "robots/hopper/runs", "robots/hopper/transfer", "robots/hopper/curves", "robots/hopper/armature",
-    "robots/hopper/video",
+    "robots/hopper/video", "robots/hopper/sac/runs", "robots/hopper/sac/transfer", "robots/hopper/sac/curves",
+    "robots/hopper/ranking",
     "robots/walker2d/runs", "robots/walker2d/transfer", "robots/walker2d/curves", "robots/walker2d/armature",
     "robots/walker2d/video", "robots/walker2d/stiff-contact",
 )}
