@@ -73,7 +73,7 @@ def ranking(a: dict, b: dict, names: tuple[str, str], n_boot: int = 2000) -> lis
 def plot(rows: list[dict], names: tuple[str, str], out_png: Path, robot: str) -> None:
     import matplotlib.figure
 
-    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.analysis.style import apply_style, matrix_axes
     from biped_bench.store.io import save_figure
 
     apply_style()
@@ -96,13 +96,7 @@ def plot(rows: list[dict], names: tuple[str, str], out_png: Path, robot: str) ->
         ax.text(j, i, f"{r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}]\n{mark}\n"
                       f"{r['return_a']:.0f} vs {r['return_b']:.0f}",
                 ha="center", va="center", fontsize=9, fontweight="bold" if t == e else "normal")
-    ax.set_xticks(range(len(evaluated)), evaluated)
-    ax.set_yticks(range(len(trained)), trained)
-    for lbl in ax.get_xticklabels() + ax.get_yticklabels():
-        lbl.set_color(engine_color(lbl.get_text()))
-    ax.set_xlabel("evaluated on")
-    ax.set_ylabel("trained on")
-    ax.grid(False)
+    matrix_axes(ax, trained, evaluated)
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label=f"P({names[0]} seed beats {names[1]} seed)")
     n = max(r["n_a"] for r in cells) if cells else 0
     ax.set_title(f"{robot}: {names[0]} against {names[1]}, per cell ({n} seeds each; mean returns below)\n"

@@ -57,6 +57,17 @@ def engine_color(name: str) -> str:
     return ENGINE_COLORS.get(str(name).strip().lower(), FALLBACK_COLOR)
 
 
+def matrix_axes(ax, rows: list[str], cols: list[str]) -> None:
+    """Label a trained-on x evaluated-on matrix: engine names on both axes, each in its colour."""
+    ax.set_xticks(range(len(cols)), cols)
+    ax.set_yticks(range(len(rows)), rows)
+    for lbl in ax.get_xticklabels() + ax.get_yticklabels():
+        lbl.set_color(engine_color(lbl.get_text()))
+    ax.set_xlabel("evaluated on")
+    ax.set_ylabel("trained on")
+    ax.grid(False)
+
+
 def apply_style() -> None:
     """Select the non-interactive Agg backend and set the house style globally.
 

@@ -193,7 +193,7 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                   physics: dict | None = None, robot: str = "walker") -> Path:
     import matplotlib.figure
 
-    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.analysis.style import apply_style, matrix_axes
     from biped_bench.store.io import save_figure
 
     apply_style()
@@ -228,14 +228,8 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                 text = f"{fmt.format(m[key])}\n[{fmt.format(m[ci + '_low'])}, {fmt.format(m[ci + '_high'])}]"
                 ax.text(j, i, text, ha="center", va="center", fontsize=10 if len(cols) <= 4 else 9,
                         color="black" if frac > 0.6 else "white", fontweight="bold" if c in r.split("+") else "normal")
-        ax.set_xticks(range(len(cols)), cols)
-        ax.set_yticks(range(len(rows)), rows)
-        for lbl in ax.get_xticklabels() + ax.get_yticklabels():
-            lbl.set_color(engine_color(lbl.get_text()))
-        ax.set_xlabel("evaluated on")
-        ax.set_ylabel("trained on")
+        matrix_axes(ax, rows, cols)
         ax.set_title(title)
-        ax.grid(False)
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
     fig.suptitle(f"Sim-to-sim transfer: {n_seeds} seed(s) per engine x {episodes} episodes{physics_tag(physics)}, "
                  "mean and 95 % bootstrap interval", fontsize=12)
