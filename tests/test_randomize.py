@@ -332,6 +332,12 @@ def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_pa
     assert float(summary["plain"]["mean_away"]) == pytest.approx(
         np.mean([v for (t, e), v in rates.items() if t != e]))
     assert summary["stiff"]["cells"] == "3" and len(read(out / "recipes.csv")) == 12
+    # The target: 90 % pooled with the interval's lower end at 80 %; a cell at 90 % whose
+    # interval reaches below 80 % does not meet it.
+    lows = {(m["train_backend"], m["eval_backend"]): float(m["success_low"]) for m in matrix}
+    assert float(summary["plain"]["worst_low"]) == min(lows.values())
+    assert int(summary["plain"]["cells_on_target"]) == sum(rates[c] >= 0.9 and lows[c] >= 0.8 for c in rates)
+    assert int(summary["plain"]["cells_on_target"]) < int(summary["plain"]["cells_at_90"])
     # One recipe from two folders: the rows of each, and a cell given twice is refused.
     randomized = committed("recipes/randomized/transfer")
     res = run_cli("recipes", f"joined={randomized},{stiff}", "--out", str(tmp_path / "joined"))

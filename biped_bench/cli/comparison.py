@@ -134,8 +134,10 @@ def recipes(
 
     Reads only the transfer_matrix.csv of each folder (data). Per recipe: the worst cell, the
     mean success rate in the engines its runs trained in ('home') and in those they never saw
-    ('away': every other column, the held-out engine for leave-one-out), and how many cells reach
-    90 %.
+    ('away': every other column, the held-out engine for leave-one-out), how many cells reach
+    90 %, and how many meet the target of a recipe that walks in every engine: 90 % pooled, with
+    the lower end of the 95 % interval at 80 % or above. Add a column for an engine nobody
+    trained in (--backends all,drake) to see a held-out engine.
     """
     from biped_bench.experiments.comparison import recipes as rc
 

@@ -1,6 +1,7 @@
 """``biped-bench recipes``: training recipes side by side, each one's transfer matrix (read from
 the ``transfer_matrix.csv`` of finished ``biped-bench transfer`` results) on one colour scale,
-and per recipe its worst cell, its mean success at home and away and how many cells reach 90 %."""
+and per recipe its worst cell, its mean success at home and away, how many cells reach 90 % and
+how many meet the walks-everywhere target (:data:`TARGET`)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,16 @@ from biped_bench.store.paths import command_line, default_out
 RECIPE_COLUMNS = ("recipe", "train_backend", "eval_backend", "kind_of_cell", "n_seeds", "episodes",
                   "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high")
 RECIPE_SUMMARY_COLUMNS = ("recipe", "cells", "worst_cell", "worst_success", "mean_home", "mean_away",
-                          "cells_at_90", "n_seeds")
+                          "cells_at_90", "n_seeds", "worst_low", "cells_on_target")
+# A cell meets the target of a recipe that walks in every engine when its pooled success rate is
+# at least 90 % and the lower end of its 95 % interval at least 80 % (issue 28): the mean alone
+# would let five seeds' luck pass.
+TARGET = {"success": 0.9, "low": 0.8}
+
+
+def on_target(cell: dict) -> bool:
+    """Whether a matrix cell meets :data:`TARGET`."""
+    return cell["success_rate"] >= TARGET["success"] and cell["success_low"] >= TARGET["low"]
 
 
 def read_matrix(folder: Path) -> list[dict]:
@@ -46,8 +56,9 @@ def merge_matrices(folders: Sequence[Path]) -> list[dict]:
 
 
 def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
-    """(every cell of every recipe, one summary row per recipe): the worst cell, the mean success
-    at home and away (engines trained in, engines never seen), how many cells reach 90 %."""
+    """(every cell of every recipe, one summary row per recipe): the worst cell (its success and
+    the lower end of its interval), the mean success at home and away (engines trained in,
+    engines never seen), how many cells reach 90 % and how many meet :data:`TARGET`."""
     cells, summary = [], []
     for name, matrix in recipes.items():
         rows = [{"recipe": name, **{k: m[k] for k in RECIPE_COLUMNS if k in m},
@@ -60,7 +71,9 @@ def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]
                         "mean_home": float(np.mean(by_kind["home"])) if by_kind["home"] else "",
                         "mean_away": float(np.mean(by_kind["away"])) if by_kind["away"] else "",
                         "cells_at_90": sum(r["success_rate"] >= 0.9 for r in rows),
-                        "n_seeds": int(min(r["n_seeds"] for r in rows))})
+                        "n_seeds": int(min(r["n_seeds"] for r in rows)),
+                        "worst_low": min(r["success_low"] for r in rows),
+                        "cells_on_target": sum(on_target(r) for r in rows)})
     return cells, summary
 
 
@@ -154,12 +167,15 @@ def run(recipes: dict[str, Sequence[Path]] | Sequence[str], backends: Sequence[s
 
 
 def table(result: Result) -> Table:
-    """One line per recipe: seeds, worst cell, mean at home and away, cells at 90 %."""
+    """One line per recipe: seeds, worst cell, mean at home and away, cells at 90 % and on target."""
     out = Table(title="Recipes: success rate of their policies in every engine")
-    for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %"):
+    target = f"on target (>= {TARGET['success']:.0%}, low >= {TARGET['low']:.0%})"
+    for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %", target):
         out.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")
     for r in result.summary["summary"]:
-        out.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"], f"{r['worst_success']:.0%}",
+        out.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"],
+                    f"{r['worst_success']:.0%} [{r['worst_low']:.0%}]",
                     "-" if r["mean_home"] == "" else f"{r['mean_home']:.0%}",
-                    "-" if r["mean_away"] == "" else f"{r['mean_away']:.0%}", f"{r['cells_at_90']}/{r['cells']}")
+                    "-" if r["mean_away"] == "" else f"{r['mean_away']:.0%}", f"{r['cells_at_90']}/{r['cells']}",
+                    f"{r['cells_on_target']}/{r['cells']}")
     return out
