@@ -19,8 +19,9 @@ with the evaluation steps read from its progress.csv (each evaluation row's mean
 times its episodes, robust-walk tests included) and split evenly over the run's engines (a row
 does not say how they split). The rates are those of this run on this machine: compare recipes
 with each other, not with another machine. Writes recipe_cost.csv (a row per run),
-recipe_cost_summary.csv (per recipe: runs that reached their stop, median steps and seconds) and
-rates.csv.
+recipe_cost_summary.csv (per recipe: runs that reached their stop, median steps and seconds; the
+runs that reached a robust walk, their share with its exact 95 % interval and their median
+core-minutes to it; the core-minutes of every run together) and rates.csv.
 """
 
 from __future__ import annotations
@@ -87,6 +88,21 @@ def evaluation_steps(progress: list[dict[str, str]]) -> float:
                if r["kind"] in ("eval", "robust") and r.get("eval_episodes"))
 
 
+def robust_summary(rows: list[dict]) -> dict[str, float | int | str]:
+    """A recipe's runs against a robust walk: how many reached it within their budget, that share
+    with its exact 95 % interval, their median core-minutes and steps to it ("" if none did),
+    and the core-minutes all the runs took (those that spent their budget included)."""
+    from biped_bench.analysis.stats import share_ci
+
+    robust = [x for x in rows if x["robust"]]
+    share, low, high = share_ci(len(robust), len(rows))
+    return {"budget_steps": max(x["budget_steps"] for x in rows), "robust_runs": len(robust),
+            "robust_share": share, "robust_share_low": low, "robust_share_high": high,
+            "median_core_min_to_robust": float(np.median([x["core_min"] for x in robust])) if robust else "",
+            "median_steps_to_robust": float(np.median([x["train_steps"] for x in robust])) if robust else "",
+            "core_min_all_runs": float(sum(x["core_min"] for x in rows))}
+
+
 def main() -> None:
     from biped_bench.store.io import read_csv
     from biped_bench.store.runs import find_runs, read_config, read_status
@@ -122,7 +138,10 @@ def main() -> None:
                          "stopped_on_success": bool(status.get("stopped_on_success")),
                          "rule": c.success_rule, "train_steps": int(steps),
                          "eval_steps": int(evals), "train_s": steps / r["train"], "eval_s": eval_s,
-                         "seconds": steps / r["train"] + eval_s})
+                         "seconds": steps / r["train"] + eval_s,
+                         "core_min": (steps / r["train"] + eval_s) / 60.0,
+                         "budget_steps": int(c.steps),
+                         "robust": bool(status.get("stopped_on_success")) and c.success_rule == "robust"})
     summary = []
     for name in found:
         mine = [x for x in rows if x["recipe"] == name]
@@ -130,7 +149,8 @@ def main() -> None:
                         "median_train_steps": float(np.median([x["train_steps"] for x in mine])),
                         "median_seconds": float(np.median([x["seconds"] for x in mine])),
                         "max_seconds": float(max(x["seconds"] for x in mine)),
-                        "eval_share": float(np.sum([x["eval_s"] for x in mine]) / np.sum([x["seconds"] for x in mine]))})
+                        "eval_share": float(np.sum([x["eval_s"] for x in mine]) / np.sum([x["seconds"] for x in mine])),
+                        **robust_summary(mine)})
     args.out.mkdir(parents=True, exist_ok=True)
     engines = sorted({e for r in rates.values() for e in r if e != "train"})
     write_csv(args.out / "rates.csv", [{"setup": s, **{f"{k}_steps_per_s": v for k, v in r.items()}}
@@ -144,7 +164,9 @@ def main() -> None:
         "load_average_at_end": os.getloadavg()[0]})
     for s in summary:
         print(f"{s['recipe']}: {s['stopped_on_success']}/{s['runs']} stopped on success; median {s['median_train_steps']:,.0f} steps, {s['median_seconds']:.0f} s "
-              f"(max {s['max_seconds']:.0f} s; evaluations {100 * s['eval_share']:.0f} %)")
+              f"(max {s['max_seconds']:.0f} s; evaluations {100 * s['eval_share']:.0f} %); robust {s['robust_runs']}/{s['runs']} "
+              f"[{s['robust_share_low']:.0%}, {s['robust_share_high']:.0%}] within {s['budget_steps']:,} steps, "
+              f"{s['core_min_all_runs']:.0f} core-min in all")
 
 
 if __name__ == "__main__":

@@ -41,6 +41,19 @@ def iqm(values: ArrayLike) -> float:
     return float(_sps.trim_mean(_as_1d(values), 0.25))
 
 
+def share_ci(k: int, n: int, confidence: float = 0.95) -> tuple[float, float, float]:
+    """(k / n, low, high): a share of ``k`` successes in ``n`` trials (say seeds that reach a
+    robust walk) with its exact (Clopper-Pearson) interval, which holds at any n, where a
+    bootstrap of 10 seeds all of which succeeded would collapse to [1, 1]."""
+    from scipy import stats as _sps
+
+    _check_confidence(confidence)
+    if not 0 <= k <= n or n < 1:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    ci = _sps.binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
+    return k / n, float(ci.low), float(ci.high)
+
+
 def bootstrap_ci(
     values: ArrayLike,
     statistic: Callable[..., Any] = np.mean,
