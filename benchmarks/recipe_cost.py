@@ -141,7 +141,7 @@ def main() -> None:
                          "seconds": steps / r["train"] + eval_s,
                          "core_min": (steps / r["train"] + eval_s) / 60.0,
                          "budget_steps": int(c.steps),
-                         "robust": bool(status.get("stopped_on_success")) and c.success_rule == "robust"})
+                         "robust": bool(status.get("stopped_on_success")) and c.success_rule in ("robust", "strict")})
     summary = []
     for name in found:
         mine = [x for x in rows if x["recipe"] == name]

@@ -221,6 +221,25 @@ def test_a_robust_walk_is_tested_on_fresh_episodes_in_every_engine_and_stops_the
     made = [{"kind": "eval", "timesteps": 1, "success_rate": 1.0}, {"kind": "robust", "timesteps": 1, "success_rate": 0.8},
             {"kind": "eval", "timesteps": 2, "success_rate": 1.0}, {"kind": "robust", "timesteps": 2, "success_rate": 0.9}]
     assert first_walk(made)["timesteps"] == 1 and first_walk(made, "robust")["timesteps"] == 2
+    # "strict": all 10 in every engine; a robust test at 9 of 10 does not end it.
+    assert first_walk(made, "strict") is None
+    made.append({"kind": "robust", "timesteps": 3, "success_rate": 1.0})
+    assert first_walk(made, "strict")["timesteps"] == 3 and first_walk(made, "robust")["timesteps"] == 2
+
+
+def test_a_strict_run_stops_only_at_a_robust_test_that_every_fresh_episode_passes(tmp_path):
+    res = run_cli("train", "--backend", "pybullet,mujoco", "--steps", "400", "--goal-distance", "0.001",
+                  "--stop-on-success", "--success-rule", "strict", "--out", str(tmp_path), "--name", "s", *TINY)
+    assert res.returncode == 0, res.stderr
+    rows = read(tmp_path / "s" / "progress.csv")
+    robust = [float(r["success_rate"]) for r in rows if r["kind"] == "robust"]
+    assert robust, rows
+    status = json.loads((tmp_path / "s" / "status.json").read_text())
+    assert status["stopped_on_success"] == (1.0 in robust)
+    # every robust test before the last one failed the strict rule (it would have stopped the run)
+    assert all(r < 1.0 for r in robust[:-1])
+    if status["stopped_on_success"]:
+        assert robust[-1] == 1.0 and int(rows[-1]["timesteps"]) == status["timesteps"]
 
 
 @pytest.mark.parametrize("args, message", [

@@ -66,9 +66,12 @@ REQUIRED_PROGRESS_COLUMNS = PROGRESS_COLUMNS[:-1]
 _INT_COLUMNS = ("timesteps", "episode")
 _FLOAT_COLUMNS = ("wall_s", "return", "length", "distance_m", "speed_mps", "fell", "success_rate")
 # "eval": the first evaluation whose episodes all walk; "robust": then at least 9 of 10 fresh
-# episodes (ROBUST_EPISODES, ROBUST_MIN) walk in every training engine.
-SUCCESS_RULES = ("eval", "robust")
+# episodes (ROBUST_EPISODES, ROBUST_MIN) walk in every training engine; "strict": then all 10
+# (RULE_MIN). A strict run keeps training past a robust test that one fresh fall fails, which
+# selects the policy to keep by its walk in every engine, at the price of more steps (issue 28).
+SUCCESS_RULES = ("eval", "robust", "strict")
 ROBUST_EPISODES, ROBUST_MIN = 10, 0.9
+RULE_MIN = {"robust": ROBUST_MIN, "strict": 1.0}  # the worst engine's share of the fresh episodes
 STATES = ("created", "running", "interrupted", "failed", "finished")
 KEEP_CHECKPOINTS = 2
 # Packages whose versions a run records, and whose differences eval, report and check point out.
@@ -106,8 +109,9 @@ class TrainConfig:
     torch_threads: int = 1  # small networks train fastest on one thread per run
     # Domain randomisation: "NAME=LO:HI" texts (biped_bench.env.randomize), drawn anew every episode.
     randomize: list[str] = field(default_factory=list)
-    # When a run has walked: "eval" (an evaluation's episodes all walk) or "robust" (at least
-    # 9 of 10 fresh episodes walk, in every training engine); stop_on_success stops there.
+    # When a run has walked: "eval" (an evaluation's episodes all walk), "robust" (at least
+    # 9 of 10 fresh episodes walk, in every training engine) or "strict" (all 10 of them, in
+    # every training engine); stop_on_success stops there.
     success_rule: str = "eval"
     # The robot (biped_bench.model.robots): "walker" (the paper's), "hopper", "walker2d", a
     # plugin's name, or a robot folder. Another robot brings its own task (Gymnasium's v5
@@ -528,9 +532,10 @@ def first_walk(rows: Sequence[dict[str, Any]], rule: str = "eval") -> dict[str, 
     """The row where a run first walked (None: never). ``rule="eval"``: the first evaluation in
     which every episode succeeded; ``"robust"``: the first robust test (``kind`` robust, made
     after such an evaluation on :data:`ROBUST_EPISODES` fresh episodes per training engine)
-    whose worst engine walked at least :data:`ROBUST_MIN` of them."""
-    if rule == "robust":
-        return next((r for r in rows if r["kind"] == "robust" and float(r["success_rate"]) >= ROBUST_MIN - 1e-9), None)
+    whose worst engine walked at least :data:`ROBUST_MIN` of them; ``"strict"``: the first
+    robust test whose worst engine walked all of them."""
+    if rule in RULE_MIN:
+        return next((r for r in rows if r["kind"] == "robust" and float(r["success_rate"]) >= RULE_MIN[rule] - 1e-9), None)
     return next((r for r in rows if r["kind"] == "eval" and float(r["success_rate"]) == 1.0), None)
 
 

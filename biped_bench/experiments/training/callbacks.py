@@ -288,7 +288,7 @@ class EvaluationCallback(BaseCallback):
         robust = self.eval_row("robust", [run_episodes(act, e, runs.ROBUST_EPISODES, fresh) for e in self.eval_envs])
         state.rows.append(robust)
         self.logger.record(ROBUST_TAG, robust["success_rate"])
-        return config.success_rule == "eval" or robust["success_rate"] >= runs.ROBUST_MIN - 1e-9
+        return config.success_rule == "eval" or robust["success_rate"] >= runs.RULE_MIN[config.success_rule] - 1e-9
 
 
 class CheckpointCallback(BaseCallback):
