@@ -337,6 +337,24 @@ def test_robustness_evaluates_the_point_that_changes_nothing_once_for_every_sett
     assert seeds[("waist_mass_scale", 1.5)] != seeds[("shank_mass_scale", 1.5)]  # two real changes
 
 
+def test_recipes_compare_another_robot_on_its_mean_return(tmp_path):
+    td3, sac = committed("robots/hopper/transfer"), committed("robots/hopper/sac/transfer")
+    out = tmp_path / "ret"
+    res = run_cli("recipes", f"td3={td3}", f"sac={sac}", "--backends", "all,drake,gymnasium", "--metric", "return",
+                  "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    summary = {r["recipe"]: r for r in read(out / "recipes_summary.csv")}
+    returns = {(m["train_backend"], m["eval_backend"]): float(m["return"]) for m in read(sac / "transfer_matrix.csv")}
+    assert summary["sac"]["metric"] == "return" and float(summary["sac"]["worst_value"]) == min(returns.values())
+    assert summary["sac"]["worst_cell"] == "{} -> {}".format(*min(returns, key=returns.get))
+    home = [v for (t, e), v in returns.items() if e in t.split("+")]
+    assert float(summary["sac"]["mean_home"]) == pytest.approx(np.mean(home))
+    assert "mean return" in res.stdout and "1,204" in res.stdout  # SAC's mean at home
+    res = run_cli("recipes", f"td3={td3}", "--metric", "speed", "--out", str(tmp_path / "bad"))
+    assert res.returncode == 2 and "unknown metric 'speed': valid are success_rate, return" in res.stderr
+    assert not (tmp_path / "bad").exists()
+
+
 def test_recipes_put_transfer_matrices_side_by_side_with_their_worst_cell(tmp_path):
     plain = committed("time-to-walk/sprint-small/transfer")
     stiff = committed("time-to-walk/mujoco-stiff/transfer")

@@ -129,6 +129,7 @@ def recipes(
     backends: str = typer.Option("all", help="Engines (columns), comma-separated, or 'all'."),
     out: Path = typer.Option(default_out("recipes"), help="Folder for recipes.csv, recipes_summary.csv and recipes.png."),
     overwrite: bool = typer.Option(False, help="Replace a finished recipes result in --out."),
+    metric: str = typer.Option("success_rate", help="What the cells show and the summary compares: 'success_rate' (the walker's 10 m without a fall; another robot's healthy to its time limit) or 'return' (mean return, another robot's usual measure)."),
 ) -> None:
     """Training recipes side by side: each one's transfer matrix, on one colour scale.
 
@@ -143,7 +144,7 @@ def recipes(
 
     engines = engine_list(backends)
     with _failing(out):
-        result = rc.run(recipes_, engines, out=out, overwrite=overwrite)
+        result = rc.run(recipes_, engines, out=out, overwrite=overwrite, metric=metric)
     console.print(rc.table(result))
     _wrote(result)
 

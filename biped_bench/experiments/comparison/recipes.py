@@ -16,9 +16,13 @@ from biped_bench.experiments.comparison.transfer import cell_kind
 from biped_bench.store.paths import command_line, default_out
 
 RECIPE_COLUMNS = ("recipe", "train_backend", "eval_backend", "kind_of_cell", "n_seeds", "episodes",
-                  "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high")
+                  "success_rate", "success_low", "success_high", "distance_m", "distance_low", "distance_high",
+                  "return", "return_low", "return_high")
 RECIPE_SUMMARY_COLUMNS = ("recipe", "cells", "worst_cell", "worst_success", "mean_home", "mean_away",
-                          "cells_at_90", "n_seeds", "worst_low", "cells_on_target")
+                          "cells_at_90", "n_seeds", "worst_low", "cells_on_target", "metric", "worst_value")
+# What a recipe's cells are compared on: the success rate (the walker's 10 m without a fall;
+# another robot's healthy to its time limit) or the mean return (another robot's usual measure).
+METRICS = {"success_rate": ("success_low", "success_high"), "return": ("return_low", "return_high")}
 # A cell meets the target of a recipe that walks in every engine when its pooled success rate is
 # at least 90 % and the lower end of its 95 % interval at least 80 % (issue 28): the mean alone
 # would let five seeds' luck pass.
@@ -36,7 +40,7 @@ def read_matrix(folder: Path) -> list[dict]:
 
     path = Path(folder) / "transfer_matrix.csv"
     numeric = ("n_seeds", "episodes", "success_rate", "success_low", "success_high", "distance_m",
-               "distance_low", "distance_high")
+               "distance_low", "distance_high", "return", "return_low", "return_high")
     rows = read_csv(path, ("train_backend", "eval_backend", *numeric), numeric=numeric)
     return [{**r, **{k: float(r[k]) for k in numeric}} for r in rows]
 
@@ -55,17 +59,18 @@ def merge_matrices(folders: Sequence[Path]) -> list[dict]:
     return rows
 
 
-def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
-    """(every cell of every recipe, one summary row per recipe): the worst cell (its success and
-    the lower end of its interval), the mean success at home and away (engines trained in,
-    engines never seen), how many cells reach 90 % and how many meet :data:`TARGET`."""
+def recipe_rows(recipes: dict[str, list[dict]], metric: str = "success_rate") -> tuple[list[dict], list[dict]]:
+    """(every cell of every recipe, one summary row per recipe): the worst cell by ``metric``
+    (its value; its success and the lower end of the lowest success interval), the mean of
+    ``metric`` at home and away (engines trained in, engines never seen), how many cells reach
+    90 % success and how many meet :data:`TARGET`."""
     cells, summary = [], []
     for name, matrix in recipes.items():
         rows = [{"recipe": name, **{k: m[k] for k in RECIPE_COLUMNS if k in m},
                  "kind_of_cell": cell_kind(m["train_backend"], m["eval_backend"])} for m in matrix]
         cells += rows
-        worst = min(rows, key=lambda r: r["success_rate"])
-        by_kind = {k: [r["success_rate"] for r in rows if r["kind_of_cell"] == k] for k in ("home", "away")}
+        worst = min(rows, key=lambda r: r[metric])
+        by_kind = {k: [r[metric] for r in rows if r["kind_of_cell"] == k] for k in ("home", "away")}
         summary.append({"recipe": name, "cells": len(rows), "worst_cell": f"{worst['train_backend']} -> {worst['eval_backend']}",
                         "worst_success": worst["success_rate"],
                         "mean_home": float(np.mean(by_kind["home"])) if by_kind["home"] else "",
@@ -73,13 +78,16 @@ def recipe_rows(recipes: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]
                         "cells_at_90": sum(r["success_rate"] >= 0.9 for r in rows),
                         "n_seeds": int(min(r["n_seeds"] for r in rows)),
                         "worst_low": min(r["success_low"] for r in rows),
-                        "cells_on_target": sum(on_target(r) for r in rows)})
+                        "cells_on_target": sum(on_target(r) for r in rows),
+                        "metric": metric, "worst_value": worst[metric]})
     return cells, summary
 
 
-def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: Path, episodes: str = "") -> Path:
-    """One success-rate matrix per recipe, side by side, on one colour scale; cells in engines a
-    row trained in are bold, those of engines it never saw framed."""
+def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: Path, episodes: str = "",
+                 metric: str = "success_rate") -> Path:
+    """One matrix of ``metric`` per recipe, side by side, on one colour scale (success 0-1; return
+    from 0 to the largest cell); cells in engines a row trained in are bold, those of engines it
+    never saw framed."""
     import matplotlib.figure
     from matplotlib.patches import Rectangle
 
@@ -88,7 +96,13 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
 
     apply_style()
     n_rows = max(len({m["train_backend"] for m in mx}) for mx in recipes.values())
-    fig = matplotlib.figure.Figure(figsize=(3.9 * len(recipes), 1.2 + 0.85 * n_rows))
+    low_key, high_key = METRICS[metric]
+    top = 1.0 if metric == "success_rate" else max(max(m[metric] for m in mx) for mx in recipes.values())
+    text = (lambda v: f"{v:.0%}") if metric == "success_rate" else (lambda v: f"{v:,.0f}")
+    # Four-digit returns and their intervals need wider cells than percentages.
+    per_column = 1.3 if metric == "success_rate" else 1.55
+    fig = matplotlib.figure.Figure(figsize=((0.0 if metric == "success_rate" else 0.6) + per_column * len(backends) * len(recipes),
+                                            1.2 + 0.85 * n_rows))
     axes = np.atleast_1d(fig.subplots(1, len(recipes), squeeze=False)[0])
     im = None
     for ax, (name, matrix) in zip(axes, recipes.items()):
@@ -98,20 +112,22 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
         for i, r in enumerate(rows):
             for j, c in enumerate(backends):
                 if (r, c) in cell:
-                    data[i, j] = cell[(r, c)]["success_rate"]
-        im = ax.imshow(data, cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+                    data[i, j] = cell[(r, c)][metric]
+        im = ax.imshow(data, cmap="viridis", vmin=min(0.0, float(np.nanmin(data))), vmax=top, aspect="auto")
         for i, r in enumerate(rows):
             for j, c in enumerate(backends):
                 m = cell.get((r, c))
                 if m is None:
                     continue
                 home = cell_kind(r, c) == "home"
-                ax.text(j, i, f"{m['success_rate']:.0%}\n[{m['success_low']:.0%}, {m['success_high']:.0%}]",
-                        ha="center", va="center", fontsize=9, color="black" if m["success_rate"] > 0.6 else "white",
+                ax.text(j, i, f"{text(m[metric])}\n[{text(m[low_key])}, {text(m[high_key])}]",
+                        ha="center", va="center", fontsize=9 if metric == "success_rate" else 7.5,
+                        color="black" if m[metric] > 0.6 * top else "white",
                         fontweight="bold" if home else "normal")
                 if not home and "+" in r:  # leave-one-out: the engine never seen
                     ax.add_patch(Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, ec="#D55E00", lw=2.2))
-        ax.set_xticks(range(len(backends)), backends)
+        ax.set_xticks(range(len(backends)), backends, fontsize=9 if len(backends) <= 4 else 8,
+                      rotation=0 if len(backends) <= 4 else 20)
         ax.set_yticks(range(len(rows)), [r.replace("+", "+\n") if len(r) > 12 else r for r in rows], fontsize=8)
         for lbl in ax.get_xticklabels():
             lbl.set_color(engine_color(lbl.get_text()))
@@ -121,10 +137,12 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
         ax.grid(False)
     axes[0].set_ylabel("trained on")
     fig.subplots_adjust(top=0.8, left=0.09, right=0.97, wspace=0.35)
-    fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label="success rate")
-    fig.suptitle("Success rate (10 m without a fall) of each recipe's policies in every engine, mean and 95 % "
+    what = "success rate" if metric == "success_rate" else "mean return"
+    fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label=what)
+    fig.suptitle(("Success rate (10 m without a fall, or healthy to the time limit)" if metric == "success_rate"
+                  else "Mean return") + " of each recipe's policies in every engine, mean and 95 % "
                  f"bootstrap interval over seeds and episodes{episodes}\nbold: an engine the row trained in; "
-                 "framed: the engine a leave-one-out row never saw", fontsize=9.5, x=0.01, ha="left")
+                 "framed: an engine a multi-engine row never saw", fontsize=9.5, x=0.01, ha="left")
     return save_figure(fig, out_png)
 
 
@@ -143,24 +161,28 @@ def parse_recipes(items: Sequence[str]) -> dict[str, list[Path]]:
 
 
 def run(recipes: dict[str, Sequence[Path]] | Sequence[str], backends: Sequence[str], *,
-        out: Path = default_out("recipes"), overwrite: bool = False, command: str | None = None) -> Result:
+        out: Path = default_out("recipes"), overwrite: bool = False, command: str | None = None,
+        metric: str = "success_rate") -> Result:
     """Each recipe's matrix (its folders' matrices merged: :func:`merge_matrices`) in the engines
     ``backends`` (the columns), into ``out``: recipes.csv (every cell: the Result's rows),
     recipes_summary.csv (the summary's "summary"), recipes.png, the manifest last. ``recipes``:
-    {name: folders}, or the command's ``NAME=FOLDER`` texts. InputError for bad input."""
+    {name: folders}, or the command's ``NAME=FOLDER`` texts; ``metric``: a key of :data:`METRICS`.
+    InputError for bad input."""
     from biped_bench.store.io import finish_out_dir, write_csv
     from biped_bench.store.paths import relative_to
 
+    if metric not in METRICS:
+        raise InputError(f"unknown metric {metric!r}: valid are {', '.join(METRICS)}")
     sources = parse_recipes(recipes) if not isinstance(recipes, dict) else {n: list(f) for n, f in recipes.items()}
     try:
         matrices = {name: merge_matrices(folders) for name, folders in sources.items()}
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     prepare(out, overwrite)
-    cells, summary = recipe_rows(matrices)
+    cells, summary = recipe_rows(matrices, metric)
     files = [write_csv(out / "recipes.csv", cells, RECIPE_COLUMNS),
              write_csv(out / "recipes_summary.csv", summary, RECIPE_SUMMARY_COLUMNS),
-             plot_recipes(matrices, list(backends), out / "recipes.png")]
+             plot_recipes(matrices, list(backends), out / "recipes.png", metric=metric)]
     finish_out_dir(out, command or command_line(), files,
                    {"recipes": {n: [relative_to(Path(f), out) for f in fs] for n, fs in sources.items()}})
     return Result(cells, files, {"summary": summary})
@@ -168,11 +190,20 @@ def run(recipes: dict[str, Sequence[Path]] | Sequence[str], backends: Sequence[s
 
 def table(result: Result) -> Table:
     """One line per recipe: seeds, worst cell, mean at home and away, cells at 90 % and on target."""
+    rows = result.summary["summary"]
+    if rows and rows[0]["metric"] == "return":
+        out = Table(title="Recipes: mean return of their policies in every engine")
+        for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)"):
+            out.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")
+        for r in rows:
+            out.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"], f"{r['worst_value']:,.0f}",
+                        *("-" if r[k] == "" else f"{r[k]:,.0f}" for k in ("mean_home", "mean_away")))
+        return out
     out = Table(title="Recipes: success rate of their policies in every engine")
     target = f"on target (>= {TARGET['success']:.0%}, low >= {TARGET['low']:.0%})"
     for col in ("recipe", "seeds", "worst cell", "worst", "home (mean)", "away (mean)", "cells >= 90 %", target):
         out.add_column(col, justify="left" if col in ("recipe", "worst cell") else "right")
-    for r in result.summary["summary"]:
+    for r in rows:
         out.add_row(r["recipe"], str(r["n_seeds"]), r["worst_cell"],
                     f"{r['worst_success']:.0%} [{r['worst_low']:.0%}]",
                     "-" if r["mean_home"] == "" else f"{r['mean_home']:.0%}",
