@@ -102,7 +102,7 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
     # Four-digit returns and their intervals need wider cells than percentages.
     per_column = 1.3 if metric == "success_rate" else 1.55
     fig = matplotlib.figure.Figure(figsize=((0.0 if metric == "success_rate" else 0.6) + per_column * len(backends) * len(recipes),
-                                            1.2 + 0.85 * n_rows))
+                                            1.9 + 0.85 * n_rows))
     axes = np.atleast_1d(fig.subplots(1, len(recipes), squeeze=False)[0])
     im = None
     for ax, (name, matrix) in zip(axes, recipes.items()):
@@ -120,10 +120,11 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
                 if m is None:
                     continue
                 home = cell_kind(r, c) == "home"
-                ax.text(j, i, f"{text(m[metric])}\n[{text(m[low_key])}, {text(m[high_key])}]",
-                        ha="center", va="center", fontsize=9 if metric == "success_rate" else 7.5,
-                        color="black" if m[metric] > 0.6 * top else "white",
-                        fontweight="bold" if home else "normal")
+                # The value above, its interval below in a smaller face (as the transfer figure's).
+                style = {"ha": "center", "va": "center", "color": "black" if m[metric] > 0.6 * top else "white",
+                         "fontweight": "bold" if home else "normal"}
+                ax.text(j, i - 0.13, text(m[metric]), fontsize=9.5 if metric == "success_rate" else 8.5, **style)
+                ax.text(j, i + 0.2, f"[{text(m[low_key])}, {text(m[high_key])}]", fontsize=7, **style)
                 if not home and "+" in r:  # leave-one-out: the engine never seen
                     ax.add_patch(Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, ec="#D55E00", lw=2.2))
         ax.set_xticks(range(len(backends)), backends, fontsize=9 if len(backends) <= 4 else 8,
@@ -136,7 +137,8 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
         ax.set_title(name, fontsize=10)
         ax.grid(False)
     axes[0].set_ylabel("trained on")
-    fig.subplots_adjust(top=0.8, left=0.09, right=0.97, wspace=0.35)
+    # The two-line suptitle takes a fixed 0.95 inch above the panels, whatever their rows.
+    fig.subplots_adjust(top=1.0 - 0.95 / fig.get_figheight(), left=0.09, right=0.97, wspace=0.35)
     what = "success rate" if metric == "success_rate" else "mean return"
     fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label=what)
     fig.suptitle(("Success rate (10 m without a fall, or healthy to the time limit)" if metric == "success_rate"
