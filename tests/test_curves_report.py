@@ -327,6 +327,13 @@ def test_curves_unknown_metric_and_missing_path(tmp_path):
     code, _, stderr = invoke("curves", str(tmp_path / "nowhere"), "--out", str(tmp_path / "c"))
     assert code == 2 and "nowhere: no such file or folder" in stderr
     assert not (tmp_path / "c").exists()  # bad input touches no output
+    # transfer finds the missing runs only after making --out ready: it removes the empty folder.
+    res = run_cli("transfer", str(tmp_path / "nowhere"), "--out", str(tmp_path / "t"))
+    assert res.returncode == 2 and "nowhere: no such file or folder (nothing written to" in res.stderr
+    assert not (tmp_path / "t").exists()
+    (tmp_path / "kept").mkdir()  # a folder that was there before is left as it was
+    res = run_cli("transfer", str(tmp_path / "nowhere"), "--out", str(tmp_path / "kept"))
+    assert res.returncode == 2 and (tmp_path / "kept").is_dir()
 
 
 def test_curves_never_overwrites_and_fails_without_manifest(tmp_path, monkeypatch):

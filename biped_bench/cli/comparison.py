@@ -27,6 +27,7 @@ def _failing(out: Path) -> Iterator[None]:
     from biped_bench.experiments.comparison.common import InputError
     from biped_bench.experiments.comparison.transfer import TrainingFailed
 
+    existed = Path(out).exists()
     try:
         yield
     except InputError as exc:
@@ -34,6 +35,10 @@ def _failing(out: Path) -> Iterator[None]:
     except TrainingFailed as exc:
         fail(str(exc), code=exc.code)
     except ValueError as exc:
+        # The folder the command made ready and then wrote nothing into goes too, so that
+        # "nothing written" leaves nothing behind (an empty folder would look like a result).
+        if not existed and Path(out).is_dir() and not any(Path(out).iterdir()):
+            Path(out).rmdir()
         fail(f"{exc} (nothing written to {out})")
 
 
