@@ -140,7 +140,7 @@ def main() -> None:
                          "eval_steps": int(evals), "train_s": steps / r["train"], "eval_s": eval_s,
                          "seconds": steps / r["train"] + eval_s,
                          "core_min": (steps / r["train"] + eval_s) / 60.0,
-                         "budget_steps": int(c.steps),
+                         "budget_steps": int(c.total_steps),
                          "robust": bool(status.get("stopped_on_success")) and c.success_rule in ("robust", "strict")})
     summary = []
     for name in found:
