@@ -75,3 +75,10 @@ def apply_style() -> None:
     """
     matplotlib.use("Agg", force=True)
     matplotlib.rcParams.update(STYLE_RC)
+
+
+def value_and_interval(ax, x: float, y: float, value: str, interval: str, size: float, **style) -> None:
+    """A matrix cell's text: ``value`` above, ``interval`` below in a smaller face, so that an
+    interval as wide as "[100%, 100%]" fits the cell (``style``: matplotlib text keywords)."""
+    ax.text(x, y - 0.13, value, fontsize=size, ha="center", va="center", **style)
+    ax.text(x, y + 0.2, interval, fontsize=max(size - 2.5, 7.0), ha="center", va="center", **style)

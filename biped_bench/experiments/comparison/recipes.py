@@ -91,7 +91,7 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
     import matplotlib.figure
     from matplotlib.patches import Rectangle
 
-    from biped_bench.analysis.style import apply_style, engine_color
+    from biped_bench.analysis.style import apply_style, engine_color, value_and_interval
     from biped_bench.store.io import save_figure
 
     apply_style()
@@ -120,11 +120,9 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
                 if m is None:
                     continue
                 home = cell_kind(r, c) == "home"
-                # The value above, its interval below in a smaller face (as the transfer figure's).
-                style = {"ha": "center", "va": "center", "color": "black" if m[metric] > 0.6 * top else "white",
-                         "fontweight": "bold" if home else "normal"}
-                ax.text(j, i - 0.13, text(m[metric]), fontsize=9.5 if metric == "success_rate" else 8.5, **style)
-                ax.text(j, i + 0.2, f"[{text(m[low_key])}, {text(m[high_key])}]", fontsize=7, **style)
+                value_and_interval(ax, j, i, text(m[metric]), f"[{text(m[low_key])}, {text(m[high_key])}]",
+                                   9.5 if metric == "success_rate" else 8.5, fontweight="bold" if home else "normal",
+                                   color="black" if m[metric] > 0.6 * top else "white")
                 if not home and "+" in r:  # leave-one-out: the engine never seen
                     ax.add_patch(Rectangle((j - 0.48, i - 0.48), 0.96, 0.96, fill=False, ec="#D55E00", lw=2.2))
         ax.set_xticks(range(len(backends)), backends, fontsize=9 if len(backends) <= 4 else 8,
@@ -137,7 +135,12 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
         ax.set_title(name, fontsize=10)
         ax.grid(False)
     axes[0].set_ylabel("trained on")
-    # The two-line suptitle takes a fixed 0.95 inch above the panels, whatever their rows.
+    _finish(fig, axes, im, metric, episodes)
+    return save_figure(fig, out_png)
+
+
+def _finish(fig, axes, im, metric: str, episodes: str) -> None:
+    """The recipes figure's colour bar and two-line title, above the panels whatever their rows."""
     fig.subplots_adjust(top=1.0 - 0.95 / fig.get_figheight(), left=0.09, right=0.97, wspace=0.35)
     what = "success rate" if metric == "success_rate" else "mean return"
     fig.colorbar(im, ax=list(axes), fraction=0.02, pad=0.02, label=what)
@@ -145,7 +148,6 @@ def plot_recipes(recipes: dict[str, list[dict]], backends: list[str], out_png: P
                   else "Mean return") + " of each recipe's policies in every engine, mean and 95 % "
                  f"bootstrap interval over seeds and episodes{episodes}\nbold: an engine the row trained in; "
                  "framed: an engine a multi-engine row never saw", fontsize=9.5, x=0.01, ha="left")
-    return save_figure(fig, out_png)
 
 
 def parse_recipes(items: Sequence[str]) -> dict[str, list[Path]]:

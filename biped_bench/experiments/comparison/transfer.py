@@ -193,7 +193,7 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                   physics: dict | None = None, robot: str = "walker") -> Path:
     import matplotlib.figure
 
-    from biped_bench.analysis.style import apply_style, matrix_axes
+    from biped_bench.analysis.style import apply_style, matrix_axes, value_and_interval
     from biped_bench.store.io import save_figure
 
     apply_style()
@@ -225,12 +225,10 @@ def plot_transfer(matrix: list[dict], backends: list[str], out_png: Path, episod
                 if m is None:
                     continue
                 frac = (data[i, j] - im.norm.vmin) / max(im.norm.vmax - im.norm.vmin, 1e-12)
-                # The value above, its interval below in a smaller face: "[100%, 100%]" fits a cell.
-                style = {"ha": "center", "va": "center", "color": "black" if frac > 0.6 else "white",
-                         "fontweight": "bold" if c in r.split("+") else "normal"}
-                ax.text(j, i - 0.13, fmt.format(m[key]), fontsize=10 if len(cols) <= 4 else 9, **style)
-                ax.text(j, i + 0.2, f"[{fmt.format(m[ci + '_low'])}, {fmt.format(m[ci + '_high'])}]",
-                        fontsize=7.5 if len(cols) <= 4 else 7, **style)
+                value_and_interval(ax, j, i, fmt.format(m[key]),
+                                   f"[{fmt.format(m[ci + '_low'])}, {fmt.format(m[ci + '_high'])}]",
+                                   10 if len(cols) <= 4 else 9, color="black" if frac > 0.6 else "white",
+                                   fontweight="bold" if c in r.split("+") else "normal")
         matrix_axes(ax, rows, cols)
         ax.set_title(title)
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
